@@ -1,0 +1,272 @@
+"""A rule-based up-shift, as a production transmission controller does it.
+
+1. Torque phase: ramp the genset torque down to zero along a cosine, fuel only.
+2. Synchronisation: track an engine-speed profile to the new gear's synchronous speed with a PD
+   law; the generator brakes the engine (fuel at zero engine torque).
+3a. Backlash traverse: speed the engine just above synchronism to close the lash, slowing down
+   as the gap closes so that the contact is soft.
+3b. Acceleration: a flatness feed-forward (wheel-speed profile back to the start speed, the
+   shaft torque it needs, the engine speed that makes it) plus PD feedback; the generator
+   motors back the energy banked in phase 2, so that E_gen and P_gen end at zero.
+
+Torque is allocated to fuel and generator by inverting the model's own engine-torque and
+generator-loss functions. The controller is the first baseline of the project and the initial
+guess generator of the OCP.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from gearshift_env.model import state as S
+from gearshift_env.model.actuators import fuel_cap
+from gearshift_env.model.driveline import road_load
+from gearshift_env.model.engine import engine_torque, generator_shaft_power
+from gearshift_env.model.params import Params
+from gearshift_env.model.phases import PHASES, Phase
+from gearshift_env.model.scenario import Scenario
+from gearshift_env.ops import FLOAT
+from gearshift_env.simulator import Schedule
+from gearshift_env.steady import shift_boundary
+
+
+def _cosine_step(s: float) -> float:
+    s = min(max(s, 0.0), 1.0)
+    return 0.5 * (1.0 - math.cos(math.pi * s))
+
+
+def _cycloid(s: float) -> tuple[float, float]:
+    """S(s) = s - sin(2 pi s) / (2 pi) and its slope; zero slope at both ends."""
+    s = min(max(s, 0.0), 1.0)
+    return s - math.sin(2 * math.pi * s) / (2 * math.pi), 1.0 - math.cos(2 * math.pi * s)
+
+
+def _quintic(s: float) -> tuple[float, float, float]:
+    """Smoothstep of order 5 and its first two derivatives (zero slope/curvature at ends)."""
+    s = min(max(s, 0.0), 1.0)
+    return (
+        s**3 * (10 - 15 * s + 6 * s * s),
+        30 * s * s * (1 - s) ** 2,
+        60 * s * (1 - s) * (1 - 2 * s),
+    )
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Gains:
+    """Tuning of the heuristic controller."""
+
+    kp_sync: float = 40.0  # 1/s, engine-speed loop bandwidth in the synchronisation phase
+    kp_lash: float = 60.0  # 1/s, engine-speed loop bandwidth in the backlash traverse
+    v_close: float = 0.4  # rad/s, largest lash closing speed (wheel side)
+    a_close: float = 3.0  # rad/s^2, deceleration of the closing speed toward the contact
+    v_land: float = 0.02  # rad/s, closing speed at contact
+    hold_fraction: float = 0.5  # share of the torque phase before the ramp-down starts
+    gen_assist: float = 40e3  # W, how far the generator may leave its energy plan to help
+    boost: float = 0.3  # relative genset-torque bump that pre-compensates the speed loss
+    a_recover: float = 0.6  # rad/s^2, largest planned wheel acceleration after the shift
+    k_twist: float = 60_000.0  # N m/rad, crank torque per rad of net twist error
+    d_twist: float = 2_800.0  # N m s/rad, crank torque per rad/s of twist-rate error
+    k_wheel: float = 5.0  # 1/s, wheel-speed correction of the shaft torque reference
+
+
+class HeuristicController:
+    """Rule-based shift controller working on the physical state."""
+
+    def __init__(
+        self, params: Params, scenario: Scenario, schedule: Schedule, gains: Gains | None = None
+    ) -> None:
+        self.p, self.sc, self.schedule = params, scenario, schedule
+        self.gains = gains or Gains()
+        self.boundary = shift_boundary(params, scenario)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the phase plans of the previous shift."""
+        self._plan: dict[str, float] = {}
+
+    # -- allocation --------------------------------------------------------------------
+    def fuel_for_torque(self, m_e: float, z: Any) -> float:
+        """u_mf [mg/cycle] giving engine torque m_e at state z (Newton on the model)."""
+        e = self.p.engine
+        u = 40.0
+        for _ in range(8):
+            f0 = engine_torque(u, z[S.W_E], z[S.P_IM], z[S.P_EM], e) - m_e
+            f1 = engine_torque(u + 1e-3, z[S.W_E], z[S.P_IM], z[S.P_EM], e) - m_e
+            u -= f0 * 1e-3 / (f1 - f0)
+        return min(max(u, 0.0), self.p.limits.u_mf[1])
+
+    def gen_power_for(self, p_mech: float, w_e: float) -> float:
+        """P_gen [W] whose shaft power is p_mech (Newton on the generator loss model)."""
+        g = self.p.generator
+        p_gen = p_mech
+        for _ in range(8):
+            f0 = generator_shaft_power(p_gen, w_e, g, FLOAT) - p_mech
+            f1 = generator_shaft_power(p_gen + 1.0, w_e, g, FLOAT) - p_mech
+            p_gen -= f0 / (f1 - f0)
+        lo, hi = self.p.limits.p_gen
+        return min(max(p_gen, lo), hi)
+
+    def _fuel_and_gen(self, m_gs: float, p_gen: float, z: Any) -> list[float]:
+        """Fuel and generator for the genset torque m_gs, the generator near ``p_gen``.
+
+        The engine takes what it can between its zero-fuel drag and its smoke/power cap; the
+        generator covers the rest.
+        """
+        w_e, e = z[S.W_E], self.p.engine
+        p_mech = generator_shaft_power(p_gen, w_e, self.p.generator, FLOAT)
+        m_e = m_gs + p_mech / w_e
+        m_min = engine_torque(0.0, w_e, z[S.P_IM], z[S.P_EM], e)
+        cap = fuel_cap(z, self.p, FLOAT)
+        m_max = engine_torque(cap, w_e, z[S.P_IM], z[S.P_EM], e)
+        if m_e < m_min or m_e > m_max:
+            m_e = min(max(m_e, m_min), m_max)
+            p_free = self.gen_power_for((m_e - m_gs) * w_e, w_e)
+            p_gen = min(max(p_free, p_gen - self.gains.gen_assist), p_gen + self.gains.gen_assist)
+        return [self.fuel_for_torque(m_e, z), 0.0, p_gen]
+
+    # -- the shift ---------------------------------------------------------------------
+    def command(
+        self, phase: Phase, t: float, t_phase: float, z: Any, u_prev: Any, dt: float
+    ) -> list[float]:
+        """Physical controls [u_mf, u_wg, P_gen] for the next interval of length dt."""
+        p, sc, d = self.p, self.sc, self.p.driveline
+        tau = t_phase + dt  # the command is the control value at the interval end
+        durations = self.schedule.durations
+        w_e = z[S.W_E]
+        plan = self._plan
+        if phase == Phase.TORQUE:
+            if "m0" not in plan:
+                plan["m0"] = engine_torque(u_prev[S.U_MF], w_e, z[S.P_IM], z[S.P_EM], p.engine)
+            end = 0.0 if self.schedule.mode == "fixed" else -0.05 * plan["m0"]
+            # Pre-compensate the coming speed loss with a torque bump, then ramp down.
+            hold = self.gains.hold_fraction * durations[0]
+            bump = self.gains.boost * math.sin(math.pi * min(tau / hold, 1.0)) ** 2
+            s = (tau - hold) / (durations[0] - hold)
+            m_gs = plan["m0"] * (1.0 + bump) + (end - plan["m0"]) * _cosine_step(s)
+            return self._fuel_and_gen(m_gs, 0.0, z)
+        if phase == Phase.SYNC:
+            # Brake toward the synchronous speed predicted at the phase end, no faster than the
+            # generator torque may slew; fuel cut while braking.
+            m_ds = d.k_ds * (z[S.TH_TW] - z[S.TH_BL])
+            dw_w = (m_ds - road_load(z[S.W_W], p, sc, FLOAT)) / sc.j_veh(p)
+            target = sc.i_g2 * (z[S.W_TR] + d.i_fd * dw_w * max(durations[1] - tau, 0.0))
+            err = w_e - target
+            slew = 0.7 * p.limits.c_gen
+            m_gs = -math.copysign(
+                min(
+                    math.sqrt(2.0 * slew * d.j_genset * abs(err)),
+                    d.j_genset * self.gains.kp_sync * abs(err),
+                ),
+                err,
+            )
+            m_drag = engine_torque(0.0, w_e, z[S.P_IM], z[S.P_EM], p.engine)
+            if m_gs < m_drag:
+                return [0.0, 0.0, self.gen_power_for((m_drag - m_gs) * w_e, w_e)]
+            return [self.fuel_for_torque(m_gs, z), 0.0, 0.0]
+        # Phases 3a and 3b: generator returns the banked energy along a half sine.
+        i_tot = sc.i_g2 * d.i_fd
+        j_e = d.j_genset + d.j_tr3
+        t3 = durations[2] + durations[3]
+        if "e0" not in plan:
+            plan["e0"] = z[S.E_GEN]
+            plan["t3_start"] = t - t_phase
+        t_in3 = t + dt - plan["t3_start"]
+        s3 = min(t_in3 / t3, 1.0)
+        e_expected = plan["e0"] * (1.0 - _cosine_step(s3))
+        p_gen = -plan["e0"] * math.pi / (2 * t3) * math.sin(math.pi * s3)
+        p_gen -= 5.0 * (z[S.E_GEN] - e_expected) * (1.0 - s3) if s3 < 1.0 else 0.0
+        if s3 >= 1.0:
+            p_gen = -5.0 * z[S.E_GEN]
+        beta = s_half = sc.beta(p) / 2.0
+        gap = max(s_half - z[S.TH_TW], s_half - z[S.TH_BL], 0.0)
+        if "t_contact" not in plan and (
+            phase == Phase.ACCEL or (z[S.TH_BL] >= 0.98 * s_half and gap <= 0.0)
+        ):
+            plan["t_contact"], plan["ww_c"] = t, z[S.W_W]
+        if phase == Phase.ACCEL and plan["t_contact"] > t - t_phase:
+            plan["t_contact"] = t - t_phase  # the traverse ended before this controller saw it
+        m_ds = d.k_ds * (z[S.TH_TW] - z[S.TH_BL])
+        g = self.gains
+        if "t_contact" not in plan:
+            # Close twist and gap (beta/2 - theta_tw) with a braking-distance speed law.
+            dw_w = (m_ds - road_load(z[S.W_W], p, sc, FLOAT)) / sc.j_veh(p)
+            v_des = min(g.v_close, math.sqrt(2.0 * g.a_close * gap)) + g.v_land
+            w_ref = i_tot * (z[S.W_W] + v_des)
+            m_gs = j_e * (g.kp_lash * (w_ref - w_e) + i_tot * dw_w) + m_ds / i_tot
+            return self._fuel_and_gen(m_gs, p_gen, z)
+        # Traction recovery: flatness feed-forward of a wheel-speed profile back to the start
+        # speed at the shift end, plus PD feedback on engine speed and shaft twist.
+        del beta
+        t_end = sum(durations)
+        need = 1.875 * abs(sc.w_w0(p) - plan["ww_c"]) / g.a_recover
+        t_rec = max(t_end - plan["t_contact"], need, 0.05)
+        s, ds, dds = _quintic((t + dt - plan["t_contact"]) / t_rec)
+        dww = sc.w_w0(p) - plan["ww_c"]
+        w_w_ref = plan["ww_c"] + dww * s
+        dw_w_ref = dww * ds / t_rec
+        ddw_w_ref = dww * dds / t_rec**2
+        m_ds_ref = road_load(w_w_ref, p, sc, FLOAT) + sc.j_veh(p) * (
+            dw_w_ref + g.k_wheel * (w_w_ref - z[S.W_W])
+        )
+        net_ref = m_ds_ref / d.k_ds
+        dnet_ref = sc.j_veh(p) * ddw_w_ref / d.k_ds
+        net = z[S.TH_TW] - z[S.TH_BL]
+        dnet = w_e / i_tot - z[S.W_W]
+        m_gs = (
+            j_e * i_tot * dw_w_ref
+            + m_ds_ref / i_tot
+            - g.k_twist * (net - net_ref)
+            - g.d_twist * (dnet - dnet_ref)
+        )
+        return self._fuel_and_gen(m_gs, p_gen, z)
+
+
+def physical_to_action(u: Any, p: Params) -> np.ndarray:
+    """Map physical controls to the env's action in [-1, 1]^3."""
+    lim = p.limits
+    lo = np.array([lim.u_mf[0], lim.u_wg[0], lim.p_gen[0]])
+    hi = np.array([lim.u_mf[1], lim.u_wg[1], lim.p_gen[1]])
+    a = 2.0 * (np.asarray(u, dtype=float) - lo) / (hi - lo) - 1.0
+    return np.clip(a, -1.0, 1.0).astype(np.float32)
+
+
+class HeuristicPolicy:
+    """The heuristic controller as a policy of a ``GearshiftEnv``: ``action = policy(info)``.
+
+    It reads the physical state from ``info`` (reset and step both return it) and rebuilds its
+    plans whenever the env starts a new shift.
+    """
+
+    def __init__(self, env: Any, gains: Gains | None = None) -> None:
+        self.env = env.unwrapped
+        self.gains = gains
+        self._controller: HeuristicController | None = None
+
+    def __call__(self, info: dict[str, Any]) -> np.ndarray:
+        """The action for the env's current state."""
+        env = self.env
+        sim = env.sim
+        if info["time"] == 0.0 or self._controller is None or (self._controller.sc != sim.scenario):
+            self._controller = HeuristicController(
+                env.params, sim.scenario, env.schedule, self.gains
+            )
+        z = [info["state"][name] for name in S.STATE_NAMES] + [0.0]
+        u_prev = [info["controls"][name] for name in S.CONTROL_NAMES]
+        phase = Phase([spec.label for spec in PHASES].index(info["phase"]))
+        u = self._controller.command(phase, info["time"], info["time_in_phase"], z, u_prev, env.dt)
+        return physical_to_action(u, env.params)
+
+
+def run_episode(
+    env: Any, policy: Any, seed: int | None = None, options: dict[str, Any] | None = None
+) -> dict[str, Any]:
+    """Run one shift with ``policy(info) -> action``; return ``info["shift"]`` of its end."""
+    _, info = env.reset(seed=seed, options=options)
+    while True:
+        _, _, terminated, truncated, info = env.step(policy(info))
+        if terminated or truncated:
+            return dict(info["shift"])

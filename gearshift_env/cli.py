@@ -1,0 +1,103 @@
+"""The ``gearshift`` command line: ``gearshift simulate`` (later issues add more)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+from typing import Any
+
+
+def _scenario_arg(text: str) -> dict[str, Any]:
+    """Parse ``key=value,key=value`` or a JSON object into scenario overrides."""
+    text = text.strip()
+    if text.startswith("{"):
+        return dict(json.loads(text))
+    out: dict[str, Any] = {}
+    for item in filter(None, text.split(",")):
+        key, _, value = item.partition("=")
+        try:
+            out[key.strip()] = float(value)
+        except ValueError:
+            out[key.strip()] = value.strip()
+    return out
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    """Simulate one shift with the heuristic controller (or zero/hold actions)."""
+    import gymnasium as gym
+    import numpy as np
+
+    import gearshift_env  # noqa: F401  (registers the envs)
+    from baselines.heuristic import HeuristicPolicy, physical_to_action, run_episode
+
+    env = gym.make(
+        "Gearshift-v0",
+        timing=args.timing,
+        scenario=args.scenario or None,
+        render_mode="rgb_array",
+    )
+    inner: Any = env.unwrapped
+    if args.policy == "heuristic":
+        policy: Any = HeuristicPolicy(env)
+    else:  # hold the start controls: the open-loop response of the untouched engine
+
+        def policy(info: dict[str, Any]) -> np.ndarray:
+            u = [inner.sim.boundary.start.u[i] for i in range(3)]
+            return physical_to_action(u, inner.params)
+
+    summary = run_episode(env, policy, seed=args.seed)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    from gearshift_env.render import draw_shift
+
+    png = out / "shift.png"
+    draw_shift(inner._history, inner.sim, path=str(png))
+    summary["policy"] = args.policy
+    summary["scenario"] = {
+        k: getattr(inner.sim.scenario, k) for k in inner.sim.scenario.__dataclass_fields__
+    }
+    _write_atomic(out / "summary.json", json.dumps(summary, indent=2, default=float))
+    print(
+        f"{args.policy}: success={summary['success']} ({summary['reason']}), "
+        f"duration={summary['duration']:.3f} s, jerk={summary['jerk']:.4g}, "
+        f"fuel={summary['fuel'] * 1e3:.3f} g, J={summary['J']:.4g}"
+    )
+    print(f"wrote {png} and {out / 'summary.json'}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``gearshift`` console script."""
+    parser = argparse.ArgumentParser(prog="gearshift", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+    sim = sub.add_parser("simulate", help="simulate one shift, write a plot and a JSON summary")
+    sim.add_argument("--policy", choices=["heuristic", "hold"], default="heuristic")
+    sim.add_argument("--timing", choices=["fixed", "event"], default="fixed")
+    sim.add_argument(
+        "--scenario",
+        type=_scenario_arg,
+        default=None,
+        help="overrides, e.g. 'm_veh=35000,grade=0.01' or a JSON object",
+    )
+    sim.add_argument("--seed", type=int, default=0)
+    sim.add_argument("--out", default="out/simulate", help="output folder")
+    sim.set_defaults(func=cmd_simulate)
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args))
+    except ValueError as exc:
+        print(f"gearshift: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,261 @@
+"""The Gymnasium environment ``Gearshift-v0``: one engine-controlled up-shift per episode."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from .model import state as S
+from .model.cost import MIN_TIME, Weights
+from .model.params import Params, replace_nested
+from .model.phases import PHASES, Phase, genset_out, rhs, shaft_torque_at
+from .model.scenario import Scenario, scenario_from
+from .ops import FLOAT
+from .simulator import Schedule, Simulator
+
+# Observation scaling of the physical states: (x - center) / scale.
+_CENTER = (150.0, 2.0e5, 2.0e5, 7500.0, 25.0, 0.0, 0.0, 10.0, 0.0)
+_SCALE = (100.0, 1.0e5, 1.0e5, 5000.0, 15.0, 0.1, 1.0, 5.0, 1.0e5)
+OBS_LIMIT = 10.0
+N_OBS = S.N_X + len(PHASES) + 2 + S.N_U + 7
+
+RANDOM_RANGES: dict[str, tuple[float, float]] = {
+    "m_veh": (30_000.0, 45_000.0),  # kg
+    "grade": (-0.01, 0.01),  # rad
+    "backlash_deg": (20.0, 40.0),  # crankshaft degrees ([P] citing Lagerberg 2004a)
+    "w_e0": (1300.0 * math.pi / 30.0, 1500.0 * math.pi / 30.0),  # rad/s
+}
+
+
+class GearshiftEnv(gym.Env[np.ndarray, np.ndarray]):
+    """Engine-controlled up-shift of a diesel-electric heavy truck with driveline backlash.
+
+    ## Description
+    Nezhadali & Eriksson's powertrain (mean-value diesel engine + generator, a lumped/decoupled
+    driveline with a smooth backlash). One episode is one up-shift through four phases: torque
+    (old gear, drive the genset torque to zero), synchronisation (neutral, engine to the new
+    gear's speed), backlash traverse (new gear engaged, lash crossed) and acceleration (torque
+    restored, stationary end at the new engine speed and the start wheel speed). The episode is
+    the problem the OCP in ``baselines`` solves: same model, phases, boundary conditions, cost.
+
+    ## Timing
+    ``timing="fixed"`` (``Gearshift-v0``): the paper's jerk problems; phases last 0.7, 0.3, 0.2
+    and 0.4 s. ``timing="event"`` (``GearshiftMinTime-v0``): the minimum-time problem; the
+    torque phase ends when M_gs reaches zero, the traverse when the lash closes, the shift when
+    every final condition holds; time costs ``weights.time`` per second; truncated at ``t_max``.
+
+    ## Action Space
+    ``Box(-1, 1, (3,), float32)``, mapped linearly to u_mf in [0, 150] mg/cycle, u_wg in
+    [0, 1] and P_gen in [-150, 150] kW. Values outside [-1, 1] are clipped; NaN, infinity or a
+    wrong shape raise ``ValueError``. The command is the control value at the step end; the
+    applied control ramps linearly to it (first-order hold) after the smoke and power limiter
+    and the rate limits of u_wg and P_gen.
+
+    ## Observation Space
+    ``Box(-10, 10, (25,), float32)``: the nine physical states scaled ((x - c) / s; theta_bl in
+    units of beta/2), the phase one-hot (4), time in phase [s], time left in the schedule (or to
+    the time limit) [s], the previous applied controls in [-1, 1] (3), and the scenario's targets
+    (final engine speed, wheel speed, i_g1, i_g2, beta, vehicle mass, grade), all clipped.
+
+    ## Rewards
+    Minus the increment of the episode cost J = w_jerk Jerk + w_fuel m_fuel[g] + w_time t +
+    w_boundary sum(miss/tol)^2 + w_path integral(path violation) + w_failure [failed],
+    ``gearshift_env.model.cost``, the OCP's objective too. Defaults: the jerk + fuel problem.
+
+    ## Episode End
+    ``terminated`` when the shift is done (``info["shift"]["success"]``) or failed (a stall,
+    an overspeed, a blow-up, a gross miss such as engaging far out of synchronisation);
+    ``truncated`` only at the time limit of the event mode.
+
+    ## Arguments
+    ``params`` (Params or {"group.field": value}), ``scenario`` (Scenario or dict),
+    ``timing``, ``schedule`` (Schedule or dict), ``weights`` (Weights or dict), ``dt`` [s],
+    ``h_max`` [s] (RK4 substep), ``randomize`` (bool or {field: (lo, hi)}),
+    ``render_mode="rgb_array"``.
+
+    ## Version History
+    v0: initial release.
+    """
+
+    metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 10}  # noqa: RUF012
+
+    def __init__(
+        self,
+        params: Params | dict[str, Any] | None = None,
+        scenario: Scenario | dict[str, Any] | None = None,
+        timing: str = "fixed",
+        schedule: Schedule | dict[str, Any] | None = None,
+        weights: Weights | dict[str, Any] | None = None,
+        dt: float = 0.004,
+        h_max: float = 0.002,
+        randomize: bool | dict[str, tuple[float, float]] = False,
+        render_mode: str | None = None,
+    ) -> None:
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"invalid render_mode = {render_mode!r}: None or 'rgb_array'")
+        self.render_mode = render_mode
+        self.params = (
+            params if isinstance(params, Params) else replace_nested(Params(), params or {})
+        )
+        self.base_scenario = scenario_from(scenario)
+        if isinstance(schedule, dict):
+            schedule = Schedule(**{"mode": timing, **schedule})
+        self.schedule = schedule or Schedule(mode=timing)
+        if self.schedule.mode != timing:
+            raise ValueError(
+                f"timing = {timing!r} disagrees with schedule.mode = {self.schedule.mode!r}"
+            )
+        default_w = MIN_TIME if self.schedule.mode == "event" else Weights()
+        if isinstance(weights, dict):
+            unknown = set(weights) - {f.name for f in dataclasses.fields(Weights)}
+            if unknown:
+                raise ValueError(f"unknown weights {sorted(unknown)}")
+            weights = dataclasses.replace(default_w, **weights)
+        self.weights = weights or default_w
+        self.dt, self.h_max = dt, h_max
+        if randomize is True:
+            randomize = dict(RANDOM_RANGES)
+        if randomize:
+            assert isinstance(randomize, dict)
+            unknown = set(randomize) - set(RANDOM_RANGES)
+            if unknown:
+                raise ValueError(
+                    f"unknown randomized fields {sorted(unknown)}; known: {sorted(RANDOM_RANGES)}"
+                )
+        self.randomize: dict[str, tuple[float, float]] = dict(randomize or {})
+        self.sim = Simulator(
+            self.params, self.base_scenario, self.schedule, self.weights, dt=dt, h_max=h_max
+        )
+        lo = self.params.limits
+        self._u_lo = np.array([lo.u_mf[0], lo.u_wg[0], lo.p_gen[0]])
+        self._u_hi = np.array([lo.u_mf[1], lo.u_wg[1], lo.p_gen[1]])
+        self.action_space = spaces.Box(-1.0, 1.0, (S.N_U,), np.float32)
+        self.observation_space = spaces.Box(-OBS_LIMIT, OBS_LIMIT, (N_OBS,), np.float32)
+        self._history: list[tuple[float, int, list[float], list[float], float, float]] = []
+
+    # -- Gymnasium API -------------------------------------------------------------------
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Start a shift; ``options={"scenario": {...}}`` sets this episode's scenario."""
+        super().reset(seed=seed)
+        options = options or {}
+        unknown = set(options) - {"scenario"}
+        if unknown:
+            raise ValueError(f"unknown reset options {sorted(unknown)}; known: ['scenario']")
+        if "scenario" in options:
+            scenario = scenario_from(options["scenario"], self.base_scenario)
+        elif self.randomize:
+            scenario = self._sample_scenario()
+        else:
+            scenario = self.base_scenario
+        if scenario != self.sim.scenario:
+            self.sim = Simulator(
+                self.params, scenario, self.schedule, self.weights, dt=self.dt, h_max=self.h_max
+            )
+        else:
+            self.sim.reset()
+        self._history = []
+        self._record()
+        return self._obs(), self._info(None)
+
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        """Apply one command for dt seconds."""
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != (S.N_U,):
+            raise ValueError(f"action must have shape (3,), got {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"action must be finite, got {a.tolist()}")
+        if self.sim.state.done:
+            raise RuntimeError("step() after the episode ended; call reset()")
+        a = np.clip(a, -1.0, 1.0)
+        u_cmd = (self._u_lo + 0.5 * (a + 1.0) * (self._u_hi - self._u_lo)).tolist()
+        report = self.sim.step(u_cmd)
+        self._record()
+        terminated = report.finished
+        truncated = (
+            not terminated
+            and self.schedule.mode == "event"
+            and self.sim.state.t >= self.schedule.t_max - 1e-9
+        )
+        info = self._info(report)
+        if terminated or truncated:
+            info["shift"] = self.sim.summary()
+        return self._obs(), float(-report.cost), bool(terminated), bool(truncated), info
+
+    def render(self) -> np.ndarray | None:
+        """An RGB picture of the shift so far (``render_mode="rgb_array"``)."""
+        if self.render_mode != "rgb_array":
+            return None
+        from .render import draw_shift
+
+        return draw_shift(self._history, self.sim)
+
+    # -- helpers -------------------------------------------------------------------------
+    def _sample_scenario(self) -> Scenario:
+        rng = self.np_random
+        for _ in range(50):
+            draw = {k: float(rng.uniform(lo, hi)) for k, (lo, hi) in self.randomize.items()}
+            candidate = scenario_from(draw, self.base_scenario)
+            try:
+                Simulator(
+                    self.params,
+                    candidate,
+                    self.schedule,
+                    self.weights,
+                    dt=self.dt,
+                    h_max=self.h_max,
+                )
+            except ValueError:
+                continue
+            return candidate
+        raise ValueError(f"no feasible scenario found in the ranges {self.randomize}")
+
+    def _record(self) -> None:
+        st, spec = self.sim.state, self.sim.spec
+        zdot = rhs(spec, st.z, st.u, self.params, self.sim.scenario, FLOAT)
+        m_ds = float(shaft_torque_at(spec, st.z, zdot, self.params))
+        m_gs = float(genset_out(st.z, st.u, self.params, FLOAT)[1])
+        self._history.append((st.t, int(st.phase), list(st.z), list(st.u), m_ds, m_gs))
+
+    def _obs(self) -> np.ndarray:
+        st, sc, p = self.sim.state, self.sim.scenario, self.params
+        half = sc.beta(p) / 2.0
+        x = [(st.z[i] - _CENTER[i]) / _SCALE[i] for i in range(S.N_X)]
+        x[S.TH_BL] = st.z[S.TH_BL] / half
+        onehot = [1.0 if int(st.phase) == i else 0.0 for i in range(len(PHASES))]
+        if self.schedule.mode == "fixed":
+            left = self.schedule.total - st.t
+        else:
+            left = self.schedule.t_max - st.t
+        u_scaled = 2.0 * (np.asarray(st.u) - self._u_lo) / (self._u_hi - self._u_lo) - 1.0
+        targets = [
+            (sc.w_e_final() - _CENTER[S.W_E]) / _SCALE[S.W_E],
+            (sc.w_w0(p) - _CENTER[S.W_W]) / _SCALE[S.W_W],
+            sc.i_g1 / 5.0,
+            sc.i_g2 / 5.0,
+            sc.beta(p) / 0.05,
+            sc.m_veh / 40_000.0 - 1.0,
+            sc.grade / 0.05,
+        ]
+        obs = np.array(x + onehot + [st.t_phase, left] + u_scaled.tolist() + targets)
+        return np.clip(np.nan_to_num(obs, nan=0.0), -OBS_LIMIT, OBS_LIMIT).astype(np.float32)
+
+    def _info(self, report: Any) -> dict[str, Any]:
+        st = self.sim.state
+        phase = Phase(min(int(st.phase), Phase.ACCEL))
+        return {
+            "phase": PHASES[phase].label,
+            "time": st.t,
+            "time_in_phase": st.t_phase,
+            "state": {name: st.z[i] for i, name in enumerate(S.STATE_NAMES)},
+            "controls": {name: st.u[i] for i, name in enumerate(S.CONTROL_NAMES)},
+            "jerk": report.jerk if report else 0.0,
+            "fuel": report.fuel if report else 0.0,
+            "cost": report.path_violation if report else 0.0,
+        }

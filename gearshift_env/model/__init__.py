@@ -1,0 +1,1 @@
+"""The backend-agnostic powertrain model: pure functions of (state, controls, params, ops)."""

@@ -1,0 +1,74 @@
+"""What an engine controller enforces on the commanded controls ([P] eq. 29, params.md 2.8).
+
+The env applies, and the OCP constrains, the same map from a command to the applied control:
+the wastegate and the generator torque are rate limited (|du_wg/dt| <= c_wg,
+|dP_gen/dt| / omega_e <= c_gen) and the fuel is capped by the smoke limiter (phi <= 1/lambda_min)
+and the engine power limit. Like a sampled controller, the caps are computed from the state at
+the start of the control interval and hold for the control value at its end.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from . import state as S
+from .engine import indicated_work, loss_work, power_limit, smoke_limit_fuel
+from .params import PI, Params
+
+
+def _clip(v: Any, lo: Any, hi: Any, ops: Any) -> Any:
+    return ops.fmin(ops.fmax(v, lo), hi)
+
+
+def power_limit_fuel(z: Any, p: Params, ops: Any, iterations: int = 5) -> Any:
+    """Largest u_mf [mg/cycle] with P_e <= P_e,max(omega_e) at the state z.
+
+    W_ig(u) is a cubic, increasing and concave up to its peak; Newton from the peak (or from
+    u_max) approaches the root from the safe side, so every iterate keeps P_e below the limit.
+    """
+    e = p.engine
+    w_e = z[S.W_E]
+    u_max = p.limits.u_mf[1]
+    e0, e_pk, x_pk = e.eta_isl
+    a = (e_pk - e0) / (-(x_pk**2))
+    b = -2.0 * a * x_pk
+    # d/dr (a r^3 + b r^2 + e0 r) = 0 at r_peak (u = r omega_e)
+    r_peak = (-2.0 * b - (4.0 * b * b - 12.0 * a * e0) ** 0.5) / (6.0 * a)
+    u_start = ops.fmin(u_max, r_peak * w_e)
+    work_needed = 4.0 * PI * power_limit(w_e, p.limits, ops) / w_e + loss_work(
+        w_e, z[S.P_IM], z[S.P_EM], e
+    )
+    u = u_start
+    for _ in range(iterations):
+        slope = (indicated_work(u + 1e-3, w_e, e) - indicated_work(u, w_e, e)) / 1e-3
+        u = ops.fmax(u - (indicated_work(u, w_e, e) - work_needed) / slope, 0.0)
+        u = ops.fmin(u, u_start)
+    feasible_at_start = indicated_work(u_start, w_e, e) <= work_needed
+    return ops.if_else(feasible_at_start, u_max, u)
+
+
+def fuel_cap(z: Any, p: Params, ops: Any) -> Any:
+    """min(smoke limiter, power limiter, u_max) at the state z [mg/cycle]."""
+    smoke = smoke_limit_fuel(z[S.W_E], z[S.P_IM], p.engine, ops)
+    return ops.fmin(ops.fmin(smoke, power_limit_fuel(z, p, ops)), p.limits.u_mf[1])
+
+
+def limit_controls(u_cmd: Any, u_prev: Any, z: Any, dt: Any, p: Params, ops: Any) -> Any:
+    """The applied control at the end of an interval of length dt, from the command."""
+    lim = p.limits
+    u_mf = _clip(u_cmd[S.U_MF], lim.u_mf[0], fuel_cap(z, p, ops), ops)
+    dwg = lim.c_wg * dt
+    u_wg = _clip(
+        _clip(u_cmd[S.U_WG], u_prev[S.U_WG] - dwg, u_prev[S.U_WG] + dwg, ops),
+        lim.u_wg[0],
+        lim.u_wg[1],
+        ops,
+    )
+    dgen = lim.c_gen * z[S.W_E] * dt
+    p_gen = _clip(
+        _clip(u_cmd[S.P_GEN], u_prev[S.P_GEN] - dgen, u_prev[S.P_GEN] + dgen, ops),
+        lim.p_gen[0],
+        lim.p_gen[1],
+        ops,
+    )
+    return ops.stack([u_mf, u_wg, p_gen])

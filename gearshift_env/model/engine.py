@@ -1,0 +1,180 @@
+"""Mean-value diesel engine and generator: [P] eqs. (1)-(5) and (27), params.md 2.2.
+
+Backend-agnostic: every function takes an ``ops`` namespace (see ``gearshift_env.ops``). Three
+numerical floors keep the model total outside its physical range (they are inactive on every
+operating point of the paper): the square-root arguments of the compressor and turbine flows are
+clamped at 0, the turbine pressure ratio at ``1 - 1e-6`` and the compressor efficiency at 0.05.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+from .params import PI, Engine, Generator, Limits
+
+_PI_T_MAX = 1.0 - 1e-6
+_ETA_C_MIN = 0.05
+
+
+class EngineOut(NamedTuple):
+    """Everything the MVEM computes at one point (SI units; u_mf in mg/cycle)."""
+
+    m_c: Any  # kg/s, compressor mass flow
+    m_c_corr: Any  # kg/s, corrected compressor flow (surge line abscissa)
+    pi_c: Any  # -, compressor pressure ratio
+    eta_c: Any  # -, compressor efficiency
+    p_c: Any  # W, compressor power
+    m_ac: Any  # kg/s, air into the cylinders
+    m_f: Any  # kg/s, fuel flow, eq. (27)
+    phi: Any  # -, fuel/air equivalence ratio
+    m_e: Any  # N m, engine torque M_e
+    p_e: Any  # W, engine power M_e omega_e
+    t_em: Any  # K, exhaust manifold temperature
+    m_t: Any  # kg/s, turbine flow
+    m_wg: Any  # kg/s, wastegate flow
+    bsr: Any  # -, blade speed ratio
+    p_t_eta: Any  # W, turbine power times efficiency (P_t eta_mech of eq. 4)
+    dp_im: Any  # Pa/s, eq. (2)
+    dp_em: Any  # Pa/s, eq. (3)
+    dw_tc: Any  # rad/s^2, eq. (4)
+
+
+def fuel_flow(u_mf: Any, w_e: Any, e: Engine) -> Any:
+    """Fuel mass flow [kg/s], [P] eq. (27): u_mf omega_e n_cyl 1e-6 / (4 pi)."""
+    return u_mf * w_e * e.n_cyl * 1e-6 / (4.0 * PI)
+
+
+def cylinder_air_flow(w_e: Any, p_im: Any, e: Engine, ops: Any) -> Any:
+    """Air flow into the cylinders [kg/s] with the volumetric efficiency eta_vol(p_im, w_e)."""
+    eta_vol = e.v[0] * ops.sqrt(p_im) + e.v[1] * ops.sqrt(w_e) + e.v[2]
+    return eta_vol * p_im * w_e * e.v_d / (4.0 * PI * e.r_a * e.t_im)
+
+
+def indicated_work(u_mf: Any, w_e: Any, e: Engine) -> Any:
+    """Gross indicated work per cycle [J] with the MVEM2 efficiency island."""
+    e0, e_pk, x_pk = e.eta_isl
+    a = (e_pk - e0) / (-(x_pk**2))
+    b = -2.0 * a * x_pk
+    ratio = u_mf / w_e
+    eta_ig = (a * ratio**2 + b * ratio + e0) * (1.0 - e.r_c ** (1.0 - e.gamma_cyl))
+    return e.n_cyl * e.h_lhv * eta_ig * u_mf * 1e-6
+
+
+def loss_work(w_e: Any, p_im: Any, p_em: Any, e: Engine) -> Any:
+    """Friction plus pumping work per cycle [J]: V_D 1e5 fmep(w_e) + V_D (p_em - p_im)."""
+    fmep = e.f[0] * w_e**2 + e.f[1] * w_e + e.f[2]
+    return e.v_d * 1e5 * fmep + e.v_d * (p_em - p_im)
+
+
+def engine_torque(u_mf: Any, w_e: Any, p_im: Any, p_em: Any, e: Engine) -> Any:
+    """Engine torque M_e [N m] = (W_ig - W_fric - W_pump) / (4 pi)."""
+    return (indicated_work(u_mf, w_e, e) - loss_work(w_e, p_im, p_em, e)) / (4.0 * PI)
+
+
+def smoke_limit_fuel(w_e: Any, p_im: Any, e: Engine, ops: Any) -> Any:
+    """Largest u_mf [mg/cycle] with phi <= 1/lambda_min (the smoke limiter)."""
+    m_ac = cylinder_air_flow(w_e, p_im, e, ops)
+    return 4.0 * PI * 1e6 * m_ac / (w_e * e.afs * e.lambda_min * e.n_cyl)
+
+
+def engine(
+    w_e: Any, p_im: Any, p_em: Any, w_tc: Any, u_mf: Any, u_wg: Any, e: Engine, ops: Any
+) -> EngineOut:
+    """The genset MVEM: flows, torque, temperatures and the manifold/turbo rates (eqs. 2-4)."""
+    # Compressor.
+    t_ratio = ops.sqrt(e.t_cb / e.t_amb)
+    pi_c = ops.fmax(p_im / e.p_cb, 1e-3)
+    w_corr = w_tc / t_ratio
+    w_tilde = w_corr / e.w_tc_norm
+    pi_c_max = ((w_corr * e.r_comp) ** 2 * e.psi_max / (2.0 * e.cp_a * e.t_cb) + 1.0) ** (
+        e.gamma_a / (e.gamma_a - 1.0)
+    )
+    m_corr_max = e.d[0] * w_tilde**2 + e.d[1] * w_tilde + e.d[2]
+    m_c_corr = m_corr_max * ops.sqrt(ops.fmax(1.0 - (pi_c / pi_c_max) ** 2, 0.0))
+    m_c = m_c_corr * (e.p_cb / e.p_amb) / t_ratio
+    flow_coef = m_c * e.r_a * e.t_cb / (8.0 * w_tc * e.r_comp**3 * e.p_cb)
+    d_phi = flow_coef - e.phi_opt
+    d_w = w_tilde - e.w_tc_corr_opt
+    eta_c = e.eta_c_max - (e.q[0] * d_phi**2 + 2.0 * e.q[2] * d_phi * d_w + e.q[1] * d_w**2)
+    p_c = (
+        m_c
+        * e.cp_a
+        * e.t_cb
+        * (pi_c ** ((e.gamma_a - 1.0) / e.gamma_a) - 1.0)
+        / ops.fmax(eta_c, _ETA_C_MIN)
+    )
+    # Cylinder.
+    m_ac = cylinder_air_flow(w_e, p_im, e, ops)
+    m_f = fuel_flow(u_mf, w_e, e)
+    phi = e.afs * m_f / m_ac
+    m_e = engine_torque(u_mf, w_e, p_im, p_em, e)
+    # Exhaust temperature.
+    m_cyl = m_f + m_ac
+    q_in = m_f * e.h_lhv / m_cyl
+    t_eo = (
+        e.eta_sc
+        * (ops.fmax(p_em / p_im, 1e-3)) ** (1.0 - 1.0 / e.gamma_a)
+        * e.r_c ** (1.0 - e.gamma_a)
+        * (q_in / e.cp_a + e.t_im * e.r_c ** (e.gamma_a - 1.0))
+    )
+    t_em = e.t_amb_r + (t_eo - e.t_amb_r) * ops.exp(-e.h_tot_v_tot / (m_cyl * e.cp_e))
+    # Turbine and wastegate.
+    pi_t = ops.fmin(e.p_es / p_em, _PI_T_MAX)
+    k_e = (e.gamma_e - 1.0) / e.gamma_e
+    expansion = 1.0 - pi_t**k_e
+    sqrt_rt = ops.sqrt(t_em * e.r_e)
+    m_t = p_em * e.t[0] * ops.sqrt(ops.fmax(1.0 - pi_t ** e.t[1], 0.0)) * e.a_t_eff / sqrt_rt
+    bsr = e.r_turb * w_tc / ops.sqrt(2.0 * e.cp_e * t_em * expansion)
+    eta_tm = e.eta_tm_max - e.c_m * (bsr - e.bsr_opt) ** 2
+    p_t_eta = m_t * e.cp_e * t_em * eta_tm * expansion
+    m_wg = (
+        p_em
+        * e.w[0]
+        * ops.sqrt(ops.fmax(1.0 - pi_t ** e.w[1], 0.0))
+        * e.a_wg_eff
+        * u_wg
+        / (sqrt_rt)
+    )
+    return EngineOut(
+        m_c=m_c,
+        m_c_corr=m_c_corr,
+        pi_c=pi_c,
+        eta_c=eta_c,
+        p_c=p_c,
+        m_ac=m_ac,
+        m_f=m_f,
+        phi=phi,
+        m_e=m_e,
+        p_e=m_e * w_e,
+        t_em=t_em,
+        m_t=m_t,
+        m_wg=m_wg,
+        bsr=bsr,
+        p_t_eta=p_t_eta,
+        dp_im=e.r_a * e.t_im * (m_c - m_ac) / e.v_im,
+        dp_em=e.r_e * t_em * (m_ac + m_f - m_t - m_wg) / e.v_em,
+        dw_tc=(p_t_eta - p_c) / (w_tc * e.j_tc),
+    )
+
+
+def generator_shaft_power(p_gen: Any, w_e: Any, g: Generator, ops: Any) -> Any:
+    """Mechanical shaft power P_mech [W] of the bidirectional loss model (params.md 2.2)."""
+    g1, g2, g3, g4, g5, g6, g7 = g.g
+    a1 = g1 * w_e**2 + g2 * w_e + g3
+    a2 = g4 * w_e**2 + g5 * w_e + g6
+    s = 0.5 * (1.0 + ops.tanh(g.switch_gain * p_gen))
+    p_mech = a2 * p_gen + g7 + s * (a1 - a2) * p_gen
+    return p_mech - g7 if g.subtract_no_load_loss else p_mech
+
+
+def genset_torque(m_e: Any, p_gen: Any, w_e: Any, g: Generator, ops: Any) -> Any:
+    """Genset torque M_gs = M_e - P_mech / omega_e, [P] eq. (5)."""
+    return m_e - generator_shaft_power(p_gen, w_e, g, ops) / w_e
+
+
+def power_limit(w_e: Any, lim: Limits, ops: Any) -> Any:
+    """Largest engine power [W]: min(P_ice,max, two quadratics in omega_e) ([P] eq. 29)."""
+    c1, c2, c3, c4, c5, c6 = lim.c
+    curve1 = c1 * w_e**2 + c2 * w_e + c3
+    curve2 = c4 * w_e**2 + c5 * w_e + c6
+    return ops.fmin(ops.fmin(curve1, curve2), lim.p_ice_max)
