@@ -110,7 +110,9 @@ class HeuristicController:
         lo, hi = self.p.limits.p_gen
         return min(max(p_gen, lo), hi)
 
-    def _fuel_and_gen(self, m_gs: float, p_gen: float, z: Any) -> list[float]:
+    def _fuel_and_gen(
+        self, m_gs: float, p_gen: float, z: Any, assist: float | None = None
+    ) -> list[float]:
         """Fuel and generator for the genset torque m_gs, the generator near ``p_gen``.
 
         The engine takes what it can between its zero-fuel drag and its smoke/power cap; the
@@ -125,7 +127,8 @@ class HeuristicController:
         if m_e < m_min or m_e > m_max:
             m_e = min(max(m_e, m_min), m_max)
             p_free = self.gen_power_for((m_e - m_gs) * w_e, w_e)
-            p_gen = min(max(p_free, p_gen - self.gains.gen_assist), p_gen + self.gains.gen_assist)
+            room = self.gains.gen_assist if assist is None else assist
+            p_gen = min(max(p_free, p_gen - room), p_gen + room)
         return [self.fuel_for_torque(m_e, z), 0.0, p_gen]
 
     # -- the shift ---------------------------------------------------------------------
@@ -222,7 +225,8 @@ class HeuristicController:
             - g.k_twist * (net - net_ref)
             - g.d_twist * (dnet - dnet_ref)
         )
-        return self._fuel_and_gen(m_gs, p_gen, z)
+        fade = min(1.0, max(0.0, (1.0 - s3) / 0.25))  # P_gen and E_gen must end at zero
+        return self._fuel_and_gen(m_gs, p_gen, z, assist=g.gen_assist * fade)
 
 
 def physical_to_action(u: Any, p: Params) -> np.ndarray:
@@ -259,6 +263,19 @@ class HeuristicPolicy:
         phase = Phase([spec.label for spec in PHASES].index(info["phase"]))
         u = self._controller.command(phase, info["time"], info["time_in_phase"], z, u_prev, env.dt)
         return physical_to_action(u, env.params)
+
+
+def record_actions(
+    env: Any, policy: Any, seed: int | None = None
+) -> tuple[list[np.ndarray], dict[str, Any]]:
+    """Run one shift; return the actions taken and the final ``info``."""
+    _, info = env.reset(seed=seed)
+    actions = []
+    while True:
+        actions.append(policy(info))
+        _, _, terminated, truncated, info = env.step(actions[-1])
+        if terminated or truncated:
+            return actions, info
 
 
 def run_episode(

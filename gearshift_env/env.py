@@ -12,10 +12,10 @@ from gymnasium import spaces
 
 from .model import state as S
 from .model.cost import MIN_TIME, Weights
+from .model.integrate import H_LASH, H_MAX
 from .model.params import Params, replace_nested
-from .model.phases import PHASES, Phase, genset_out, rhs, shaft_torque_at
+from .model.phases import PHASES, Phase
 from .model.scenario import Scenario, scenario_from
-from .ops import FLOAT
 from .simulator import Schedule, Simulator
 
 # Observation scaling of the physical states: (x - center) / scale.
@@ -75,7 +75,8 @@ class GearshiftEnv(gym.Env[np.ndarray, np.ndarray]):
     ## Arguments
     ``params`` (Params or {"group.field": value}), ``scenario`` (Scenario or dict),
     ``timing``, ``schedule`` (Schedule or dict), ``weights`` (Weights or dict), ``dt`` [s],
-    ``h_max`` [s] (RK4 substep), ``randomize`` (bool or {field: (lo, hi)}),
+    ``h_max``, ``h_lash`` [s] (RK4 substeps, see ``model.integrate.substeps``),
+    ``randomize`` (bool or {field: (lo, hi)}),
     ``render_mode="rgb_array"``.
 
     ## Version History
@@ -92,7 +93,8 @@ class GearshiftEnv(gym.Env[np.ndarray, np.ndarray]):
         schedule: Schedule | dict[str, Any] | None = None,
         weights: Weights | dict[str, Any] | None = None,
         dt: float = 0.004,
-        h_max: float = 0.002,
+        h_max: float = H_MAX,
+        h_lash: float = H_LASH,
         randomize: bool | dict[str, tuple[float, float]] = False,
         render_mode: str | None = None,
     ) -> None:
@@ -117,7 +119,7 @@ class GearshiftEnv(gym.Env[np.ndarray, np.ndarray]):
                 raise ValueError(f"unknown weights {sorted(unknown)}")
             weights = dataclasses.replace(default_w, **weights)
         self.weights = weights or default_w
-        self.dt, self.h_max = dt, h_max
+        self.dt, self.h_max, self.h_lash = dt, h_max, h_lash
         if randomize is True:
             randomize = dict(RANDOM_RANGES)
         if randomize:
@@ -128,15 +130,13 @@ class GearshiftEnv(gym.Env[np.ndarray, np.ndarray]):
                     f"unknown randomized fields {sorted(unknown)}; known: {sorted(RANDOM_RANGES)}"
                 )
         self.randomize: dict[str, tuple[float, float]] = dict(randomize or {})
-        self.sim = Simulator(
-            self.params, self.base_scenario, self.schedule, self.weights, dt=dt, h_max=h_max
-        )
+        self.sim = self._simulator(self.base_scenario)
         lo = self.params.limits
         self._u_lo = np.array([lo.u_mf[0], lo.u_wg[0], lo.p_gen[0]])
         self._u_hi = np.array([lo.u_mf[1], lo.u_wg[1], lo.p_gen[1]])
         self.action_space = spaces.Box(-1.0, 1.0, (S.N_U,), np.float32)
         self.observation_space = spaces.Box(-OBS_LIMIT, OBS_LIMIT, (N_OBS,), np.float32)
-        self._history: list[tuple[float, int, list[float], list[float], float, float]] = []
+        self._history: list[tuple[float, int, list[float], list[float]]] = []
 
     # -- Gymnasium API -------------------------------------------------------------------
     def reset(
@@ -149,15 +149,11 @@ class GearshiftEnv(gym.Env[np.ndarray, np.ndarray]):
         if unknown:
             raise ValueError(f"unknown reset options {sorted(unknown)}; known: ['scenario']")
         if "scenario" in options:
-            scenario = scenario_from(options["scenario"], self.base_scenario)
+            self.sim = self._simulator(scenario_from(options["scenario"], self.base_scenario))
         elif self.randomize:
-            scenario = self._sample_scenario()
-        else:
-            scenario = self.base_scenario
-        if scenario != self.sim.scenario:
-            self.sim = Simulator(
-                self.params, scenario, self.schedule, self.weights, dt=self.dt, h_max=self.h_max
-            )
+            self.sim = self._sample_simulator()
+        elif self.sim.scenario != self.base_scenario:
+            self.sim = self._simulator(self.base_scenario)
         else:
             self.sim.reset()
         self._history = []
@@ -197,31 +193,31 @@ class GearshiftEnv(gym.Env[np.ndarray, np.ndarray]):
         return draw_shift(self._history, self.sim)
 
     # -- helpers -------------------------------------------------------------------------
-    def _sample_scenario(self) -> Scenario:
+    def _simulator(self, scenario: Scenario) -> Simulator:
+        return Simulator(
+            self.params,
+            scenario,
+            self.schedule,
+            self.weights,
+            dt=self.dt,
+            h_max=self.h_max,
+            h_lash=self.h_lash,
+        )
+
+    def _sample_simulator(self) -> Simulator:
+        """A simulator of a scenario drawn from the randomisation ranges (feasible ones only)."""
         rng = self.np_random
         for _ in range(50):
             draw = {k: float(rng.uniform(lo, hi)) for k, (lo, hi) in self.randomize.items()}
-            candidate = scenario_from(draw, self.base_scenario)
             try:
-                Simulator(
-                    self.params,
-                    candidate,
-                    self.schedule,
-                    self.weights,
-                    dt=self.dt,
-                    h_max=self.h_max,
-                )
-            except ValueError:
+                return self._simulator(scenario_from(draw, self.base_scenario))
+            except ValueError:  # no steady start or target within the engine's limits
                 continue
-            return candidate
         raise ValueError(f"no feasible scenario found in the ranges {self.randomize}")
 
     def _record(self) -> None:
-        st, spec = self.sim.state, self.sim.spec
-        zdot = rhs(spec, st.z, st.u, self.params, self.sim.scenario, FLOAT)
-        m_ds = float(shaft_torque_at(spec, st.z, zdot, self.params))
-        m_gs = float(genset_out(st.z, st.u, self.params, FLOAT)[1])
-        self._history.append((st.t, int(st.phase), list(st.z), list(st.u), m_ds, m_gs))
+        st = self.sim.state
+        self._history.append((st.t, int(st.phase), list(st.z), list(st.u)))
 
     def _obs(self) -> np.ndarray:
         st, sc, p = self.sim.state, self.sim.scenario, self.params
@@ -244,7 +240,8 @@ class GearshiftEnv(gym.Env[np.ndarray, np.ndarray]):
             sc.grade / 0.05,
         ]
         obs = np.array(x + onehot + [st.t_phase, left] + u_scaled.tolist() + targets)
-        return np.clip(np.nan_to_num(obs, nan=0.0), -OBS_LIMIT, OBS_LIMIT).astype(np.float32)
+        # the simulator never returns a non-finite state; clipping keeps obs in the space
+        return np.clip(obs, -OBS_LIMIT, OBS_LIMIT).astype(np.float32)
 
     def _info(self, report: Any) -> dict[str, Any]:
         st = self.sim.state

@@ -43,6 +43,10 @@ def _float_if_else(cond: Any, a: Any, b: Any) -> Any:
     return a if cond else b
 
 
+def _float_stack(items: Sequence[Any]) -> Any:
+    return items  # model code always passes a fresh list
+
+
 FLOAT = Ops(
     name="float",
     tanh=math.tanh,
@@ -53,7 +57,7 @@ FLOAT = Ops(
     fmax=max,
     fmin=min,
     if_else=_float_if_else,
-    stack=list,
+    stack=_float_stack,
 )
 
 NUMPY = Ops(

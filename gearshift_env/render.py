@@ -7,10 +7,12 @@ from typing import Any
 import numpy as np
 
 from .model import state as S
+from .model.phases import PHASES, Phase, genset_out, rhs, shaft_torque_at
+from .ops import FLOAT
 
 
 def draw_shift(
-    history: list[tuple[float, int, list[float], list[float], float, float]],
+    history: list[tuple[float, int, list[float], list[float]]],
     sim: Any,
     path: str | None = None,
 ) -> np.ndarray:
@@ -24,9 +26,13 @@ def draw_shift(
     phase = np.array([h[1] for h in history])
     z = np.array([h[2] for h in history])
     u = np.array([h[3] for h in history])
-    m_ds = np.array([h[4] for h in history])
-    m_gs = np.array([h[5] for h in history])
     sc, p = sim.scenario, sim.params
+    torques = []
+    for _, k, zk, uk in history:
+        spec = PHASES[min(k, Phase.ACCEL)]
+        zdot = rhs(spec, zk, uk, p, sc, FLOAT)
+        torques.append((shaft_torque_at(spec, zk, zdot, p), genset_out(zk, uk, p, FLOAT)[1]))
+    m_ds, m_gs = np.array(torques).T
     half = sc.beta(p) / 2.0
     fig, axes = plt.subplots(4, 1, figsize=(7.0, 8.0), sharex=True, dpi=80)
     ax = axes[0]

@@ -1,12 +1,8 @@
 """Fixed-step RK4 simulator of one up-shift, with the phase switching of the phase table.
 
-Step size. The stiffest dynamics are the fast eigenvalues near -220 to -275 1/s (params.md 4.3:
-engine/manifold modes, the 28 Hz transmission/driveshaft mode of the synchronisation phase) and
-the local eigenvalue of the steep switch kappa near a contact, about -(dkappa/dtheta)(k/b)
-twist ~ -1e2..-1e3 1/s. RK4 is stable for h |lambda| <= 2.785 and, worse, can settle on a false
-equilibrium past that limit (numerics-and-benchmarks.md 4.4). The default substep
-``h_max = 1 ms`` keeps h |lambda| <= 0.3 for the driveline modes, and the step-halving test of
-the suite shows a full shift's end state and totals do not move beyond its stated tolerance.
+Step size: ``gearshift_env.model.integrate.substeps`` (2 ms, 0.5 ms while the lash is crossed;
+its docstring gives the stiffness argument). The step-halving test of the suite shows that a full
+shift's end state and totals do not move beyond its stated tolerance.
 
 Timing (``Schedule``): ``"fixed"``: the phase durations of the jerk problems (params.md 2.8);
 each phase ends at its scheduled time and its boundary conditions are scored there.
@@ -28,7 +24,7 @@ from .model import state as S
 from .model.actuators import limit_controls
 from .model.constraints import path_constraints
 from .model.cost import Weights, boundary_cost, path_cost, running_cost
-from .model.integrate import rk4_interval
+from .model.integrate import H_LASH, H_MAX, rk4_interval, substeps
 from .model.params import Params, validate
 from .model.phases import PHASES, Condition, Phase, PhaseSpec, enter, rhs
 from .model.scenario import Scenario, validate_scenario
@@ -148,7 +144,8 @@ class Simulator:
         schedule: Schedule | None = None,
         weights: Weights | None = None,
         dt: float = 0.004,
-        h_max: float = 0.001,
+        h_max: float = H_MAX,
+        h_lash: float = H_LASH,
     ) -> None:
         self.params = validate(params or Params())
         self.scenario = validate_scenario(scenario or Scenario())
@@ -159,7 +156,10 @@ class Simulator:
         if not (isinstance(h_max, int | float) and 0 < h_max <= dt):
             raise ValueError(f"invalid h_max = {h_max!r}: must be in (0, dt]")
         self.dt = float(dt)
+        if not (isinstance(h_lash, int | float) and 0 < h_lash <= h_max):
+            raise ValueError(f"invalid h_lash = {h_lash!r}: must be in (0, h_max]")
         self.h_max = float(h_max)
+        self.h_lash = float(h_lash)
         self.boundary: Boundary = shift_boundary(self.params, self.scenario)
         self.state = self.initial_state()
 
@@ -193,7 +193,7 @@ class Simulator:
     def _integrate(
         self, spec: PhaseSpec, z: list[float], u_a: list[float], u_b: list[float], length: float
     ) -> tuple[list[float], float]:
-        n = max(1, math.ceil(length / self.h_max - 1e-9))
+        n = substeps(spec, length, self.h_max, self.h_lash)
         try:
             z_end, jerk = rk4_interval(
                 spec, z, u_a, u_b, length, n, self.params, self.scenario, FLOAT

@@ -74,7 +74,10 @@ def steady_state(w_e: float, phase: Phase, p: Params, sc: Scenario) -> SteadySta
         return z
 
     def residual(v: np.ndarray) -> np.ndarray:
-        d = rhs(spec, state(v), [v[3], 0.0, 0.0], p, sc, FLOAT)
+        try:
+            d = rhs(spec, state(v), [v[3], 0.0, 0.0], p, sc, FLOAT)
+        except (ValueError, OverflowError, ZeroDivisionError, TypeError):
+            return np.full(5, np.nan)  # outside the model's domain
         r = np.array([d[S.P_IM], d[S.P_EM], d[S.W_TC], d[S.W_E], d[S.W_W]])
         return r / _RESIDUAL_SCALE
 
@@ -88,6 +91,8 @@ def steady_state(w_e: float, phase: Phase, p: Params, sc: Scenario) -> SteadySta
             dv = np.zeros(5)
             dv[j] = 1e-7 * _UNKNOWN_SCALE[j]
             jac[:, j] = (residual(v + dv) - residual(v - dv)) / (2 * dv[j])
+        if not np.all(np.isfinite(jac)):
+            break
         step = np.linalg.solve(jac, -r)
         v = v + step
         if not np.all(np.isfinite(v)):
@@ -95,10 +100,13 @@ def steady_state(w_e: float, phase: Phase, p: Params, sc: Scenario) -> SteadySta
         theta_bl = contact_offset(v[4], p, sc)
     z = np.array(state(v))
     u = np.array([v[3], 0.0, 0.0])
+    if not (np.all(np.isfinite(z)) and np.max(np.abs(residual(v))) < 1e-8):
+        raise ValueError(
+            f"scenario {sc}: no steady state found at w_e = {w_e:.2f} rad/s in "
+            f"the {spec.label} phase (beyond the engine's power or smoke limit?)"
+        )
     d = np.array(rhs(spec, z.tolist(), u.tolist(), p, sc, FLOAT))
     max_rate = float(np.max(np.abs(d[: S.N_X - 1])))  # E_gen rate is P_gen = 0
-    if not (np.all(np.isfinite(z)) and np.max(np.abs(residual(v))) < 1e-8):
-        raise ValueError(f"no steady state found at w_e = {w_e:.2f} rad/s in {spec.label}")
     out = engine(z[S.W_E], z[S.P_IM], z[S.P_EM], z[S.W_TC], u[0], 0.0, p.engine, FLOAT)
     if not 0.0 <= u[0] <= p.limits.u_mf[1] or out.phi > 1.0 / p.engine.lambda_min + 1e-9:
         raise ValueError(

@@ -12,7 +12,13 @@ from __future__ import annotations
 from typing import Any
 
 from . import state as S
-from .engine import indicated_work, loss_work, power_limit, smoke_limit_fuel
+from .engine import (
+    indicated_work,
+    indicated_work_slope,
+    loss_work,
+    power_limit,
+    smoke_limit_fuel,
+)
 from .params import PI, Params
 
 
@@ -20,11 +26,11 @@ def _clip(v: Any, lo: Any, hi: Any, ops: Any) -> Any:
     return ops.fmin(ops.fmax(v, lo), hi)
 
 
-def power_limit_fuel(z: Any, p: Params, ops: Any, iterations: int = 5) -> Any:
+def power_limit_fuel(z: Any, p: Params, ops: Any, iterations: int = 4) -> Any:
     """Largest u_mf [mg/cycle] with P_e <= P_e,max(omega_e) at the state z.
 
-    W_ig(u) is a cubic, increasing and concave up to its peak; Newton from the peak (or from
-    u_max) approaches the root from the safe side, so every iterate keeps P_e below the limit.
+    W_ig(u) is a cubic, increasing and concave up to its peak; Newton from u = 0 approaches the
+    root from below, so every iterate keeps P_e below the limit.
     """
     e = p.engine
     w_e = z[S.W_E]
@@ -38,9 +44,9 @@ def power_limit_fuel(z: Any, p: Params, ops: Any, iterations: int = 5) -> Any:
     work_needed = 4.0 * PI * power_limit(w_e, p.limits, ops) / w_e + loss_work(
         w_e, z[S.P_IM], z[S.P_EM], e
     )
-    u = u_start
+    u = 0.0 * w_e
     for _ in range(iterations):
-        slope = (indicated_work(u + 1e-3, w_e, e) - indicated_work(u, w_e, e)) / 1e-3
+        slope = indicated_work_slope(u, w_e, e)
         u = ops.fmax(u - (indicated_work(u, w_e, e) - work_needed) / slope, 0.0)
         u = ops.fmin(u, u_start)
     feasible_at_start = indicated_work(u_start, w_e, e) <= work_needed

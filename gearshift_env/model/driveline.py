@@ -24,7 +24,8 @@ def kappa(theta_bl: Any, beta: float, bl: Backlash, ops: Any) -> Any:
 def road_load(w_w: Any, p: Params, sc: Scenario, ops: Any) -> Any:
     """Road load torque at the wheel [N m], [P] eq. (16) with the rolling term added and grade."""
     v = p.vehicle
-    aero = 0.5 * v.rho_air * v.c_d * v.a_f * (w_w * v.r_w) ** 2
+    speed = w_w * v.r_w
+    aero = 0.5 * v.rho_air * v.c_d * v.a_f * speed * speed
     grade = sc.m_veh * v.g * (v.c_r * ops.cos(sc.grade) + ops.sin(sc.grade))
     return v.r_w * (aero + grade)
 

@@ -39,6 +39,55 @@ class EngineOut(NamedTuple):
     dw_tc: Any  # rad/s^2, eq. (4)
 
 
+class _Derived(NamedTuple):
+    """Constants derived from an ``Engine`` once (the hot path is called ~1e4 times a shift)."""
+
+    t_ratio: float  # sqrt(T_cb / T_amb)
+    pi_max_k: float  # R_c^2 Psi_max / (2 c_p,a T_cb)
+    exp_a: float  # gamma_a / (gamma_a - 1)
+    k_a: float  # (gamma_a - 1) / gamma_a
+    m_c_k: float  # (p_cb / p_amb) / t_ratio
+    phi_k: float  # R_a T_cb / (8 R_c^3 p_cb)
+    teo_k: float  # eta_sc r_c^(1 - gamma_a)
+    teo_im: float  # T_im r_c^(gamma_a - 1)
+    teo_exp: float  # 1 - 1 / gamma_a
+    k_e: float  # (gamma_e - 1) / gamma_e
+    a: float  # efficiency island, quadratic coefficient
+    b: float  # efficiency island, linear coefficient
+    ig_k: float  # n_cyl H_LHV 1e-6 (1 - r_c^(1 - gamma_cyl))
+
+
+_DERIVED: dict[int, tuple[Engine, _Derived]] = {}
+
+
+def _derived(e: Engine) -> _Derived:
+    hit = _DERIVED.get(id(e))
+    if hit is not None and hit[0] is e:
+        return hit[1]
+    e0, e_pk, x_pk = e.eta_isl
+    a = (e_pk - e0) / (-(x_pk**2))
+    t_ratio = (e.t_cb / e.t_amb) ** 0.5
+    d = _Derived(
+        t_ratio=t_ratio,
+        pi_max_k=e.r_comp**2 * e.psi_max / (2.0 * e.cp_a * e.t_cb),
+        exp_a=e.gamma_a / (e.gamma_a - 1.0),
+        k_a=(e.gamma_a - 1.0) / e.gamma_a,
+        m_c_k=(e.p_cb / e.p_amb) / t_ratio,
+        phi_k=e.r_a * e.t_cb / (8.0 * e.r_comp**3 * e.p_cb),
+        teo_k=e.eta_sc * e.r_c ** (1.0 - e.gamma_a),
+        teo_im=e.t_im * e.r_c ** (e.gamma_a - 1.0),
+        teo_exp=1.0 - 1.0 / e.gamma_a,
+        k_e=(e.gamma_e - 1.0) / e.gamma_e,
+        a=a,
+        b=-2.0 * a * x_pk,
+        ig_k=e.n_cyl * e.h_lhv * 1e-6 * (1.0 - e.r_c ** (1.0 - e.gamma_cyl)),
+    )
+    if len(_DERIVED) > 64:
+        _DERIVED.clear()
+    _DERIVED[id(e)] = (e, d)
+    return d
+
+
 def fuel_flow(u_mf: Any, w_e: Any, e: Engine) -> Any:
     """Fuel mass flow [kg/s], [P] eq. (27): u_mf omega_e n_cyl 1e-6 / (4 pi)."""
     return u_mf * w_e * e.n_cyl * 1e-6 / (4.0 * PI)
@@ -52,12 +101,16 @@ def cylinder_air_flow(w_e: Any, p_im: Any, e: Engine, ops: Any) -> Any:
 
 def indicated_work(u_mf: Any, w_e: Any, e: Engine) -> Any:
     """Gross indicated work per cycle [J] with the MVEM2 efficiency island."""
-    e0, e_pk, x_pk = e.eta_isl
-    a = (e_pk - e0) / (-(x_pk**2))
-    b = -2.0 * a * x_pk
+    k = _derived(e)
     ratio = u_mf / w_e
-    eta_ig = (a * ratio**2 + b * ratio + e0) * (1.0 - e.r_c ** (1.0 - e.gamma_cyl))
-    return e.n_cyl * e.h_lhv * eta_ig * u_mf * 1e-6
+    return k.ig_k * (k.a * ratio * ratio + k.b * ratio + e.eta_isl[0]) * u_mf
+
+
+def indicated_work_slope(u_mf: Any, w_e: Any, e: Engine) -> Any:
+    """d W_ig / d u_mf [J per mg/cycle], the derivative of ``indicated_work``."""
+    k = _derived(e)
+    ratio = u_mf / w_e
+    return k.ig_k * (3.0 * k.a * ratio * ratio + 2.0 * k.b * ratio + e.eta_isl[0])
 
 
 def loss_work(w_e: Any, p_im: Any, p_em: Any, e: Engine) -> Any:
@@ -81,28 +134,20 @@ def engine(
     w_e: Any, p_im: Any, p_em: Any, w_tc: Any, u_mf: Any, u_wg: Any, e: Engine, ops: Any
 ) -> EngineOut:
     """The genset MVEM: flows, torque, temperatures and the manifold/turbo rates (eqs. 2-4)."""
+    k = _derived(e)
     # Compressor.
-    t_ratio = ops.sqrt(e.t_cb / e.t_amb)
     pi_c = ops.fmax(p_im / e.p_cb, 1e-3)
-    w_corr = w_tc / t_ratio
+    w_corr = w_tc / k.t_ratio
     w_tilde = w_corr / e.w_tc_norm
-    pi_c_max = ((w_corr * e.r_comp) ** 2 * e.psi_max / (2.0 * e.cp_a * e.t_cb) + 1.0) ** (
-        e.gamma_a / (e.gamma_a - 1.0)
-    )
-    m_corr_max = e.d[0] * w_tilde**2 + e.d[1] * w_tilde + e.d[2]
-    m_c_corr = m_corr_max * ops.sqrt(ops.fmax(1.0 - (pi_c / pi_c_max) ** 2, 0.0))
-    m_c = m_c_corr * (e.p_cb / e.p_amb) / t_ratio
-    flow_coef = m_c * e.r_a * e.t_cb / (8.0 * w_tc * e.r_comp**3 * e.p_cb)
-    d_phi = flow_coef - e.phi_opt
+    pi_c_max = (w_corr * w_corr * k.pi_max_k + 1.0) ** k.exp_a
+    m_corr_max = (e.d[0] * w_tilde + e.d[1]) * w_tilde + e.d[2]
+    ratio_c = pi_c / pi_c_max
+    m_c_corr = m_corr_max * ops.sqrt(ops.fmax(1.0 - ratio_c * ratio_c, 0.0))
+    m_c = m_c_corr * k.m_c_k
+    d_phi = m_c * k.phi_k / w_tc - e.phi_opt
     d_w = w_tilde - e.w_tc_corr_opt
-    eta_c = e.eta_c_max - (e.q[0] * d_phi**2 + 2.0 * e.q[2] * d_phi * d_w + e.q[1] * d_w**2)
-    p_c = (
-        m_c
-        * e.cp_a
-        * e.t_cb
-        * (pi_c ** ((e.gamma_a - 1.0) / e.gamma_a) - 1.0)
-        / ops.fmax(eta_c, _ETA_C_MIN)
-    )
+    eta_c = e.eta_c_max - (e.q[0] * d_phi * d_phi + 2.0 * e.q[2] * d_phi * d_w + e.q[1] * d_w * d_w)
+    p_c = m_c * e.cp_a * e.t_cb * (pi_c**k.k_a - 1.0) / ops.fmax(eta_c, _ETA_C_MIN)
     # Cylinder.
     m_ac = cylinder_air_flow(w_e, p_im, e, ops)
     m_f = fuel_flow(u_mf, w_e, e)
@@ -111,17 +156,11 @@ def engine(
     # Exhaust temperature.
     m_cyl = m_f + m_ac
     q_in = m_f * e.h_lhv / m_cyl
-    t_eo = (
-        e.eta_sc
-        * (ops.fmax(p_em / p_im, 1e-3)) ** (1.0 - 1.0 / e.gamma_a)
-        * e.r_c ** (1.0 - e.gamma_a)
-        * (q_in / e.cp_a + e.t_im * e.r_c ** (e.gamma_a - 1.0))
-    )
+    t_eo = k.teo_k * ops.fmax(p_em / p_im, 1e-3) ** k.teo_exp * (q_in / e.cp_a + k.teo_im)
     t_em = e.t_amb_r + (t_eo - e.t_amb_r) * ops.exp(-e.h_tot_v_tot / (m_cyl * e.cp_e))
     # Turbine and wastegate.
     pi_t = ops.fmin(e.p_es / p_em, _PI_T_MAX)
-    k_e = (e.gamma_e - 1.0) / e.gamma_e
-    expansion = 1.0 - pi_t**k_e
+    expansion = 1.0 - pi_t**k.k_e
     sqrt_rt = ops.sqrt(t_em * e.r_e)
     m_t = p_em * e.t[0] * ops.sqrt(ops.fmax(1.0 - pi_t ** e.t[1], 0.0)) * e.a_t_eff / sqrt_rt
     bsr = e.r_turb * w_tc / ops.sqrt(2.0 * e.cp_e * t_em * expansion)

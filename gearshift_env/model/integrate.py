@@ -15,6 +15,22 @@ from .params import Params
 from .phases import PhaseSpec, rhs
 from .scenario import Scenario
 
+H_MAX = 0.002  # s, RK4 substep of the smooth phases
+H_LASH = 0.0005  # s, RK4 substep of the backlash traverse
+
+
+def substeps(spec: PhaseSpec, length: float, h_max: float = H_MAX, h_lash: float = H_LASH) -> int:
+    """Number of RK4 substeps for a stretch of a phase (the step-size rule of env and OCP).
+
+    h_max = 2 ms keeps h |lambda| <= 0.6 for the genset and driveline eigenvalues (params.md
+    4.3: |lambda| <= 275 1/s). Crossing the lash, theta_bl hits the contact edge at up to
+    ~5 rad/s, where kappa falls from 1 to 0 within ~1e-3 rad: the local eigenvalue
+    (dkappa/dtheta) * drive reaches ~3e3 1/s, and at h = 2 ms RK4 lands on a false, deeply
+    penetrated contact (numerics-and-benchmarks.md 4.4). h_lash = 0.5 ms is converged there.
+    """
+    h = min(h_max, h_lash) if spec.crosses_lash else h_max
+    return max(1, -int(-(length / h - 1e-9) // 1))  # ceil without math
+
 
 def _axpy(ops: Any, z: Any, h: Any, k: Any) -> Any:
     return ops.stack([z[i] + h * k[i] for i in range(S.N_Z)])
@@ -43,10 +59,11 @@ def rk4_interval(
     h = duration / n
     jerk = 0.0
     alpha_prev = None
+    u1 = u_a
     for j in range(n):
-        u0 = _lerp(ops, u_a, u_b, j / n)
+        u0 = u1
         um = _lerp(ops, u_a, u_b, (j + 0.5) / n)
-        u1 = _lerp(ops, u_a, u_b, (j + 1) / n)
+        u1 = _lerp(ops, u_a, u_b, (j + 1) / n) if j + 1 < n else u_b
         k1 = rhs(spec, z, u0, p, sc, ops)
         if alpha_prev is not None:
             jerk = jerk + (k1[S.W_TR] - alpha_prev) ** 2 / h

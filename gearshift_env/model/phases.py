@@ -58,6 +58,7 @@ class PhaseSpec:
     backlash_moves: bool  # eq. (10) active; eq. (23) otherwise
     end_conditions: tuple[Condition, ...]
     free_duration: bool  # in the minimum-time problem the phase ends when its conditions hold
+    crosses_lash: bool = False  # the lash gap is crossed here: kappa's steep edge is hit at speed
 
 
 def genset_out(z: Any, u: Any, p: Params, ops: Any) -> tuple[Any, Any]:
@@ -151,6 +152,7 @@ PHASES: tuple[PhaseSpec, ...] = (
         True,
         (Condition("lash_closed", "ge", _lash_closed, tol=0.005, fail=0.5),),
         True,
+        crosses_lash=True,
     ),
     PhaseSpec(
         Phase.ACCEL,

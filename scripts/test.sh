@@ -1,0 +1,9 @@
+#!/usr/bin/env bash
+# The test command: lint, type check, then the default test suite (slow tests opt in with -m slow).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+export MPLBACKEND=Agg OMP_NUM_THREADS=1
+.venv/bin/ruff check .
+.venv/bin/ruff format --check .
+.venv/bin/mypy
+.venv/bin/python -m pytest -q -m "not slow" "$@"
