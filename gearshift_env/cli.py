@@ -48,6 +48,10 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     inner: Any = env.unwrapped
     if args.policy == "heuristic":
         policy: Any = HeuristicPolicy(env)
+    elif args.policy == "zero":
+
+        def policy(info: dict[str, Any]) -> np.ndarray:
+            return np.zeros(3, dtype=np.float32)
     else:  # hold the start controls: the open-loop response of the untouched engine
 
         def policy(info: dict[str, Any]) -> np.ndarray:
@@ -75,12 +79,36 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_solve(args: argparse.Namespace) -> int:
+    """Solve one of the paper's OCPs for a scenario and print a summary."""
+    from baselines.ocp import OcpOptions, ShiftOcp, save_solution, solve_robust
+    from gearshift_env.model.scenario import scenario_from
+
+    options = OcpOptions(problem=args.problem, delta=args.delta)
+    ocp = ShiftOcp(scenario=scenario_from(args.scenario or None), options=options)
+    sol = solve_robust(ocp)
+    st = sol.stats
+    print(
+        f"{args.problem}: status={st.status}, iterations={st.iterations}, "
+        f"solve time={st.solve_time:.1f} s (build {st.build_time:.1f} s), "
+        f"max violation={st.max_violation:.2e}"
+    )
+    print(
+        f"duration={sum(sol.durations):.3f} s {[round(d, 3) for d in sol.durations]}, "
+        f"jerk={sol.jerk:.5g}, fuel={sol.fuel * 1e3:.4f} g, objective={sol.objective:.6g}"
+    )
+    if args.out:
+        save_solution(sol, args.out)
+        print(f"wrote {args.out}")
+    return 0 if st.status == "Solve_Succeeded" else 1
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``gearshift`` console script."""
     parser = argparse.ArgumentParser(prog="gearshift", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
     sim = sub.add_parser("simulate", help="simulate one shift, write a plot and a JSON summary")
-    sim.add_argument("--policy", choices=["heuristic", "hold"], default="heuristic")
+    sim.add_argument("--policy", choices=["heuristic", "hold", "zero"], default="heuristic")
     sim.add_argument("--timing", choices=["fixed", "event"], default="fixed")
     sim.add_argument(
         "--scenario",
@@ -91,6 +119,14 @@ def main(argv: list[str] | None = None) -> int:
     sim.add_argument("--seed", type=int, default=0)
     sim.add_argument("--out", default="out/simulate", help="output folder")
     sim.set_defaults(func=cmd_simulate)
+    solve = sub.add_parser("solve", help="solve one of the paper's optimal control problems")
+    solve.add_argument(
+        "--problem", choices=["min-time", "min-jerk", "min-jerk-fuel"], default="min-jerk-fuel"
+    )
+    solve.add_argument("--delta", type=float, default=None, help="fuel weight [1/g]")
+    solve.add_argument("--scenario", type=_scenario_arg, default=None)
+    solve.add_argument("--out", default=None, help="write the solution (.npz)")
+    solve.set_defaults(func=cmd_solve)
     args = parser.parse_args(argv)
     try:
         return int(args.func(args))

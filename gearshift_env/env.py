@@ -67,6 +67,8 @@ class GearshiftEnv(gym.Env[np.ndarray, np.ndarray]):
     w_boundary sum(miss/tol)^2 + w_path integral(path violation) + w_failure [failed],
     ``gearshift_env.model.cost``, the OCP's objective too. Defaults: the jerk + fuel problem.
 
+    ``info`` also reports ``"limited"``: which applied controls a limiter changed this step.
+
     ## Episode End
     ``terminated`` when the shift is done (``info["shift"]["success"]``) or failed (a stall,
     an overspeed, a blow-up, a gross miss such as engaging far out of synchronisation);
@@ -255,4 +257,5 @@ class GearshiftEnv(gym.Env[np.ndarray, np.ndarray]):
             "jerk": report.jerk if report else 0.0,
             "fuel": report.fuel if report else 0.0,
             "cost": report.path_violation if report else 0.0,
+            "limited": report.limited if report else dict.fromkeys(S.CONTROL_NAMES, False),
         }

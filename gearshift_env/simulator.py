@@ -91,6 +91,7 @@ class SimState:
     failure: str | None = None
     totals: list[PhaseTotals] = field(default_factory=lambda: [PhaseTotals() for _ in PHASES])
     residuals: dict[str, float] = field(default_factory=dict)
+    phase_end_states: list[list[float]] = field(default_factory=list)  # before the state map
 
 
 @dataclass(slots=True)
@@ -105,6 +106,7 @@ class StepReport:
     finished: bool
     failure: str | None
     phases_ended: list[Phase]
+    limited: dict[str, bool]  # which applied controls the limiters changed from the command
 
 
 class _BlowUp(Exception):
@@ -229,6 +231,11 @@ class Simulator:
         p, dt = self.params, self.dt
         u0 = list(st.u)
         u1 = [float(v) for v in limit_controls(u_cmd, u0, st.z, dt, p, FLOAT)]
+        boxes = (p.limits.u_mf, p.limits.u_wg, p.limits.p_gen)
+        limited = {
+            name: abs(min(max(c, lo), hi) - a) > 1e-9 * max(1.0, abs(hi))
+            for name, c, a, (lo, hi) in zip(S.CONTROL_NAMES, u_cmd, u1, boxes, strict=True)
+        }
         jerk = fuel = cost = 0.0
         ended: list[Phase] = []
         tau = 0.0  # time into the step
@@ -289,6 +296,7 @@ class Simulator:
             finished=st.done,
             failure=st.failure,
             phases_ended=ended,
+            limited=limited,
         )
 
     def _final_conditions_hold(self, u: list[float]) -> bool:
@@ -326,6 +334,7 @@ class Simulator:
     def _end_phase(self, spec: PhaseSpec, u: list[float]) -> float:
         """Score the phase's end conditions, fail on a gross miss, enter the next phase."""
         st = self.state
+        st.phase_end_states.append(list(st.z))
         scaled = []
         for cond, value in self._residuals(spec, st.z, u):
             st.residuals[f"{spec.phase.name.lower()}.{cond.name}"] = value

@@ -268,3 +268,17 @@ def test_reset_option_scenario_changes_the_start():
     assert env.unwrapped.sim.scenario.m_veh == 35_000.0
     _, info = env.reset(seed=0)
     assert info["state"]["w_e"] == pytest.approx(146.6246256369727)
+
+
+def test_limiters_are_enforced_and_reported():
+    env = gym.make("Gearshift-v0")
+    env.reset(seed=0)
+    _, _, _, _, info = env.step(np.array([1.0, 1.0, 1.0], dtype=np.float32))
+    lim = env.unwrapped.params.limits
+    assert info["limited"] == {"u_mf": True, "u_wg": True, "P_gen": True}
+    assert info["controls"]["u_mf"] < lim.u_mf[1]  # smoke limiter
+    assert info["controls"]["u_wg"] == pytest.approx(lim.c_wg * 0.004)  # rate limits
+    w_e = env.unwrapped.sim.boundary.start.z[0]
+    assert info["controls"]["P_gen"] == pytest.approx(lim.c_gen * w_e * 0.004)
+    _, _, _, _, info = env.step(np.array([-0.5, -1.0, 0.0], dtype=np.float32))
+    assert info["limited"]["u_mf"] is False

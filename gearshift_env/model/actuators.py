@@ -16,6 +16,7 @@ from .engine import (
     indicated_work,
     indicated_work_slope,
     loss_work,
+    peak_torque_ratio,
     power_limit,
     smoke_limit_fuel,
 )
@@ -35,12 +36,7 @@ def power_limit_fuel(z: Any, p: Params, ops: Any, iterations: int = 4) -> Any:
     e = p.engine
     w_e = z[S.W_E]
     u_max = p.limits.u_mf[1]
-    e0, e_pk, x_pk = e.eta_isl
-    a = (e_pk - e0) / (-(x_pk**2))
-    b = -2.0 * a * x_pk
-    # d/dr (a r^3 + b r^2 + e0 r) = 0 at r_peak (u = r omega_e)
-    r_peak = (-2.0 * b - (4.0 * b * b - 12.0 * a * e0) ** 0.5) / (6.0 * a)
-    u_start = ops.fmin(u_max, r_peak * w_e)
+    u_start = ops.fmin(u_max, peak_torque_ratio(e) * w_e)
     work_needed = 4.0 * PI * power_limit(w_e, p.limits, ops) / w_e + loss_work(
         w_e, z[S.P_IM], z[S.P_EM], e
     )

@@ -211,9 +211,19 @@ def genset_torque(m_e: Any, p_gen: Any, w_e: Any, g: Generator, ops: Any) -> Any
     return m_e - generator_shaft_power(p_gen, w_e, g, ops) / w_e
 
 
-def power_limit(w_e: Any, lim: Limits, ops: Any) -> Any:
-    """Largest engine power [W]: min(P_ice,max, two quadratics in omega_e) ([P] eq. 29)."""
+def power_limit_curves(w_e: Any, lim: Limits) -> tuple[Any, Any, Any]:
+    """The three engine power limits [W] of [P] eq. (29): two quadratics in omega_e, P_ice,max."""
     c1, c2, c3, c4, c5, c6 = lim.c
-    curve1 = c1 * w_e**2 + c2 * w_e + c3
-    curve2 = c4 * w_e**2 + c5 * w_e + c6
-    return ops.fmin(ops.fmin(curve1, curve2), lim.p_ice_max)
+    return (c1 * w_e**2 + c2 * w_e + c3, c4 * w_e**2 + c5 * w_e + c6, 0.0 * w_e + lim.p_ice_max)
+
+
+def power_limit(w_e: Any, lim: Limits, ops: Any) -> Any:
+    """Largest engine power [W]: the smallest of ``power_limit_curves``."""
+    curve1, curve2, p_max = power_limit_curves(w_e, lim)
+    return ops.fmin(ops.fmin(curve1, curve2), p_max)
+
+
+def peak_torque_ratio(e: Engine) -> float:
+    """u_mf / omega_e at which the indicated work per cycle peaks (d W_ig / d u_mf = 0)."""
+    k = _derived(e)
+    return float((-2.0 * k.b - (4.0 * k.b * k.b - 12.0 * k.a * e.eta_isl[0]) ** 0.5) / (6.0 * k.a))
