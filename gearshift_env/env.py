@@ -134,8 +134,8 @@ class GearshiftEnv(gym.Env[np.ndarray, np.ndarray]):
         self.randomize: dict[str, tuple[float, float]] = dict(randomize or {})
         self.sim = self._simulator(self.base_scenario)
         lo = self.params.limits
-        self._u_lo = np.array([lo.u_mf[0], lo.u_wg[0], lo.p_gen[0]])
-        self._u_hi = np.array([lo.u_mf[1], lo.u_wg[1], lo.p_gen[1]])
+        self._u_lo = (lo.u_mf[0], lo.u_wg[0], lo.p_gen[0])
+        self._u_hi = (lo.u_mf[1], lo.u_wg[1], lo.p_gen[1])
         self.action_space = spaces.Box(-1.0, 1.0, (S.N_U,), np.float32)
         self.observation_space = spaces.Box(-OBS_LIMIT, OBS_LIMIT, (N_OBS,), np.float32)
         self._history: list[tuple[float, int, list[float], list[float]]] = []
@@ -172,7 +172,8 @@ class GearshiftEnv(gym.Env[np.ndarray, np.ndarray]):
         if self.sim.state.done:
             raise RuntimeError("step() after the episode ended; call reset()")
         a = np.clip(a, -1.0, 1.0)
-        u_cmd = (self._u_lo + 0.5 * (a + 1.0) * (self._u_hi - self._u_lo)).tolist()
+        lo, hi = self._u_lo, self._u_hi
+        u_cmd = [lo[i] + 0.5 * (float(a[i]) + 1.0) * (hi[i] - lo[i]) for i in range(S.N_U)]
         report = self.sim.step(u_cmd)
         self._record()
         terminated = report.finished
@@ -221,29 +222,38 @@ class GearshiftEnv(gym.Env[np.ndarray, np.ndarray]):
         st = self.sim.state
         self._history.append((st.t, int(st.phase), list(st.z), list(st.u)))
 
+    def _targets(self) -> list[float]:
+        """The scenario part of the observation (cached per simulator)."""
+        sim = self.sim
+        if getattr(self, "_targets_of", None) is not sim:
+            sc, p = sim.scenario, self.params
+            self._target_obs = [
+                (sc.w_e_final() - _CENTER[S.W_E]) / _SCALE[S.W_E],
+                (sc.w_w0(p) - _CENTER[S.W_W]) / _SCALE[S.W_W],
+                sc.i_g1 / 5.0,
+                sc.i_g2 / 5.0,
+                sc.beta(p) / 0.05,
+                sc.m_veh / 40_000.0 - 1.0,
+                sc.grade / 0.05,
+            ]
+            self._half_beta = sc.beta(p) / 2.0
+            self._targets_of = sim
+        return self._target_obs
+
     def _obs(self) -> np.ndarray:
-        st, sc, p = self.sim.state, self.sim.scenario, self.params
-        half = sc.beta(p) / 2.0
-        x = [(st.z[i] - _CENTER[i]) / _SCALE[i] for i in range(S.N_X)]
-        x[S.TH_BL] = st.z[S.TH_BL] / half
-        onehot = [1.0 if int(st.phase) == i else 0.0 for i in range(len(PHASES))]
-        if self.schedule.mode == "fixed":
-            left = self.schedule.total - st.t
-        else:
-            left = self.schedule.t_max - st.t
-        u_scaled = 2.0 * (np.asarray(st.u) - self._u_lo) / (self._u_hi - self._u_lo) - 1.0
-        targets = [
-            (sc.w_e_final() - _CENTER[S.W_E]) / _SCALE[S.W_E],
-            (sc.w_w0(p) - _CENTER[S.W_W]) / _SCALE[S.W_W],
-            sc.i_g1 / 5.0,
-            sc.i_g2 / 5.0,
-            sc.beta(p) / 0.05,
-            sc.m_veh / 40_000.0 - 1.0,
-            sc.grade / 0.05,
-        ]
-        obs = np.array(x + onehot + [st.t_phase, left] + u_scaled.tolist() + targets)
+        st = self.sim.state
+        targets = self._targets()
+        z, u = st.z, st.u
+        x = [(z[i] - _CENTER[i]) / _SCALE[i] for i in range(S.N_X)]
+        x[S.TH_BL] = z[S.TH_BL] / self._half_beta
+        onehot = [0.0] * len(PHASES)
+        onehot[min(int(st.phase), Phase.ACCEL)] = 1.0
+        end = self.schedule.total if self.schedule.mode == "fixed" else self.schedule.t_max
+        lo, hi = self._u_lo, self._u_hi
+        u_scaled = [2.0 * (u[i] - lo[i]) / (hi[i] - lo[i]) - 1.0 for i in range(S.N_U)]
+        obs = np.array(x + onehot + [st.t_phase, end - st.t] + u_scaled + targets, np.float32)
         # the simulator never returns a non-finite state; clipping keeps obs in the space
-        return np.clip(obs, -OBS_LIMIT, OBS_LIMIT).astype(np.float32)
+        return np.clip(obs, -OBS_LIMIT, OBS_LIMIT, out=obs)
 
     def _info(self, report: Any) -> dict[str, Any]:
         st = self.sim.state

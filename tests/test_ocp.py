@@ -74,7 +74,6 @@ def test_bad_options_raise():
         OcpOptions(problem="min-jerk-fuel", delta=-1.0)
 
 
-@pytest.mark.slow
 def test_min_jerk_solve_and_replay_in_env(min_jerk_ocp):
     """Solve the default min-jerk problem; its controls replayed in Gearshift-v0 land on the
     OCP states and the env's episode cost equals the OCP objective within 1 %."""
@@ -84,10 +83,17 @@ def test_min_jerk_solve_and_replay_in_env(min_jerk_ocp):
     from baselines.heuristic import physical_to_action
 
     sol = solve_robust(min_jerk_ocp)
-    assert sol.stats.success and sol.stats.max_violation <= 1e-6, sol.meta
+    print(sol.stats, sol.meta)
+    assert sol.stats.status == "Solve_Succeeded", sol.meta
+    assert sol.stats.max_violation <= 1e-6
     env = gym.make("Gearshift-v0", weights={"fuel": 0.0})
     env.reset(seed=0)
-    z_ocp = np.concatenate([p.z[1:] for p in sol.phases])
+    # the OCP's node after every env step; at a phase end the env holds the next phase's start
+    nodes = [
+        np.vstack([p.z[1:-1], nxt.z[:1]])
+        for p, nxt in zip(sol.phases[:-1], sol.phases[1:], strict=True)
+    ]
+    z_ocp = np.concatenate([*nodes, sol.phases[-1].z[1:]])
     for k, u in enumerate(sol.controls()):
         _, _, term, _, info = env.step(physical_to_action(u, env.unwrapped.params))
         assert np.max(np.abs(np.array(env.unwrapped.sim.state.z) - z_ocp[k]) / Z_SCALE) < 1e-5
