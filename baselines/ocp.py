@@ -62,7 +62,7 @@ class OcpOptions:
     h_max: float = H_MAX
     h_lash: float = H_LASH
     tol: float = 1e-8
-    max_iter: int = 800
+    max_iter: int = 400
     ipopt: tuple[tuple[str, Any], ...] = ()  # extra IPOPT options
 
     def __post_init__(self) -> None:
