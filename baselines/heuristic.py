@@ -39,12 +39,6 @@ def _cosine_step(s: float) -> float:
     return 0.5 * (1.0 - math.cos(math.pi * s))
 
 
-def _cycloid(s: float) -> tuple[float, float]:
-    """S(s) = s - sin(2 pi s) / (2 pi) and its slope; zero slope at both ends."""
-    s = min(max(s, 0.0), 1.0)
-    return s - math.sin(2 * math.pi * s) / (2 * math.pi), 1.0 - math.cos(2 * math.pi * s)
-
-
 def _quintic(s: float) -> tuple[float, float, float]:
     """Smoothstep of order 5 and its first two derivatives (zero slope/curvature at ends)."""
     s = min(max(s, 0.0), 1.0)
@@ -184,7 +178,7 @@ class HeuristicController:
         p_gen -= 5.0 * (z[S.E_GEN] - e_expected) * (1.0 - s3) if s3 < 1.0 else 0.0
         if s3 >= 1.0:
             p_gen = -5.0 * z[S.E_GEN]
-        beta = s_half = sc.beta(p) / 2.0
+        s_half = sc.beta(p) / 2.0
         gap = max(s_half - z[S.TH_TW], s_half - z[S.TH_BL], 0.0)
         if "t_contact" not in plan and (
             phase == Phase.ACCEL or (z[S.TH_BL] >= 0.98 * s_half and gap <= 0.0)
@@ -203,7 +197,6 @@ class HeuristicController:
             return self._fuel_and_gen(m_gs, p_gen, z)
         # Traction recovery: flatness feed-forward of a wheel-speed profile back to the start
         # speed at the shift end, plus PD feedback on engine speed and shaft twist.
-        del beta
         t_end = sum(durations)
         need = 1.875 * abs(sc.w_w0(p) - plan["ww_c"]) / g.a_recover
         t_rec = max(t_end - plan["t_contact"], need, 0.05)
