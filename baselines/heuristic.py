@@ -27,7 +27,7 @@ from gearshift_env.model.actuators import fuel_cap
 from gearshift_env.model.driveline import road_load
 from gearshift_env.model.engine import engine_torque, generator_shaft_power
 from gearshift_env.model.params import Params
-from gearshift_env.model.phases import PHASES, Phase
+from gearshift_env.model.phases import PHASES, Phase, rhs, shaft_torque_at
 from gearshift_env.model.scenario import Scenario
 from gearshift_env.ops import FLOAT
 from gearshift_env.simulator import Schedule
@@ -135,6 +135,9 @@ class HeuristicController:
         durations = self.schedule.durations
         w_e = z[S.W_E]
         plan = self._plan
+        spec = PHASES[phase]
+        zdot = rhs(spec, z, u_prev, p, sc, FLOAT)  # the model's own rates at this state
+        m_ds, dw_w = shaft_torque_at(spec, z, zdot, p), zdot[S.W_W]
         if phase == Phase.TORQUE:
             if "m0" not in plan:
                 plan["m0"] = engine_torque(u_prev[S.U_MF], w_e, z[S.P_IM], z[S.P_EM], p.engine)
@@ -148,8 +151,6 @@ class HeuristicController:
         if phase == Phase.SYNC:
             # Brake toward the synchronous speed predicted at the phase end, no faster than the
             # generator torque may slew; fuel cut while braking.
-            m_ds = d.k_ds * (z[S.TH_TW] - z[S.TH_BL])
-            dw_w = (m_ds - road_load(z[S.W_W], p, sc, FLOAT)) / sc.j_veh(p)
             target = sc.i_g2 * (z[S.W_TR] + d.i_fd * dw_w * max(durations[1] - tau, 0.0))
             err = w_e - target
             slew = 0.7 * p.limits.c_gen
@@ -186,11 +187,9 @@ class HeuristicController:
             plan["t_contact"], plan["ww_c"] = t, z[S.W_W]
         if phase == Phase.ACCEL and plan["t_contact"] > t - t_phase:
             plan["t_contact"] = t - t_phase  # the traverse ended before this controller saw it
-        m_ds = d.k_ds * (z[S.TH_TW] - z[S.TH_BL])
         g = self.gains
         if "t_contact" not in plan:
             # Close twist and gap (beta/2 - theta_tw) with a braking-distance speed law.
-            dw_w = (m_ds - road_load(z[S.W_W], p, sc, FLOAT)) / sc.j_veh(p)
             v_des = min(g.v_close, math.sqrt(2.0 * g.a_close * gap)) + g.v_land
             w_ref = i_tot * (z[S.W_W] + v_des)
             m_gs = j_e * (g.kp_lash * (w_ref - w_e) + i_tot * dw_w) + m_ds / i_tot
@@ -211,7 +210,7 @@ class HeuristicController:
         net_ref = m_ds_ref / d.k_ds
         dnet_ref = sc.j_veh(p) * ddw_w_ref / d.k_ds
         net = z[S.TH_TW] - z[S.TH_BL]
-        dnet = w_e / i_tot - z[S.W_W]
+        dnet = zdot[S.TH_TW] - zdot[S.TH_BL]
         m_gs = (
             j_e * i_tot * dw_w_ref
             + m_ds_ref / i_tot

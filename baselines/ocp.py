@@ -616,20 +616,35 @@ def heuristic_guess(ocp: ShiftOcp) -> np.ndarray:
     return ocp.guess_from_trajectory(t, z, u, ph)
 
 
+WARM_START = {
+    "ipopt.warm_start_init_point": "yes",
+    "ipopt.warm_start_bound_push": 1e-9,
+    "ipopt.warm_start_mult_bound_push": 1e-9,
+    "ipopt.mu_init": 1e-5,
+}
+
+
 def solve_robust(ocp: ShiftOcp, guess: np.ndarray | None = None, seed: int = 0) -> Solution:
     """Solve with a bounded retry ladder; the returned solution says what was tried.
 
-    Rungs (numerics-and-benchmarks.md 4.4): the guess as it is; the same guess with IPOPT's
-    adaptive barrier update; the guess perturbed by 1 % (the rung that recovers most failures
-    in practice). The first success is returned; otherwise the last attempt, marked failed.
+    Rungs: the guess with IPOPT's adaptive barrier update (on the default scenario it reached a
+    lower optimum in fewer iterations than the monotone one); a primal-dual warm restart from
+    where that stopped (an "acceptable" or iteration-limited end is usually close); the guess
+    with the monotone update, and its warm restart; the guess perturbed by 1 % (the rung that
+    recovers most failures in practice, numerics-and-benchmarks.md 4.4). The first
+    ``Solve_Succeeded`` with a recomputed violation <= 1e-6 is returned; otherwise the last
+    attempt, whose status says it failed.
     """
     x0 = heuristic_guess(ocp) if guess is None else guess
     rng = np.random.default_rng(seed)
     attempts = []
-    rungs: list[tuple[str, np.ndarray, dict[str, Any]]] = [
-        ("guess", x0, {}),
-        ("mu_strategy=adaptive", x0, {"ipopt.mu_strategy": "adaptive"}),
-        ("perturbed 1e-2", x0 * (1 + 1e-2 * rng.standard_normal(x0.shape)), {}),
+    adaptive = {"ipopt.mu_strategy": "adaptive"}
+    rungs: list[tuple[str, np.ndarray | None, dict[str, Any]]] = [
+        ("guess, mu_strategy=adaptive", x0, adaptive),
+        ("warm restart", None, WARM_START),
+        ("guess, monotone mu", x0, {}),
+        ("warm restart", None, WARM_START),
+        ("perturbed 1e-2, adaptive", x0 * (1 + 1e-2 * rng.standard_normal(x0.shape)), adaptive),
     ]
     sol = None
     for name, x, extra in rungs:
@@ -639,7 +654,11 @@ def solve_robust(ocp: ShiftOcp, guess: np.ndarray | None = None, seed: int = 0) 
                 "gearshift_ocp_retry", "ipopt", ocp.nlp, {**ocp.solver_options, **extra}
             )
         try:
-            sol = ocp.solve(x)
+            if x is None:  # warm restart from the previous rung's end point and multipliers
+                last = ocp.last
+                sol = ocp.solve(last["x"], lam_g=last["lam_g"], lam_x=last["lam_x"], warm=True)
+            else:
+                sol = ocp.solve(x)
         finally:
             ocp.solver = solver
         attempts.append(
