@@ -29,14 +29,9 @@ import numpy as np
 
 from gearshift_env.casadi_ops import CASADI
 from gearshift_env.model import state as S
+from gearshift_env.model.actuators import fuel_limit_residuals, rate_room
 from gearshift_env.model.constraints import path_constraints
 from gearshift_env.model.cost import MIN_JERK, MIN_TIME, Weights, running_cost
-from gearshift_env.model.engine import (
-    engine_torque,
-    peak_torque_ratio,
-    power_limit_curves,
-    smoke_limit_fuel,
-)
 from gearshift_env.model.integrate import H_LASH, H_MAX, rk4_interval, substeps
 from gearshift_env.model.params import Params, validate
 from gearshift_env.model.phases import PHASES, Phase, enter, rhs
@@ -215,20 +210,24 @@ class ShiftOcp:
             ca.SX.sym("h"),
         )
         g_path = ca.vertcat(*path_constraints(z, u, p, sc, CASADI))
-        e, lim = p.engine, p.limits
-        w_e = z[S.W_E]
-        p_next = engine_torque(u_next[S.U_MF], w_e, z[S.P_IM], z[S.P_EM], e) * w_e
+        lim, dt = p.limits, self.options.dt
+        fuel_scales = (10.0, 10.0, 1e4, 1e4, 1e4)  # mg/cycle, mg/cycle, W x3
+        g_fuel = [
+            r / k
+            for r, k in zip(
+                fuel_limit_residuals(u_next[S.U_MF], z, p, CASADI), fuel_scales, strict=True
+            )
+        ]
+        wg_room, gen_room = rate_room(z, h, p)
+        d_wg = u_next[S.U_WG] - u[S.U_WG]
+        d_gen = u_next[S.P_GEN] - u[S.P_GEN]
+        wg_scale, gen_scale = lim.c_wg * dt, lim.c_gen * 100.0 * dt
         g_act = ca.vertcat(
-            (u_next[S.U_MF] - smoke_limit_fuel(w_e, z[S.P_IM], e, CASADI)) / 10.0,
-            (u_next[S.U_MF] - peak_torque_ratio(e) * w_e) / 10.0,
-            *[(p_next - curve) / 1e4 for curve in power_limit_curves(w_e, lim)],
-        )
-        d_wg = (u_next[S.U_WG] - u[S.U_WG]) / (lim.c_wg * self.options.dt)
-        d_gen = (u_next[S.P_GEN] - u[S.P_GEN]) / (lim.c_gen * 100.0 * self.options.dt)
-        wg_room = h / self.options.dt
-        gen_room = w_e / 100.0 * h / self.options.dt
-        g_act = ca.vertcat(
-            g_act, d_wg - wg_room, -d_wg - wg_room, d_gen - gen_room, -d_gen - gen_room
+            *g_fuel,
+            (d_wg - wg_room) / wg_scale,
+            (-d_wg - wg_room) / wg_scale,
+            (d_gen - gen_room) / gen_scale,
+            (-d_gen - gen_room) / gen_scale,
         )
         return ca.Function(
             f"node_{spec.phase.name.lower()}",

@@ -13,11 +13,13 @@ from typing import Any
 
 from . import state as S
 from .engine import (
+    engine_torque,
     indicated_work,
     indicated_work_slope,
     loss_work,
     peak_torque_ratio,
     power_limit,
+    power_limit_curves,
     smoke_limit_fuel,
 )
 from .params import PI, Params
@@ -55,18 +57,40 @@ def fuel_cap(z: Any, p: Params, ops: Any) -> Any:
     return ops.fmin(ops.fmin(smoke, power_limit_fuel(z, p, ops)), p.limits.u_mf[1])
 
 
+def fuel_limit_residuals(u_mf: Any, z: Any, p: Params, ops: Any) -> list[Any]:
+    """``fuel_cap`` as smooth inequalities (all <= 0 iff u_mf <= fuel_cap), for the OCP.
+
+    [u_mf - smoke limit (mg/cycle), u_mf - efficiency-peak fuel (mg/cycle), P_e - each power
+    limit curve (W)]. Below the peak P_e rises with u_mf, so P_e <= every curve there is the
+    root that ``power_limit_fuel`` finds.
+    """
+    e = p.engine
+    w_e = z[S.W_E]
+    p_e = engine_torque(u_mf, w_e, z[S.P_IM], z[S.P_EM], e) * w_e
+    return [
+        u_mf - smoke_limit_fuel(w_e, z[S.P_IM], e, ops),
+        u_mf - peak_torque_ratio(e) * w_e,
+        *[p_e - curve for curve in power_limit_curves(w_e, p.limits)],
+    ]
+
+
+def rate_room(z: Any, dt: Any, p: Params) -> tuple[Any, Any]:
+    """How far u_wg and P_gen may move in dt: c_wg dt and c_gen omega_e dt ([P] eq. 29)."""
+    lim = p.limits
+    return lim.c_wg * dt, lim.c_gen * z[S.W_E] * dt
+
+
 def limit_controls(u_cmd: Any, u_prev: Any, z: Any, dt: Any, p: Params, ops: Any) -> Any:
     """The applied control at the end of an interval of length dt, from the command."""
     lim = p.limits
     u_mf = _clip(u_cmd[S.U_MF], lim.u_mf[0], fuel_cap(z, p, ops), ops)
-    dwg = lim.c_wg * dt
+    dwg, dgen = rate_room(z, dt, p)
     u_wg = _clip(
         _clip(u_cmd[S.U_WG], u_prev[S.U_WG] - dwg, u_prev[S.U_WG] + dwg, ops),
         lim.u_wg[0],
         lim.u_wg[1],
         ops,
     )
-    dgen = lim.c_gen * z[S.W_E] * dt
     p_gen = _clip(
         _clip(u_cmd[S.P_GEN], u_prev[S.P_GEN] - dgen, u_prev[S.P_GEN] + dgen, ops),
         lim.p_gen[0],
