@@ -12,7 +12,7 @@ enforces. The defaults are the jerk + fuel problem; ``MIN_TIME`` is the minimum-
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -37,7 +37,18 @@ MIN_TIME = Weights(jerk=0.0, fuel=0.0, time=10.0)
 MIN_JERK = Weights(fuel=0.0)
 
 
-def running_cost(jerk: Any, fuel_kg: Any, duration: Any, w: Weights) -> Any:
+class CostWeights(Protocol):
+    """The weights ``running_cost`` reads (numbers, or the OCP's symbolic parameters)."""
+
+    @property
+    def jerk(self) -> Any: ...
+    @property
+    def fuel(self) -> Any: ...
+    @property
+    def time(self) -> Any: ...
+
+
+def running_cost(jerk: Any, fuel_kg: Any, duration: Any, w: CostWeights) -> Any:
     """Cost of one stretch of the shift: its jerk, fuel [kg] and elapsed time [s]."""
     return w.jerk * jerk + w.fuel * 1e3 * fuel_kg + w.time * duration
 

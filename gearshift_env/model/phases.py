@@ -35,6 +35,9 @@ class Condition:
 
     ``tol`` is the accuracy the shift counts as met (and the penalty scale in the env);
     a violation beyond ``fail`` (in the residual's unit) is a gross miss that fails the shift.
+    ``implied``: exactly implied by the phase's other conditions when they hold with equality;
+    the env still checks it to its tolerance, the OCP leaves it out (a dependent equality makes
+    the constraint Jacobian rank deficient, and IPOPT's multipliers diverge).
     """
 
     name: str
@@ -42,6 +45,7 @@ class Condition:
     residual: Callable[[Any, Any, Any, Params, Scenario, Any], Any]  # (z, u, zdot, p, sc, ops)
     tol: float
     fail: float | None = None
+    implied: bool = False
 
     def violation(self, value: float) -> float:
         """Non-negative violation of a numeric residual."""
@@ -168,7 +172,8 @@ PHASES: tuple[PhaseSpec, ...] = (
             Condition("dp_im", "eq", _rate(S.P_IM), tol=2e4),
             Condition("dp_em", "eq", _rate(S.P_EM), tol=2e4),
             Condition("dw_tc", "eq", _rate(S.W_TC), tol=200.0),
-            Condition("dtheta_tw", "eq", _rate(S.TH_TW), tol=0.01),
+            # in gear 2, dtheta_tw = w_e / (i_g2 i_fd) - w_w (eq. 14): zero at the two targets
+            Condition("dtheta_tw", "eq", _rate(S.TH_TW), tol=0.01, implied=True),
             Condition("dw_w", "eq", _rate(S.W_W), tol=0.02),
         ),
         True,
