@@ -1,0 +1,305 @@
+"""A multi-phase direct-multiple-shooting NLP, generic over the phases' dynamics and costs.
+
+Each phase k has ``N_k`` shooting intervals of equal length ``h_k = T_k / N_k`` on its duration
+``T_k`` (a decision variable, fixed by its bounds when the duration is given), states and
+first-order-hold controls at the ``N_k + 1`` nodes, and supplies CasADi functions (SX inside):
+
+* ``interval(z, u_a, u_b, h, p) -> (z_end, cost, *extras)``: one shooting interval;
+* ``node(z, u, u_next, h, p) -> g`` (``g <= 0``): path and actuator rows at each interval start;
+* ``end(z, u, p) -> r``: the phase-end conditions, ``r == 0`` (eq) or ``r >= 0`` (ge);
+* ``enter(z, p) -> z``: the state map at the phase start (the linkage from the previous phase).
+
+``p`` is a parameter vector of the NLP (weights, scenario, start state): one NLP, and one
+compiled library, serves every value of it. The start ``(z, u)`` of the first phase comes from
+``start(p)``; controls are continuous across phases unless a phase says otherwise. The objective
+is the sum of the interval costs. Variables are scaled to O(1) by the given scales.
+
+The NLP can be evaluated by CasADi's virtual machine or, after ``generate_dependencies``, as C
+compiled once and cached by the hash of its source (``codegen.compiled_library``).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from .codegen import compiled_library
+
+
+@dataclass(frozen=True)
+class PhaseBlock:
+    """One phase of a multi-phase OCP."""
+
+    name: str
+    intervals: int
+    interval: ca.Function
+    node: ca.Function | None = None
+    end: ca.Function | None = None
+    end_kinds: tuple[str, ...] = ()  # "eq" or "ge" per row of end
+    enter: ca.Function | None = None
+    continuous_controls: bool = True  # U at the phase start = U at the previous phase end
+    extras: tuple[str, ...] = ()  # names of the interval's extra outputs, summed per phase
+
+
+@dataclass(slots=True)
+class NlpResult:
+    """What IPOPT returned: the point, the multipliers, its status and statistics."""
+
+    x: np.ndarray
+    lam_g: np.ndarray
+    lam_x: np.ndarray
+    objective: float
+    status: str
+    success: bool  # IPOPT's own flag (True also for "Solved_To_Acceptable_Level")
+    iterations: int
+    solve_time: float
+    max_violation: float  # recomputed from x: constraints and bounds
+
+
+@dataclass(frozen=True, slots=True)
+class Layout:
+    """Where one phase's variables sit in the decision vector."""
+
+    z: slice
+    u: slice
+    n: int
+
+
+class MultiPhaseNlp:
+    """The NLP of a chain of phase blocks; built once, solved for any parameters and bounds."""
+
+    def __init__(
+        self,
+        name: str,
+        blocks: Sequence[PhaseBlock],
+        start: ca.Function,
+        n_p: int,
+        z_scale: np.ndarray,
+        u_scale: np.ndarray,
+        u_bounds: tuple[np.ndarray, np.ndarray],
+        final: ca.Function | None = None,
+        compiled: bool = True,
+        solver_options: dict[str, Any] | None = None,
+    ) -> None:
+        t0 = time.perf_counter()
+        self.name, self.blocks = name, list(blocks)
+        self.n_z, self.n_u, self.n_p = len(z_scale), len(u_scale), n_p
+        self.z_scale, self.u_scale = np.asarray(z_scale, float), np.asarray(u_scale, float)
+        self._build(start, u_bounds, final)
+        self.options = dict(solver_options or {})
+        self.library: str | None = None
+        if compiled:
+            vm = ca.nlpsol(name, "ipopt", self.nlp, self.options)
+            self.library = compiled_library(vm, name)
+        self._solvers: dict[str, ca.Function] = {}
+        self.build_time = time.perf_counter() - t0
+
+    # -- construction --------------------------------------------------------------------
+    def _build(
+        self, start: ca.Function, u_bounds: tuple[np.ndarray, np.ndarray], final: ca.Function | None
+    ) -> None:
+        nz, nu = self.n_z, self.n_u
+        zs, us = ca.DM(self.z_scale), ca.DM(self.u_scale)
+        self.p = ca.MX.sym("p", self.n_p)
+        self.T = ca.MX.sym("T", len(self.blocks))
+        w: list[ca.MX] = []
+        g: list[ca.MX] = []
+        lbg: list[float] = []
+        ubg: list[float] = []
+        lbw: list[np.ndarray] = []
+        ubw: list[np.ndarray] = []
+        self.rows: list[tuple[str, int]] = []
+        self.layout: list[Layout] = []
+        outs_z, outs_u, costs, extras = [], [], [], []
+        objective: ca.MX = ca.MX(0)
+        u_lo, u_hi = (np.asarray(b, float) / self.u_scale for b in u_bounds)
+
+        def add(expr: ca.MX, lo: float, hi: float, kind: str) -> None:
+            n = expr.numel()
+            g.append(ca.vec(expr))
+            lbg.extend([lo] * n)
+            ubg.extend([hi] * n)
+            self.rows.append((kind, n))
+
+        offset = 0
+        prev: tuple[ca.MX, ca.MX] | None = None
+        for k, b in enumerate(self.blocks):
+            n = b.intervals
+            Zs, Us = ca.MX.sym(f"Z{k}", nz, n + 1), ca.MX.sym(f"U{k}", nu, n + 1)
+            w += [ca.vec(Zs), ca.vec(Us)]
+            self.layout.append(
+                Layout(
+                    slice(offset, offset + nz * (n + 1)),
+                    slice(offset + nz * (n + 1), offset + (nz + nu) * (n + 1)),
+                    n,
+                )
+            )
+            offset += (nz + nu) * (n + 1)
+            lbw += [np.full(nz * (n + 1), -np.inf), np.tile(u_lo, n + 1)]
+            ubw += [np.full(nz * (n + 1), np.inf), np.tile(u_hi, n + 1)]
+            Z, U = ca.repmat(zs, 1, n + 1) * Zs, ca.repmat(us, 1, n + 1) * Us
+            hs = ca.repmat(self.T[k] / n, 1, n)
+            ps = ca.repmat(self.p, 1, n)
+            res = b.interval.map(n)(Z[:, :n], U[:, :n], U[:, 1:], hs, ps)
+            add((res[0] - Z[:, 1:]) / ca.repmat(zs, 1, n), 0.0, 0.0, f"{b.name}: shooting")
+            if b.node is not None:
+                add(
+                    b.node.map(n)(Z[:, :n], U[:, :n], U[:, 1:], hs, ps),
+                    -np.inf,
+                    0.0,
+                    f"{b.name}: path",
+                )
+            cost = ca.sum2(res[1])
+            objective = objective + cost
+            costs.append(cost)
+            extras.append(ca.vertcat(*[ca.sum2(e) for e in res[2:]]) if b.extras else ca.MX())
+            if prev is None:
+                z0, u0 = start(self.p)
+                add(Zs[:, 0] - z0 / zs, 0.0, 0.0, "start state")
+                add(Us[:, 0] - u0 / us, 0.0, 0.0, "start controls")
+            else:
+                z_in = prev[0] if b.enter is None else b.enter(prev[0], self.p)
+                add((Z[:, 0] - z_in) / zs, 0.0, 0.0, f"{b.name}: linkage")
+                if b.continuous_controls:
+                    add((U[:, 0] - prev[1]) / us, 0.0, 0.0, f"{b.name}: control linkage")
+            if b.end is not None:
+                r = b.end(Z[:, n], U[:, n], self.p)
+                for i, kind in enumerate(b.end_kinds):
+                    add(r[i], 0.0, 0.0 if kind == "eq" else np.inf, f"{b.name}: end {i}")
+            prev = (Z[:, n], U[:, n])
+            outs_z.append(ca.vec(Z))
+            outs_u.append(ca.vec(U))
+        assert prev is not None
+        if final is not None:
+            add(final(prev[0], prev[1], self.p), -np.inf, 0.0, "final node")
+        w.append(self.T)  # bounded per solve (``bounds``)
+        lbw.append(np.zeros(len(self.blocks)))
+        ubw.append(np.full(len(self.blocks), np.inf))
+        self.n_x = offset + len(self.blocks)
+        self.x = ca.vertcat(*w)
+        self.g = ca.vertcat(*g)
+        self.lbw, self.ubw = np.concatenate(lbw), np.concatenate(ubw)
+        self.lbg, self.ubg = np.array(lbg), np.array(ubg)
+        self.objective = objective
+        self.nlp = {"x": self.x, "p": self.p, "f": objective, "g": self.g}
+        self._g_fn = ca.Function("g", [self.x, self.p], [self.g])
+        self._f_fn = ca.Function("f", [self.x, self.p], [objective])
+        self._outputs = ca.Function(
+            "outputs",
+            [self.x, self.p],
+            [*outs_z, *outs_u, ca.vertcat(*costs), *extras, self.T],
+        )
+
+    # -- solving -------------------------------------------------------------------------
+    def solver(self, extra: dict[str, Any] | None = None) -> ca.Function:
+        """The IPOPT solver with the base options updated by ``extra`` (built once each)."""
+        opts = {**self.options, **(extra or {})}
+        key = repr(sorted(opts.items()))
+        if key not in self._solvers:
+            source = self.library if self.library is not None else self.nlp
+            self._solvers[key] = ca.nlpsol(self.name, "ipopt", source, opts)
+        return self._solvers[key]
+
+    def bounds(
+        self, t_lo: Sequence[float] | np.ndarray, t_hi: Sequence[float] | np.ndarray
+    ) -> tuple[np.ndarray, ...]:
+        """Variable bounds with the phase durations in [t_lo, t_hi] (equal: fixed)."""
+        lbx, ubx = self.lbw.copy(), self.ubw.copy()
+        lbx[-len(self.blocks) :], ubx[-len(self.blocks) :] = t_lo, t_hi
+        return lbx, ubx
+
+    def solve(
+        self,
+        x0: np.ndarray | None,
+        p: np.ndarray,
+        t_lo: Sequence[float] | np.ndarray,
+        t_hi: Sequence[float] | np.ndarray,
+        warm: NlpResult | None = None,
+        extra: dict[str, Any] | None = None,
+    ) -> NlpResult:
+        """Solve from x0 (default: ``warm.x``) with the multipliers of ``warm`` if given; the
+        result carries IPOPT's status."""
+        lbx, ubx = self.bounds(t_lo, t_hi)
+        if x0 is None:
+            if warm is None:
+                raise ValueError("solve needs x0 or a warm start")
+            x0 = warm.x
+        args: dict[str, Any] = dict(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=self.lbg, ubg=self.ubg)
+        if warm is not None:
+            args.update(lam_g0=warm.lam_g, lam_x0=warm.lam_x)
+        solver = self.solver(extra)
+        t0 = time.perf_counter()
+        res = solver(**args)
+        solve_time = time.perf_counter() - t0
+        st = solver.stats()
+        x = np.asarray(res["x"]).ravel()
+        return NlpResult(
+            x=x,
+            lam_g=np.asarray(res["lam_g"]).ravel(),
+            lam_x=np.asarray(res["lam_x"]).ravel(),
+            objective=float(res["f"]),
+            status=str(st.get("return_status", "unknown")),
+            success=bool(st.get("success", False)),
+            iterations=int(st.get("iter_count", -1)),
+            solve_time=solve_time,
+            max_violation=self.max_violation(x, p, lbx, ubx),
+        )
+
+    # -- evaluation ----------------------------------------------------------------------
+    def violations(self, x: np.ndarray, p: np.ndarray) -> dict[str, np.ndarray]:
+        """The constraint rows' violations (>= 0, scaled units) grouped by kind."""
+        gx = np.asarray(self._g_fn(x, p)).ravel()
+        viol = np.maximum(np.maximum(gx - self.ubg, self.lbg - gx), 0.0)
+        rows: dict[str, np.ndarray] = {}
+        i = 0
+        for kind, n in self.rows:
+            rows[kind] = np.concatenate([rows.get(kind, np.zeros(0)), viol[i : i + n]])
+            i += n
+        return rows
+
+    def max_violation(
+        self, x: np.ndarray, p: np.ndarray, lbx: np.ndarray, ubx: np.ndarray
+    ) -> float:
+        """Largest violation of the constraints and bounds at x, recomputed (scaled rows)."""
+        gx = np.asarray(self._g_fn(x, p)).ravel()
+        viol_g = np.maximum(np.maximum(gx - self.ubg, self.lbg - gx), 0.0)
+        viol_x = np.maximum(np.maximum(x - ubx, lbx - x), 0.0)
+        return float(max(viol_g.max(initial=0.0), viol_x.max(initial=0.0)))
+
+    def objective_at(self, x: np.ndarray, p: np.ndarray) -> float:
+        """The objective at x."""
+        return float(self._f_fn(x, p))
+
+    def unpack(self, x: np.ndarray, p: np.ndarray) -> list[dict[str, Any]]:
+        """Per phase: durations, node states and controls (physical units), cost and extras."""
+        out = [np.asarray(v) for v in self._outputs(x, p)]
+        m = len(self.blocks)
+        zs, us, costs = out[:m], out[m : 2 * m], out[2 * m].ravel()
+        extras, durations = out[2 * m + 1 : 3 * m + 1], out[3 * m + 1].ravel()
+        phases = []
+        for k, b in enumerate(self.blocks):
+            n = b.intervals
+            phases.append(
+                {
+                    "duration": float(durations[k]),
+                    "z": zs[k].reshape(n + 1, self.n_z),
+                    "u": us[k].reshape(n + 1, self.n_u),
+                    "cost": float(costs[k]),
+                    **{e: float(v) for e, v in zip(b.extras, extras[k].ravel(), strict=True)},
+                }
+            )
+        return phases
+
+    def pack(
+        self, z: Sequence[np.ndarray], u: Sequence[np.ndarray], T: Sequence[float]
+    ) -> np.ndarray:
+        """The scaled decision vector of per-phase node states and controls (physical units)."""
+        parts = []
+        for zk, uk in zip(z, u, strict=True):
+            parts += [(zk / self.z_scale).ravel(), (uk / self.u_scale).ravel()]
+        return np.concatenate([*parts, np.asarray(T, float)])

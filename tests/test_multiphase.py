@@ -1,0 +1,106 @@
+"""The multi-phase machinery solves problems with known answers."""
+
+from __future__ import annotations
+
+import os
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from baselines.multiphase import MultiPhaseNlp, PhaseBlock
+
+
+def _double_integrator(n: int, name: str, compiled: bool = False, **ipopt: object) -> MultiPhaseNlp:
+    """x'' = a, |a| <= 1, first-order-hold a, one RK4 step per interval, cost = elapsed time.
+
+    Phase 1 ends at x = 1/2, phase 2 at rest at x = p[0]; the start is at rest at x = 0 with
+    a = p[1]. The control may jump between the phases (bang-bang).
+    """
+    z, ua, ub, h = ca.SX.sym("z", 2), ca.SX.sym("ua"), ca.SX.sym("ub"), ca.SX.sym("h")
+    p, u = ca.SX.sym("p", 2), ca.SX.sym("u")
+
+    def f(zz: ca.SX, a: ca.SX) -> ca.SX:
+        return ca.vertcat(zz[1], a)
+
+    um = (ua + ub) / 2
+    k1 = f(z, ua)
+    k2 = f(z + h / 2 * k1, um)
+    k3 = f(z + h / 2 * k2, um)
+    k4 = f(z + h * k3, ub)
+    interval = ca.Function("rk4", [z, ua, ub, h, p], [z + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), h])
+    end_1 = ca.Function("end_1", [z, u, p], [z[0] - 0.5])
+    end_2 = ca.Function("end_2", [z, u, p], [ca.vertcat(z[0] - p[0], z[1])])
+    blocks = [
+        PhaseBlock("accelerate", n, interval, end=end_1, end_kinds=("eq",)),
+        PhaseBlock(
+            "brake", n, interval, end=end_2, end_kinds=("eq", "eq"), continuous_controls=False
+        ),
+    ]
+    start = ca.Function("start", [p], [ca.DM([0.0, 0.0]), p[1]])
+    options = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", **ipopt}
+    bounds = (np.array([-1.0]), np.array([1.0]))
+    return MultiPhaseNlp(
+        name,
+        blocks,
+        start,
+        2,
+        np.ones(2),
+        np.ones(1),
+        bounds,
+        compiled=compiled,
+        solver_options=options,
+    )
+
+
+def _guess(nlp: MultiPhaseNlp, T: float) -> np.ndarray:
+    n = nlp.blocks[0].intervals
+    return nlp.pack([np.zeros((n + 1, 2))] * 2, [np.zeros((n + 1, 1))] * 2, [T, T])
+
+
+def test_two_phase_minimum_time_double_integrator():
+    """From rest at x = 0 to rest at x = 1: T* = 2 s, bang-bang, switching at x = 1/2 after
+    1 s; both durations free. RK4 is exact for piecewise-constant acceleration, so the optimum
+    of the transcription is the exact one."""
+    nlp = _double_integrator(10, "double_integrator", **{"ipopt.tol": 1e-12})
+    p = np.array([1.0, 1.0])
+    res = nlp.solve(_guess(nlp, 1.5), p, [0.1, 0.1], [5.0, 5.0])
+    assert res.status == "Solve_Succeeded"
+    assert res.max_violation < 2e-8  # IPOPT relaxes bounds by 1e-8 (bound_relax_factor)
+    assert res.objective == pytest.approx(2.0, abs=1e-8)
+    first, second = nlp.unpack(res.x, p)
+    assert first["duration"] == pytest.approx(1.0, abs=1e-7)
+    assert second["duration"] == pytest.approx(1.0, abs=1e-7)
+    np.testing.assert_allclose(first["u"], 1.0, atol=1e-7)
+    np.testing.assert_allclose(second["u"], -1.0, atol=1e-7)
+    np.testing.assert_allclose(second["z"][-1], [1.0, 0.0], atol=1e-9)
+
+
+def test_fixed_durations_are_pinned_and_infeasibility_is_reported():
+    """Durations with equal bounds stay fixed; an impossible target ends in a failing status."""
+    nlp = _double_integrator(8, "double_integrator_fixed", **{"ipopt.max_iter": 200})
+    x0 = _guess(nlp, 1.2)
+    ok = nlp.solve(x0, np.array([1.0, 0.0]), [1.2, 1.2], [1.2, 1.2])  # 2.4 s > T*: feasible
+    assert ok.status == "Solve_Succeeded" and ok.max_violation < 1e-8
+    assert ok.objective == pytest.approx(2.4, abs=1e-12)
+    # 10 m in 2.4 s needs more than |a| <= 1 allows (at most 1.44 m): IPOPT must say so
+    bad = nlp.solve(x0, np.array([10.0, 0.0]), [1.2, 1.2], [1.2, 1.2])
+    assert bad.status != "Solve_Succeeded" and not bad.status.startswith("Solved")
+    assert bad.max_violation > 1e-3
+
+
+def test_compiled_library_is_cached_and_solves_like_the_vm(tmp_path, monkeypatch):
+    """The generated C is compiled once into the cache and reused; it gives the VM's answer."""
+    monkeypatch.setenv("GEARSHIFT_CACHE", str(tmp_path))
+    first = _double_integrator(10, "di_compiled", compiled=True, **{"ipopt.tol": 1e-12})
+    assert first.library is not None and first.library.startswith(str(tmp_path))
+    stamp = os.stat(first.library).st_mtime_ns
+    second = _double_integrator(10, "di_compiled", compiled=True, **{"ipopt.tol": 1e-12})
+    assert second.library == first.library and os.stat(second.library).st_mtime_ns == stamp
+    assert not list(tmp_path.rglob("*.tmp"))
+    vm = _double_integrator(10, "di_vm", **{"ipopt.tol": 1e-12})
+    p = np.array([1.0, 1.0])
+    a = second.solve(_guess(second, 1.5), p, [0.1, 0.1], [5.0, 5.0])
+    b = vm.solve(_guess(vm, 1.5), p, [0.1, 0.1], [5.0, 5.0])
+    assert a.status == b.status == "Solve_Succeeded"
+    np.testing.assert_allclose(a.x, b.x, atol=1e-9)
