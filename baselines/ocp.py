@@ -1,20 +1,23 @@
 """The paper's multi-phase gearshift OCPs (eq. 30): direct multiple shooting, RK4, IPOPT.
 
-The transcription reads the same phase table, dynamics, integrator, step-size rule, actuator
-limits, path constraints, boundary conditions and cost as the simulator and the env:
+The transcription (``baselines.multiphase``) is fed the same phase table, dynamics, integrator,
+step-size rule, actuator limits, path constraints, boundary conditions and cost as the simulator
+and the env:
 
 * every shooting interval is ``model.integrate.rk4_interval`` with first-order-hold controls and
-  ``model.integrate.substeps`` RK4 substeps, exactly the env's step (on the fixed schedule the
-  shooting grid is the env's step grid, so a replay of the controls is the env's own rollout);
+  the env's RK4 substeps; on the default grid at the default durations each interval is one env
+  step (4 ms), so a replay of the controls is the env's own rollout;
 * the applied control at the end of an interval obeys what ``model.actuators.limit_controls``
   enforces in the env (smoke and power caps and the two rate limits, from the interval's start
   state), so the env's limiter leaves an OCP control unchanged;
 * ``model.constraints.path_constraints`` <= 0 at every node, the phase-end ``Condition`` s of
-  the table as equalities / inequalities, ``model.phases.enter`` as the phase linkage;
+  the table (scaled by their tolerances), ``model.phases.enter`` as the phase linkage;
 * the objective is ``model.cost.running_cost`` summed over the intervals.
 
-Decision variables are scaled to O(1). Each phase's interval map is one SX ``Function`` mapped
-over its intervals inside an MX graph (fast construction, see numerics-and-benchmarks.md 3.1).
+One NLP per grid serves all three problems and every scenario: the cost weights, the scenario
+(gear pair, start speed, mass, grade, backlash size) and the computed steady start are NLP
+parameters, and the phase durations are decision variables that the fixed-duration problems pin
+by their bounds. Compiled once (``baselines.codegen``), it is reused by every solve.
 """
 
 from __future__ import annotations
@@ -22,7 +25,7 @@ from __future__ import annotations
 import dataclasses
 import time
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import casadi as ca
 import numpy as np
@@ -34,15 +37,63 @@ from gearshift_env.model.constraints import path_constraints
 from gearshift_env.model.cost import MIN_JERK, MIN_TIME, Weights, running_cost
 from gearshift_env.model.integrate import H_LASH, H_MAX, rk4_interval, substeps
 from gearshift_env.model.params import Params, validate
-from gearshift_env.model.phases import PHASES, Phase, enter, rhs
+from gearshift_env.model.phases import PHASES, Phase, PhaseSpec, enter, rhs
 from gearshift_env.model.scenario import Scenario, validate_scenario
 from gearshift_env.simulator import Schedule
 from gearshift_env.steady import shift_boundary
+
+from .multiphase import MultiPhaseNlp, NlpResult, PhaseBlock
 
 PROBLEMS = ("min-time", "min-jerk", "min-jerk-fuel")
 
 Z_SCALE = np.array([100.0, 1e5, 1e5, 1e4, 10.0, 0.01, 0.01, 10.0, 1e4, 1e-3])
 U_SCALE = np.array([100.0, 1.0, 1e5])
+
+# the NLP parameter vector: cost weights, scenario numbers, start state and controls
+WEIGHT_PARAMS = ("jerk", "fuel", "time")
+SCENARIO_PARAMS = ("i_g1", "i_g2", "w_e0", "m_veh", "grade", "backlash_deg")
+N_PARAMS = len(WEIGHT_PARAMS) + len(SCENARIO_PARAMS) + S.N_Z + S.N_U
+ENV_DT = 0.004  # s, the env's step: the default grid's interval at the default durations
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Grid:
+    """The shooting grid: intervals per phase and the longest durations the phases may take.
+
+    The longest duration fixes each phase's RK4 substeps (the env's rule applied to its longest
+    interval). From ``first_phase`` on (a shrinking-horizon re-solve starts mid-shift).
+    """
+
+    intervals: tuple[int, ...] = (175, 75, 50, 100)
+    max_durations: tuple[float, ...] = (0.7, 0.3, 0.2, 0.4)  # s
+    first_phase: int = Phase.TORQUE
+    h_max: float = H_MAX
+    h_lash: float = H_LASH
+
+    def __post_init__(self) -> None:
+        n = len(PHASES) - self.first_phase
+        if not 0 <= self.first_phase < len(PHASES):
+            raise ValueError(f"invalid grid first_phase = {self.first_phase!r}")
+        if len(self.intervals) != n or any(not isinstance(k, int) or k < 1 for k in self.intervals):
+            raise ValueError(f"invalid grid intervals = {self.intervals!r}: {n} integers >= 1")
+        if len(self.max_durations) != n or not all(d > 0 for d in self.max_durations):
+            raise ValueError(f"invalid grid max_durations = {self.max_durations!r}: {n} > 0")
+
+    @property
+    def specs(self) -> tuple[PhaseSpec, ...]:
+        """The phases on the grid."""
+        return PHASES[self.first_phase :]
+
+    def substeps(self) -> tuple[int, ...]:
+        """RK4 substeps per interval of each phase."""
+        return tuple(
+            substeps(s, d / n, self.h_max, self.h_lash)
+            for s, d, n in zip(self.specs, self.max_durations, self.intervals, strict=True)
+        )
+
+    def refined(self, factor: int = 2) -> Grid:
+        """The same grid with ``factor`` times the intervals (a mesh check)."""
+        return dataclasses.replace(self, intervals=tuple(factor * k for k in self.intervals))
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -51,13 +102,14 @@ class OcpOptions:
 
     problem: str = "min-jerk"
     delta: float | None = None  # fuel weight [1/g] of min-jerk-fuel (default: Weights().fuel)
-    dt: float = 0.004  # s, shooting interval on the fixed schedule (= the env's step)
-    intervals: tuple[int, int, int, int] = (70, 75, 60, 100)  # per phase, min-time problem
-    max_durations: tuple[float, float, float, float] = (0.7, 0.3, 0.3, 1.0)  # s, min-time
-    h_max: float = H_MAX
-    h_lash: float = H_LASH
-    tol: float = 1e-8
+    durations: tuple[float, ...] | None = None  # s, fixed durations (default: the schedule's)
+    grid: Grid = field(default_factory=Grid)
+    # IPOPT's tolerance on the scaled optimality error. Near the optimum the jerk problems
+    # creep along a flat valley under heavy Hessian regularisation: from 1e-5 on, 200 more
+    # iterations changed the min-jerk objective by 1.5e-4 (relative) and never reached 1e-6.
+    tol: float = 1e-5
     max_iter: int = 400
+    compiled: bool = True  # evaluate the NLP as compiled C (else CasADi's virtual machine)
     ipopt: tuple[tuple[str, Any], ...] = ()  # extra IPOPT options
 
     def __post_init__(self) -> None:
@@ -65,8 +117,8 @@ class OcpOptions:
             raise ValueError(f"invalid problem = {self.problem!r}: one of {PROBLEMS}")
         if self.delta is not None and not self.delta >= 0:
             raise ValueError(f"invalid delta = {self.delta!r}: must be >= 0")
-        if not 0 < self.dt <= 0.05:
-            raise ValueError(f"invalid dt = {self.dt!r}: must be in (0, 0.05] s")
+        if self.durations is not None and not all(d > 0 for d in self.durations):
+            raise ValueError(f"invalid durations = {self.durations!r}: must be > 0")
 
     def weights(self) -> Weights:
         """The cost weights of the problem (the env's cost with the other terms at zero)."""
@@ -78,9 +130,12 @@ class OcpOptions:
         return w if self.delta is None else dataclasses.replace(w, fuel=self.delta)
 
     def schedule(self, base: Schedule | None = None) -> Schedule:
-        """The timing mode of the problem."""
+        """The env's timing mode of the problem."""
         base = base or Schedule()
-        return dataclasses.replace(base, mode="event" if self.problem == "min-time" else "fixed")
+        mode = "event" if self.problem == "min-time" else "fixed"
+        if self.durations is not None and self.grid.first_phase == 0:
+            base = dataclasses.replace(base, durations=tuple(self.durations))  # type: ignore[arg-type]
+        return dataclasses.replace(base, mode=mode)
 
 
 @dataclass(slots=True)
@@ -88,12 +143,12 @@ class SolverStats:
     """What IPOPT reported, and the violation recomputed from the returned point."""
 
     status: str
-    success: bool
+    success: bool  # Solve_Succeeded and violation <= 1e-6
     iterations: int
     solve_time: float  # s, wall time of the solve
-    build_time: float  # s, construction of the NLP and the solver
+    build_time: float  # s, construction (and compilation, if not cached) of the NLP
     objective: float
-    max_violation: float  # max over constraints and bounds, recomputed, unscaled units
+    max_violation: float  # max over constraint rows (scaled) and bounds, recomputed
 
     def as_dict(self) -> dict[str, Any]:
         """Plain data."""
@@ -120,7 +175,7 @@ class PhaseTrajectory:
 
 @dataclass(slots=True)
 class Solution:
-    """An OCP solution as data."""
+    """An OCP solution as data (``raw``: the NLP point and multipliers, for warm starts)."""
 
     phases: list[PhaseTrajectory]
     stats: SolverStats
@@ -129,6 +184,7 @@ class Solution:
     options: OcpOptions
     objective: float
     meta: dict[str, Any] = field(default_factory=dict)
+    raw: dict[str, np.ndarray] = field(default_factory=dict)
 
     @property
     def durations(self) -> list[float]:
@@ -150,8 +206,139 @@ class Solution:
         return np.concatenate([p.u[1:] for p in self.phases])
 
 
+class _SymbolicWeights(NamedTuple):
+    jerk: Any
+    fuel: Any
+    time: Any
+
+
+def _symbolic(p: ca.SX, side: str) -> tuple[_SymbolicWeights, Scenario]:
+    """Cost weights and scenario whose numbers are entries of the parameter vector."""
+    nw = len(WEIGHT_PARAMS)
+    w = _SymbolicWeights(*(p[i] for i in range(nw)))
+    values = {k: p[nw + i] for i, k in enumerate(SCENARIO_PARAMS)}
+    return w, Scenario(**values, backlash_side=side)  # type: ignore[arg-type]
+
+
+def parameter_vector(w: Weights, sc: Scenario, z0: Any, u0: Any) -> np.ndarray:
+    """The NLP parameters of a problem: weights, scenario, start state and controls."""
+    return np.concatenate(
+        [
+            [getattr(w, k) for k in WEIGHT_PARAMS],
+            [float(getattr(sc, k)) for k in SCENARIO_PARAMS],
+            np.asarray(z0, float),
+            np.asarray(u0, float),
+        ]
+    )
+
+
+# rows of the actuator limits, scaled: mg/cycle (smoke, peak), W (power curves), and the
+# rate limits in units of one 4 ms step of the wastegate and of the generator at 100 rad/s
+_FUEL_SCALES = (10.0, 10.0, 1e4, 1e4, 1e4)
+
+
+def _phase_block(spec: PhaseSpec, n: int, n_sub: int, prm: Params, side: str) -> PhaseBlock:
+    """The multiple-shooting block of one phase, from the shared model functions."""
+    z, ua, ub, un = (
+        ca.SX.sym(s, k) for s, k in (("z", S.N_Z), ("u_a", S.N_U), ("u_b", S.N_U), ("u_n", S.N_U))
+    )
+    h, p = ca.SX.sym("h"), ca.SX.sym("p", N_PARAMS)
+    w, sc = _symbolic(p, side)
+    name = spec.phase.name.lower()
+    z_end, jerk = rk4_interval(spec, z, ua, ub, h, n_sub, prm, sc, CASADI)
+    fuel = z_end[S.M_FUEL] - z[S.M_FUEL]
+    interval = ca.Function(
+        f"interval_{name}", [z, ua, ub, h, p], [z_end, running_cost(jerk, fuel, h, w), jerk]
+    )
+    lim = prm.limits
+    g_fuel = [
+        r / k
+        for r, k in zip(fuel_limit_residuals(un[S.U_MF], z, prm, CASADI), _FUEL_SCALES, strict=True)
+    ]
+    wg_room, gen_room = rate_room(z, h, prm)
+    d_wg, d_gen = un[S.U_WG] - ua[S.U_WG], un[S.P_GEN] - ua[S.P_GEN]
+    wg_scale, gen_scale = lim.c_wg * ENV_DT, lim.c_gen * 100.0 * ENV_DT
+    node = ca.Function(
+        f"node_{name}",
+        [z, ua, un, h, p],
+        [
+            ca.vertcat(
+                *path_constraints(z, ua, prm, sc, CASADI),
+                *g_fuel,
+                (d_wg - wg_room) / wg_scale,
+                (-d_wg - wg_room) / wg_scale,
+                (d_gen - gen_room) / gen_scale,
+                (-d_gen - gen_room) / gen_scale,
+            )
+        ],
+    )
+    zdot = rhs(spec, z, ua, prm, sc, CASADI)
+    conditions = [c for c in spec.end_conditions if not c.implied]
+    end = ca.Function(
+        f"end_{name}",
+        [z, ua, p],
+        [ca.vertcat(*[c.residual(z, ua, zdot, prm, sc, CASADI) / c.tol for c in conditions])],
+    )
+    z_in = ca.Function(f"enter_{name}", [z, p], [enter(spec, z, prm, sc, CASADI)])
+    return PhaseBlock(
+        name=spec.label,
+        intervals=n,
+        interval=interval,
+        node=node,
+        end=end,
+        end_kinds=tuple(c.kind for c in conditions),
+        enter=z_in,
+        extras=("jerk",),
+    )
+
+
+_NLPS: dict[Any, MultiPhaseNlp] = {}
+
+
+def shift_nlp(
+    params: Params, grid: Grid, side: str, compiled: bool, solver_options: dict[str, Any]
+) -> MultiPhaseNlp:
+    """The NLP of a grid (built, and compiled, once per process and model)."""
+    key = (params, grid, side, compiled, repr(sorted(solver_options.items())))
+    if key not in _NLPS:
+        blocks = [
+            _phase_block(spec, n, k, params, side)
+            for spec, n, k in zip(grid.specs, grid.intervals, grid.substeps(), strict=True)
+        ]
+        p, z = ca.SX.sym("p", N_PARAMS), ca.SX.sym("z", S.N_Z)
+        u = ca.SX.sym("u", S.N_U)
+        i0 = len(WEIGHT_PARAMS) + len(SCENARIO_PARAMS)
+        start = ca.Function("start", [p], [p[i0 : i0 + S.N_Z], p[i0 + S.N_Z :]])
+        _, sc = _symbolic(p, side)
+        final = ca.Function(
+            "final", [z, u, p], [ca.vertcat(*path_constraints(z, u, params, sc, CASADI))]
+        )
+        lim = params.limits
+        bounds = (
+            np.array([lim.u_mf[0], lim.u_wg[0], lim.p_gen[0]]),
+            np.array([lim.u_mf[1], lim.u_wg[1], lim.p_gen[1]]),
+        )
+        _NLPS[key] = MultiPhaseNlp(
+            "gearshift_ocp",
+            blocks,
+            start,
+            N_PARAMS,
+            Z_SCALE,
+            U_SCALE,
+            bounds,
+            final=final,
+            compiled=compiled,
+            solver_options=solver_options,
+        )
+    return _NLPS[key]
+
+
 class ShiftOcp:
-    """The NLP of one problem for one scenario, built once and solvable from several guesses."""
+    """One problem of eq. (30) for one scenario: the grid's NLP with its parameters and bounds.
+
+    ``start`` (z, u) replaces the computed steady start (a re-solve from a mid-shift state on a
+    grid whose ``first_phase`` is the current phase).
+    """
 
     def __init__(
         self,
@@ -159,295 +346,124 @@ class ShiftOcp:
         scenario: Scenario | None = None,
         options: OcpOptions | None = None,
         schedule: Schedule | None = None,
+        start: tuple[Any, Any] | None = None,
     ) -> None:
         t0 = time.perf_counter()
         self.params = validate(params or Params())
         self.scenario = validate_scenario(scenario or Scenario())
-        self.options = options or OcpOptions()
-        self.schedule = self.options.schedule(schedule)
-        self.weights = self.options.weights()
+        self.options = o = options or OcpOptions()
+        self.schedule = o.schedule(schedule)
+        self.weights = o.weights()
         self.boundary = shift_boundary(self.params, self.scenario)
-        self._build()
-        self.build_time = time.perf_counter() - t0
-
-    # -- construction --------------------------------------------------------------------
-    def _grid(self) -> tuple[list[int], list[ca.MX | float]]:
-        """Intervals and duration of each phase (fixed, or decision variables)."""
-        o, sch = self.options, self.schedule
-        if sch.mode == "fixed":
-            counts = [max(1, round(d / o.dt)) for d in sch.durations]
-            for d, n in zip(sch.durations, counts, strict=True):
-                if abs(n * o.dt - d) > 1e-9:
-                    raise ValueError(f"phase duration {d} s is not a multiple of dt = {o.dt} s")
-            return counts, list(sch.durations)
-        self.T = ca.MX.sym("T", len(PHASES))
-        return list(o.intervals), [self.T[k] for k in range(len(PHASES))]
-
-    def _interval_fn(self, spec: Any, n_sub: int) -> ca.Function:
-        z, ua, ub, h = (
-            ca.SX.sym("z", S.N_Z),
-            ca.SX.sym("u_a", S.N_U),
-            ca.SX.sym("u_b", S.N_U),
-            ca.SX.sym("h"),
-        )
-        z_end, jerk = rk4_interval(spec, z, ua, ub, h, n_sub, self.params, self.scenario, CASADI)
-        cost = running_cost(jerk, z_end[S.M_FUEL] - z[S.M_FUEL], h, self.weights)
-        return ca.Function(
-            f"interval_{spec.phase.name.lower()}",
-            [z, ua, ub, h],
-            [z_end, jerk, cost],
-            ["z", "u_a", "u_b", "h"],
-            ["z_end", "jerk", "cost"],
-        )
-
-    def _node_fn(self, spec: Any) -> ca.Function:
-        """Path constraints, the actuator limits between two nodes, the phase-end residuals."""
-        p, sc = self.params, self.scenario
-        z, u, u_next, h = (
-            ca.SX.sym("z", S.N_Z),
-            ca.SX.sym("u", S.N_U),
-            ca.SX.sym("u_next", S.N_U),
-            ca.SX.sym("h"),
-        )
-        g_path = ca.vertcat(*path_constraints(z, u, p, sc, CASADI))
-        lim, dt = p.limits, self.options.dt
-        fuel_scales = (10.0, 10.0, 1e4, 1e4, 1e4)  # mg/cycle, mg/cycle, W x3
-        g_fuel = [
-            r / k
-            for r, k in zip(
-                fuel_limit_residuals(u_next[S.U_MF], z, p, CASADI), fuel_scales, strict=True
-            )
-        ]
-        wg_room, gen_room = rate_room(z, h, p)
-        d_wg = u_next[S.U_WG] - u[S.U_WG]
-        d_gen = u_next[S.P_GEN] - u[S.P_GEN]
-        wg_scale, gen_scale = lim.c_wg * dt, lim.c_gen * 100.0 * dt
-        g_act = ca.vertcat(
-            *g_fuel,
-            (d_wg - wg_room) / wg_scale,
-            (-d_wg - wg_room) / wg_scale,
-            (d_gen - gen_room) / gen_scale,
-            (-d_gen - gen_room) / gen_scale,
-        )
-        return ca.Function(
-            f"node_{spec.phase.name.lower()}",
-            [z, u, u_next, h],
-            [g_path, g_act],
-            ["z", "u", "u_next", "h"],
-            ["g_path", "g_act"],
-        )
-
-    def _end_fn(self, spec: Any) -> ca.Function:
-        z, u = ca.SX.sym("z", S.N_Z), ca.SX.sym("u", S.N_U)
-        zdot = rhs(spec, z, u, self.params, self.scenario, CASADI)
-        res = [
-            c.residual(z, u, zdot, self.params, self.scenario, CASADI) / c.tol
-            for c in spec.end_conditions
-        ]
-        return ca.Function(f"end_{spec.phase.name.lower()}", [z, u], [ca.vertcat(*res)])
-
-    def _build(self) -> None:
-        o = self.options
-        counts, durations = self._grid()
-        self.counts = counts
-        w: list[ca.MX] = []  # decision variables (scaled)
-        g: list[ca.MX] = []
-        lbg: list[float] = []
-        ubg: list[float] = []
-        self._g_kinds: list[tuple[str, int]] = []
-        objective: ca.MX = ca.MX(0)
-        z_s = ca.DM(Z_SCALE)
-        u_s = ca.DM(U_SCALE)
-        lim = self.params.limits
-        u_lo = np.array([lim.u_mf[0], lim.u_wg[0], lim.p_gen[0]]) / U_SCALE
-        u_hi = np.array([lim.u_mf[1], lim.u_wg[1], lim.p_gen[1]]) / U_SCALE
-        lbw: list[np.ndarray] = []
-        ubw: list[np.ndarray] = []
-        self._Z: list[ca.MX] = []
-        self._U: list[ca.MX] = []
-        self._jerk: list[ca.MX] = []
-        self._cost: list[ca.MX] = []
-        prev_z_end: ca.MX | None = None
-        prev_u_end: ca.MX | None = None
-
-        def add(expr: ca.MX, lo: float | np.ndarray, hi: float | np.ndarray, kind: str) -> None:
-            n = expr.numel()
-            g.append(ca.vec(expr))
-            lbg.extend(np.broadcast_to(lo, (n,)).tolist())
-            ubg.extend(np.broadcast_to(hi, (n,)).tolist())
-            self._g_kinds.append((kind, n))
-
-        for spec, n, dur in zip(PHASES, counts, durations, strict=True):
-            Zs = ca.MX.sym(f"Z{spec.phase}", S.N_Z, n + 1)
-            Us = ca.MX.sym(f"U{spec.phase}", S.N_U, n + 1)
-            w += [ca.vec(Zs), ca.vec(Us)]
-            lbw += [np.full(S.N_Z * (n + 1), -np.inf), np.tile(u_lo, n + 1)]
-            ubw += [np.full(S.N_Z * (n + 1), np.inf), np.tile(u_hi, n + 1)]
-            Z = ca.repmat(z_s, 1, n + 1) * Zs
-            U = ca.repmat(u_s, 1, n + 1) * Us
-            self._Z.append(Z)
-            self._U.append(U)
-            h = dur / n
-            # RK4 substeps from the longest interval the phase may have (its duration is a
-            # decision variable of the min-time problem)
-            h_bound = o.max_durations[spec.phase] / n if self.schedule.mode == "event" else h
-            n_sub = substeps(spec, float(h_bound), o.h_max, o.h_lash)
-            F = self._interval_fn(spec, n_sub).map(n)
-            hs = ca.repmat(h if isinstance(h, ca.MX) else ca.MX(h), 1, n)
-            z_end, jerk, cost = F(Z[:, :n], U[:, :n], U[:, 1:], hs)
-            add((z_end - Z[:, 1:]) / ca.repmat(z_s, 1, n), 0.0, 0.0, f"{spec.label}: shooting")
-            node = self._node_fn(spec).map(n)
-            g_path, g_act = node(Z[:, :n], U[:, :n], U[:, 1:], hs)
-            add(g_path, -np.inf, 0.0, f"{spec.label}: path")
-            add(g_act, -np.inf, 0.0, f"{spec.label}: actuators")
-            self._jerk.append(ca.sum2(jerk))
-            self._cost.append(ca.sum2(cost))
-            objective = objective + ca.sum2(cost)
-            if prev_z_end is None or prev_u_end is None:  # the computed steady start, eq. (28)
-                start = self.boundary.start
-                add(Zs[:, 0] - start.z / Z_SCALE, 0.0, 0.0, "start state")
-                add(Us[:, 0] - start.u / U_SCALE, 0.0, 0.0, "start controls")
-            else:  # phase linkage with the state map of the phase start
-                mapped = enter(spec, prev_z_end, self.params, self.scenario, CASADI)
-                add((Z[:, 0] - mapped) / z_s, 0.0, 0.0, f"{spec.label}: linkage")
-                add((U[:, 0] - prev_u_end) / u_s, 0.0, 0.0, f"{spec.label}: control linkage")
-            res = self._end_fn(spec)(Z[:, n], U[:, n])
-            for k, cond in enumerate(spec.end_conditions):
-                hi = 0.0 if cond.kind == "eq" else np.inf
-                add(res[k], 0.0, hi, f"{spec.label}: {cond.name}")
-            prev_z_end, prev_u_end = Z[:, n], U[:, n]
-        assert prev_z_end is not None and prev_u_end is not None
-        g_end = ca.vertcat(
-            *path_constraints(prev_z_end, prev_u_end, self.params, self.scenario, CASADI)
-        )
-        add(g_end, -np.inf, 0.0, "final node: path")
-        if self.schedule.mode == "event":
-            w.append(self.T)
-            sch = self.schedule
-            lo_t = np.array(sch.min_durations, dtype=float)
-            hi_t = np.array(o.max_durations, dtype=float)
-            lo_t[Phase.SYNC] = hi_t[Phase.SYNC] = sch.min_durations[Phase.SYNC]
-            lbw.append(lo_t)
-            ubw.append(hi_t)
-        self._w = ca.vertcat(*w)
-        self._lbw, self._ubw = np.concatenate(lbw), np.concatenate(ubw)
-        self._g = ca.vertcat(*g)
-        self._lbg, self._ubg = np.array(lbg), np.array(ubg)
-        self._objective = objective
-        opts = {
+        grid = o.grid
+        if start is None:
+            if grid.first_phase != 0:
+                raise ValueError("a grid that starts after the torque phase needs a start state")
+            start = (self.boundary.start.z, self.boundary.start.u)
+        self.p = parameter_vector(self.weights, self.scenario, *start)
+        self.t_lo, self.t_hi = self._duration_bounds()
+        solver_options = {
             "ipopt.tol": o.tol,
-            "ipopt.constr_viol_tol": 1e-9,
+            "ipopt.constr_viol_tol": 1e-8,
             "ipopt.max_iter": o.max_iter,
             "ipopt.print_level": 0,
             "print_time": False,
             "ipopt.sb": "yes",
             **dict(o.ipopt),
         }
-        self.nlp = {"x": self._w, "f": self._objective, "g": self._g}
-        self.solver_options = opts
-        self.solver = ca.nlpsol("gearshift_ocp", "ipopt", self.nlp, opts)
-        self._outputs = ca.Function(
-            "outputs",
-            [self._w],
-            [
-                ca.vertcat(*[ca.vec(z) for z in self._Z]),
-                ca.vertcat(*[ca.vec(u) for u in self._U]),
-                ca.vertcat(*self._jerk),
-                ca.vertcat(*self._cost),
-                self.T if self.schedule.mode == "event" else ca.DM.zeros(1),
-            ],
+        self.nlp = shift_nlp(
+            self.params, grid, self.scenario.backlash_side, o.compiled, solver_options
         )
-        self._g_fn = ca.Function("g", [self._w], [self._g])
+        self.build_time = time.perf_counter() - t0
+
+    def _duration_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        o, sch, grid = self.options, self.schedule, self.options.grid
+        hi = np.array(grid.max_durations, float)
+        first = grid.first_phase
+        if o.problem == "min-time":
+            lo = np.array(sch.min_durations[first:], float)
+            if first <= Phase.SYNC:  # the synchronisation time is fixed (eq. 30, problem 1)
+                lo[Phase.SYNC - first] = hi[Phase.SYNC - first] = sch.min_durations[Phase.SYNC]
+            lo = np.minimum(lo, hi)
+            return lo, hi
+        fixed = np.array(o.durations if o.durations is not None else sch.durations[first:], float)
+        if fixed.shape != hi.shape or np.any(fixed > hi + 1e-12):
+            raise ValueError(
+                f"durations {tuple(fixed)} must be {len(hi)} values within the grid's "
+                f"max_durations {grid.max_durations}"
+            )
+        return fixed, fixed.copy()
+
+    @property
+    def counts(self) -> tuple[int, ...]:
+        """Shooting intervals per phase."""
+        return self.options.grid.intervals
 
     # -- guesses -------------------------------------------------------------------------
     def guess_from_trajectory(
         self, times: np.ndarray, z: np.ndarray, u: np.ndarray, phases: np.ndarray
     ) -> np.ndarray:
         """Scaled initial guess interpolated from a simulated trajectory (nodes of each phase)."""
-        parts = []
-        for spec, n in zip(PHASES, self.counts, strict=True):
+        zs, us, T = [], [], []
+        for k, (spec, n) in enumerate(zip(self.options.grid.specs, self.counts, strict=True)):
             mask = phases == spec.phase
             tp, zp, up = times[mask], z[mask], u[mask]
             if len(tp) < 2:
                 raise ValueError(f"the guess trajectory never enters the {spec.label} phase")
             grid = np.linspace(tp[0], tp[-1], n + 1)
-            zi = np.stack([np.interp(grid, tp, zp[:, i]) for i in range(S.N_Z)])
-            ui = np.stack([np.interp(grid, tp, up[:, i]) for i in range(S.N_U)])
-            parts += [
-                (zi / Z_SCALE[:, None]).ravel(order="F"),
-                (ui / U_SCALE[:, None]).ravel(order="F"),
-            ]
-        if self.schedule.mode == "event":
-            parts.append(np.array([np.ptp(times[phases == s.phase]) for s in PHASES]))
-        return np.concatenate(parts)
+            zs.append(np.stack([np.interp(grid, tp, zp[:, i]) for i in range(S.N_Z)], axis=1))
+            us.append(np.stack([np.interp(grid, tp, up[:, i]) for i in range(S.N_U)], axis=1))
+            T.append(float(np.clip(tp[-1] - tp[0], self.t_lo[k], self.t_hi[k])))
+        return self.nlp.pack(zs, us, T)
+
+    def guess_from_solution(self, sol: Solution) -> np.ndarray:
+        """Scaled guess interpolated from another solution with the same phases (any grid)."""
+        t = np.concatenate([p.t for p in sol.phases])
+        z = np.concatenate([p.z for p in sol.phases])
+        u = np.concatenate([p.u for p in sol.phases])
+        ph = np.concatenate([np.full(len(p.t), int(p.phase)) for p in sol.phases])
+        return self.guess_from_trajectory(t, z, u, ph)
 
     # -- solving -------------------------------------------------------------------------
     def solve(
         self,
-        guess: np.ndarray,
-        lam_g: np.ndarray | None = None,
-        lam_x: np.ndarray | None = None,
-        warm: bool = False,
+        guess: np.ndarray | None = None,
+        warm: Solution | NlpResult | None = None,
+        extra: dict[str, Any] | None = None,
     ) -> Solution:
-        """Solve from a scaled guess; the result always carries IPOPT's status."""
-        args: dict[str, Any] = dict(
-            x0=guess, lbx=self._lbw, ubx=self._ubw, lbg=self._lbg, ubg=self._ubg
-        )
-        if warm and lam_g is not None and lam_x is not None:
-            args.update(lam_g0=lam_g, lam_x0=lam_x)
-        t0 = time.perf_counter()
-        res = self.solver(**args)
-        solve_time = time.perf_counter() - t0
-        st = self.solver.stats()
-        x = np.asarray(res["x"]).ravel()
-        self.last = {
-            "x": x,
-            "lam_g": np.asarray(res["lam_g"]).ravel(),
-            "lam_x": np.asarray(res["lam_x"]).ravel(),
-        }
-        stats = SolverStats(
-            status=str(st.get("return_status", "unknown")),
-            success=bool(st.get("success", False)),
-            iterations=int(st.get("iter_count", -1)),
-            solve_time=solve_time,
-            build_time=self.build_time,
-            objective=float(res["f"]),
-            max_violation=self.max_violation(x),
-        )
-        return self._solution(x, stats)
+        """Solve from a scaled guess (default: the point of ``warm``), with the multipliers of
+        ``warm`` (a solution of this NLP for other parameters or bounds) if given."""
+        if isinstance(warm, Solution):
+            warm = _as_result(warm)
+        res = self.nlp.solve(guess, self.p, self.t_lo, self.t_hi, warm=warm, extra=extra)
+        self.last = res
+        return self._solution(res)
 
     def evaluate(self, x: np.ndarray) -> tuple[float, dict[str, np.ndarray]]:
-        """Objective and the constraint rows grouped by kind (residuals above their bounds)."""
-        gx = np.asarray(self._g_fn(x)).ravel()
-        viol = np.maximum(np.maximum(gx - self._ubg, self._lbg - gx), 0.0)
-        rows, i = {}, 0
-        for kind, n in self._g_kinds:
-            rows[kind] = viol[i : i + n]
-            i += n
-        f = float(ca.Function("f", [self._w], [self._objective])(x))
-        return f, rows
+        """Objective and the constraint rows' violations grouped by kind."""
+        return self.nlp.objective_at(x, self.p), self.nlp.violations(x, self.p)
 
     def max_violation(self, x: np.ndarray) -> float:
         """Largest violation of the constraints and bounds at x, recomputed (scaled rows)."""
-        gx = np.asarray(self._g_fn(x)).ravel()
-        viol_g = np.maximum(np.maximum(gx - self._ubg, self._lbg - gx), 0.0)
-        viol_x = np.maximum(np.maximum(x - self._ubw, self._lbw - x), 0.0)
-        return float(max(viol_g.max(initial=0.0), viol_x.max(initial=0.0)))
+        return self.nlp.max_violation(x, self.p, *self.nlp.bounds(self.t_lo, self.t_hi))
 
-    def _solution(self, x: np.ndarray, stats: SolverStats) -> Solution:
-        z_all, u_all, jerk, cost, durations = (np.asarray(v).ravel() for v in self._outputs(x))
-        if self.schedule.mode == "fixed":
-            durations = np.array(self.schedule.durations, dtype=float)
-        phases, iz, iu, t0 = [], 0, 0, 0.0
-        for k, (spec, n) in enumerate(zip(PHASES, self.counts, strict=True)):
-            z = z_all[iz : iz + S.N_Z * (n + 1)].reshape(n + 1, S.N_Z)
-            u = u_all[iu : iu + S.N_U * (n + 1)].reshape(n + 1, S.N_U)
-            iz += S.N_Z * (n + 1)
-            iu += S.N_U * (n + 1)
-            t = t0 + np.linspace(0.0, durations[k], n + 1)
-            fuel = float(z[-1, S.M_FUEL] - z[0, S.M_FUEL])
+    def _solution(self, res: NlpResult) -> Solution:
+        stats = SolverStats(
+            status=res.status,
+            success=res.status == "Solve_Succeeded" and res.max_violation <= 1e-6,
+            iterations=res.iterations,
+            solve_time=res.solve_time,
+            build_time=self.build_time,
+            objective=res.objective,
+            max_violation=res.max_violation,
+        )
+        phases, t0 = [], 0.0
+        for spec, ph in zip(self.options.grid.specs, self.nlp.unpack(res.x, self.p), strict=True):
+            n = len(ph["z"]) - 1
+            t = t0 + np.linspace(0.0, ph["duration"], n + 1)
+            fuel = float(ph["z"][-1, S.M_FUEL] - ph["z"][0, S.M_FUEL])
             phases.append(
-                PhaseTrajectory(spec.phase, t, z, u, float(jerk[k]), fuel, float(cost[k]))
+                PhaseTrajectory(spec.phase, t, ph["z"], ph["u"], ph["jerk"], fuel, ph["cost"])
             )
             t0 = float(t[-1])
         return Solution(
@@ -456,8 +472,25 @@ class ShiftOcp:
             params=self.params,
             scenario=self.scenario,
             options=self.options,
-            objective=stats.objective,
+            objective=res.objective,
+            raw={"x": res.x, "lam_g": res.lam_g, "lam_x": res.lam_x},
         )
+
+
+def _as_result(sol: Solution) -> NlpResult:
+    if not sol.raw:
+        raise ValueError("the solution carries no NLP point to warm-start from")
+    return NlpResult(
+        x=sol.raw["x"],
+        lam_g=sol.raw["lam_g"],
+        lam_x=sol.raw["lam_x"],
+        objective=sol.objective,
+        status=sol.stats.status,
+        success=sol.stats.success,
+        iterations=sol.stats.iterations,
+        solve_time=sol.stats.solve_time,
+        max_violation=sol.stats.max_violation,
+    )
 
 
 def simulate_heuristic(
@@ -505,7 +538,7 @@ def simulate_heuristic(
 
 
 # -- solutions as files ----------------------------------------------------------------------
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 
 
 def objective_split(sol: Solution) -> dict[str, dict[str, float]]:
@@ -568,6 +601,8 @@ def save_solution(sol: Solution, path: str) -> None:
     arrays: dict[str, Any] = {"meta": np.array(json.dumps(meta))}
     for k, p in enumerate(sol.phases):
         arrays[f"t{k}"], arrays[f"z{k}"], arrays[f"u{k}"] = p.t, p.z, p.u
+    for key, value in sol.raw.items():
+        arrays[f"raw_{key}"] = value
     tmp = f"{path}.tmp.npz"
     np.savez_compressed(tmp, **arrays)
     os.replace(tmp, path)
@@ -593,10 +628,15 @@ def load_solution(path: str) -> Solution:
             )
             for k, m in enumerate(meta["phases"])
         ]
+        raw = {k[4:]: data[k] for k in data.files if k.startswith("raw_")}
     opts: dict[str, Any] = {
         k: tuple(v) if isinstance(v, list) else v for k, v in meta["options"].items()
     }
     opts["ipopt"] = tuple(tuple(x) for x in opts.get("ipopt", ()))
+    grid: dict[str, Any] = {
+        k: tuple(v) if isinstance(v, list) else v for k, v in opts["grid"].items()
+    }
+    opts["grid"] = Grid(**grid)
     sc: dict[str, Any] = dict(meta["scenario"])
     return Solution(
         phases=phases,
@@ -605,13 +645,17 @@ def load_solution(path: str) -> Solution:
         scenario=Scenario(**sc),
         options=OcpOptions(**opts),
         objective=meta["objective"],
+        meta={
+            k: meta[k] for k in ("attempts", "total_iterations", "total_solve_time") if k in meta
+        },
+        raw=raw,
     )
 
 
 # -- robust solving --------------------------------------------------------------------------
 def heuristic_guess(ocp: ShiftOcp) -> np.ndarray:
     """Initial guess of an OCP from a simulation of the heuristic controller."""
-    t, z, u, ph = simulate_heuristic(ocp.params, ocp.scenario, ocp.schedule, ocp.options.dt)
+    t, z, u, ph = simulate_heuristic(ocp.params, ocp.scenario, ocp.schedule, ENV_DT)
     return ocp.guess_from_trajectory(t, z, u, ph)
 
 
@@ -621,55 +665,77 @@ WARM_START = {
     "ipopt.warm_start_mult_bound_push": 1e-9,
     "ipopt.mu_init": 1e-5,
 }
+ADAPTIVE = {"ipopt.mu_strategy": "adaptive"}
 
 
-def solve_robust(ocp: ShiftOcp, guess: np.ndarray | None = None, seed: int = 0) -> Solution:
+def solve_robust(
+    ocp: ShiftOcp,
+    guess: np.ndarray | None = None,
+    warm: Solution | None = None,
+    seed: int = 0,
+) -> Solution:
     """Solve with a bounded retry ladder; the returned solution says what was tried.
 
-    Rungs: the guess with IPOPT's adaptive barrier update (on the default scenario it reached a
-    lower optimum in fewer iterations than the monotone one); a primal-dual warm restart from
-    where that stopped (an "acceptable" or iteration-limited end is usually close); the guess
-    with the monotone update, and its warm restart; the guess perturbed by 1 % (the rung that
-    recovers most failures in practice, numerics-and-benchmarks.md 4.4). The first
+    Rungs: a primal-dual warm start from ``warm`` (a solution of the same NLP for nearby
+    parameters: the previous point of a sweep); for the jerk + fuel problem without one, the
+    continuation from the jerk-only optimum (solved first, by this ladder); the guess with IPOPT's
+    adaptive barrier update; a primal-dual warm restart from where the previous rung stopped (an
+    "acceptable" or iteration-limited end is usually close); the guess with the monotone update
+    and its warm restart; the guess perturbed by 1 % (numerics-and-benchmarks.md 4.4). The first
     ``Solve_Succeeded`` with a recomputed violation <= 1e-6 is returned; otherwise the last
-    attempt, whose status says it failed.
+    attempt, whose status says that it failed.
     """
-    x0 = heuristic_guess(ocp) if guess is None else guess
+    attempts: list[dict[str, Any]] = []
+    if warm is None and ocp.options.problem == "min-jerk-fuel":
+        jerk_only = ShiftOcp(
+            ocp.params,
+            ocp.scenario,
+            dataclasses.replace(ocp.options, problem="min-jerk", delta=None),
+            ocp.schedule,
+        )
+        base = solve_robust(jerk_only, guess=guess, seed=seed)
+        attempts += [
+            {**a, "rung": f"continuation from min-jerk: {a['rung']}"} for a in base.meta["attempts"]
+        ]
+        if base.stats.success:
+            warm = base
+    x0 = heuristic_guess(ocp) if guess is None and warm is None else guess
     rng = np.random.default_rng(seed)
-    attempts = []
-    adaptive = {"ipopt.mu_strategy": "adaptive"}
-    rungs: list[tuple[str, np.ndarray | None, dict[str, Any]]] = [
-        ("guess, mu_strategy=adaptive", x0, adaptive),
-        ("warm restart", None, WARM_START),
+    rungs: list[tuple[str, Any, dict[str, Any]]] = []
+    if warm is not None:
+        rungs.append(("warm start from a neighbouring solution", warm, WARM_START))
+        rungs.append(("warm restart", "last", WARM_START))
+    if x0 is None and warm is not None:
+        x0 = ocp.guess_from_solution(warm)
+    assert x0 is not None
+    rungs += [
+        ("guess, mu_strategy=adaptive", x0, ADAPTIVE),
+        ("warm restart", "last", WARM_START),
         ("guess, monotone mu", x0, {}),
-        ("warm restart", None, WARM_START),
-        ("perturbed 1e-2, adaptive", x0 * (1 + 1e-2 * rng.standard_normal(x0.shape)), adaptive),
+        ("warm restart", "last", WARM_START),
+        ("perturbed 1e-2, adaptive", x0 * (1 + 1e-2 * rng.standard_normal(x0.shape)), ADAPTIVE),
     ]
     sol = None
-    for name, x, extra in rungs:
-        solver = ocp.solver
-        if extra:
-            ocp.solver = ca.nlpsol(
-                "gearshift_ocp_retry", "ipopt", ocp.nlp, {**ocp.solver_options, **extra}
-            )
-        try:
-            if x is None:  # warm restart from the previous rung's end point and multipliers
-                last = ocp.last
-                sol = ocp.solve(last["x"], lam_g=last["lam_g"], lam_x=last["lam_x"], warm=True)
-            else:
-                sol = ocp.solve(x)
-        finally:
-            ocp.solver = solver
+    for name, start, extra in rungs:
+        if isinstance(start, str):
+            sol = ocp.solve(warm=ocp.last, extra=extra)
+        elif isinstance(start, Solution):
+            sol = ocp.solve(guess, warm=start, extra=extra)
+        else:
+            sol = ocp.solve(start, extra=extra)
         attempts.append(
             {
                 "rung": name,
                 "status": sol.stats.status,
                 "iterations": sol.stats.iterations,
                 "solve_time": sol.stats.solve_time,
+                "objective": sol.objective,
             }
         )
-        if sol.stats.status == "Solve_Succeeded" and sol.stats.max_violation <= 1e-6:
+        if sol.stats.success:
             break
     assert sol is not None
-    sol.meta["attempts"] = attempts
+    sol.meta["attempts"] = attempts  # stats are the last IPOPT call's; these are all of them
+    sol.meta["total_iterations"] = sum(a["iterations"] for a in attempts)
+    sol.meta["total_solve_time"] = sum(a["solve_time"] for a in attempts)
     return sol

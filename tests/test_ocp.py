@@ -6,15 +6,15 @@ import numpy as np
 import pytest
 
 from baselines.heuristic import HeuristicController
+from baselines.multiphase import NlpResult
 from baselines.ocp import (
+    ENV_DT,
     Z_SCALE,
     OcpOptions,
     ShiftOcp,
-    SolverStats,
     load_solution,
     save_solution,
     simulate_heuristic,
-    solve_robust,
 )
 from gearshift_env.model.cost import MIN_JERK
 from gearshift_env.simulator import Simulator
@@ -22,7 +22,7 @@ from gearshift_env.simulator import Simulator
 
 @pytest.fixture(scope="module")
 def min_jerk_ocp():
-    return ShiftOcp(options=OcpOptions(problem="min-jerk"))
+    return ShiftOcp(options=OcpOptions(problem="min-jerk", compiled=False))
 
 
 def test_env_rollout_is_a_feasible_point_of_the_transcription(min_jerk_ocp):
@@ -30,13 +30,13 @@ def test_env_rollout_is_a_feasible_point_of_the_transcription(min_jerk_ocp):
     constraint to round-off, and the OCP objective equals the env's running cost: the NumPy
     simulator and the CasADi transcription integrate the same equations on the same grid."""
     ocp = min_jerk_ocp
-    t, z, u, phase = simulate_heuristic(ocp.params, ocp.scenario, ocp.schedule, ocp.options.dt)
+    t, z, u, phase = simulate_heuristic(ocp.params, ocp.scenario, ocp.schedule, ENV_DT)
     x = ocp.guess_from_trajectory(t, z, u, phase)
     f, rows = ocp.evaluate(x)
     for kind, viol in rows.items():
         if "shooting" in kind or "linkage" in kind or kind.startswith("start"):
             assert viol.max(initial=0.0) < 1e-8, kind
-    sim = Simulator(ocp.params, ocp.scenario, ocp.schedule, weights=MIN_JERK, dt=ocp.options.dt)
+    sim = Simulator(ocp.params, ocp.scenario, ocp.schedule, weights=MIN_JERK, dt=ENV_DT)
     ctl = HeuristicController(ocp.params, ocp.scenario, ocp.schedule)
     running = 0.0
     while not sim.state.done:
@@ -48,12 +48,21 @@ def test_env_rollout_is_a_feasible_point_of_the_transcription(min_jerk_ocp):
 
 def test_solution_file_round_trip(min_jerk_ocp, tmp_path):
     ocp = min_jerk_ocp
-    t, z, u, phase = simulate_heuristic(ocp.params, ocp.scenario, ocp.schedule, ocp.options.dt)
+    t, z, u, phase = simulate_heuristic(ocp.params, ocp.scenario, ocp.schedule, ENV_DT)
     x = ocp.guess_from_trajectory(t, z, u, phase)
-    stats = SolverStats(
-        "not solved (a guess)", False, 0, 0.0, ocp.build_time, 0.0, ocp.max_violation(x)
+    n = len(ocp.nlp.lbg)
+    res = NlpResult(
+        x,
+        np.zeros(n),
+        np.zeros_like(x),
+        0.0,
+        "not solved (a guess)",
+        False,
+        0,
+        0.0,
+        ocp.max_violation(x),
     )
-    sol = ocp._solution(x, stats)
+    sol = ocp._solution(res)
     path = tmp_path / "guess.npz"
     save_solution(sol, str(path))
     back = load_solution(str(path))
@@ -72,30 +81,96 @@ def test_bad_options_raise():
         OcpOptions(problem="min-cost")
     with pytest.raises(ValueError, match="delta"):
         OcpOptions(problem="min-jerk-fuel", delta=-1.0)
+    with pytest.raises(ValueError, match="durations"):
+        OcpOptions(durations=(0.7, 0.0, 0.2, 0.4))
 
 
-def test_min_jerk_solve_and_replay_in_env(min_jerk_ocp):
-    """Solve the default min-jerk problem; its controls replayed in Gearshift-v0 land on the
-    OCP states and the env's episode cost equals the OCP objective within 1 %."""
+def test_min_jerk_solve_and_replay_in_env(tmp_path):
+    """Solve the default min-jerk problem with the compiled NLP; the OCP replay policy in
+    Gearshift-v0 lands on the OCP states and the env's episode cost equals the objective
+    within 1 %. Solved twice through the solution cache: the second call loads the file."""
     import gymnasium as gym
 
     import gearshift_env  # noqa: F401
-    from baselines.heuristic import physical_to_action
+    from baselines.expert import OcpReplayPolicy, cached_solve
 
-    sol = solve_robust(min_jerk_ocp)
+    ocp = ShiftOcp(options=OcpOptions(problem="min-jerk"))
+    assert ocp.nlp.library is not None
+    sol = cached_solve(ocp, tmp_path)
     print(sol.stats, sol.meta)
-    assert sol.stats.status == "Solve_Succeeded", sol.meta
+    assert sol.stats.status == "Solve_Succeeded" and sol.stats.success, sol.meta
     assert sol.stats.max_violation <= 1e-6
+    again = cached_solve(ShiftOcp(options=OcpOptions(problem="min-jerk")), tmp_path)
+    assert "cached" in again.meta and again.objective == sol.objective
     env = gym.make("Gearshift-v0", weights={"fuel": 0.0})
-    env.reset(seed=0)
+    _, info = env.reset(seed=0)
+    policy = OcpReplayPolicy(sol)
     # the OCP's node after every env step; at a phase end the env holds the next phase's start
     nodes = [
         np.vstack([p.z[1:-1], nxt.z[:1]])
         for p, nxt in zip(sol.phases[:-1], sol.phases[1:], strict=True)
     ]
     z_ocp = np.concatenate([*nodes, sol.phases[-1].z[1:]])
-    for k, u in enumerate(sol.controls()):
-        _, _, term, _, info = env.step(physical_to_action(u, env.unwrapped.params))
-        assert np.max(np.abs(np.array(env.unwrapped.sim.state.z) - z_ocp[k]) / Z_SCALE) < 1e-5
+    worst = 0.0
+    for k in range(len(z_ocp)):
+        _, _, term, _, info = env.step(policy(info))
+        z_env = np.array(env.unwrapped.sim.state.z)
+        worst = max(worst, float(np.max(np.abs(z_env - z_ocp[k]) / Z_SCALE)))
+    print("largest scaled state difference of the replay:", worst)
+    assert worst < 1e-5
     assert term and info["shift"]["success"] and info["shift"]["within_tolerance"]
     assert info["shift"]["J"] == pytest.approx(sol.objective, rel=0.01)
+
+
+def test_cached_solve_resumes_without_solving_again(min_jerk_ocp, tmp_path, monkeypatch):
+    """A finished solve is loaded from its file, failed ones included; other options miss."""
+    import baselines.expert as expert
+
+    calls = []
+
+    def fake_solve(ocp, guess=None, warm=None):
+        calls.append(ocp.options)
+        t, z, u, phase = simulate_heuristic(ocp.params, ocp.scenario, ocp.schedule, ENV_DT)
+        x = ocp.guess_from_trajectory(t, z, u, phase)
+        res = NlpResult(
+            x,
+            np.zeros(len(ocp.nlp.lbg)),
+            np.zeros_like(x),
+            1.0,
+            "Maximum_Iterations_Exceeded",
+            False,
+            400,
+            1.0,
+            ocp.max_violation(x),
+        )
+        return ocp._solution(res)
+
+    monkeypatch.setattr(expert, "_solve_robust", fake_solve)
+    first = expert.cached_solve(min_jerk_ocp, tmp_path, name="x")
+    second = expert.cached_solve(min_jerk_ocp, tmp_path, name="x")
+    assert len(calls) == 1 and "cached" in second.meta
+    assert second.stats.status == "Maximum_Iterations_Exceeded" and not second.stats.success
+    np.testing.assert_array_equal(first.raw["x"], second.raw["x"])
+    other = ShiftOcp(options=OcpOptions(problem="min-jerk", compiled=False, tol=1e-7))
+    expert.cached_solve(other, tmp_path, name="x")
+    assert len(calls) == 2
+
+
+def test_invalid_grids_and_durations_raise():
+    from baselines.ocp import Grid
+
+    with pytest.raises(ValueError, match="intervals"):
+        Grid(intervals=(10, 10, 10))
+    with pytest.raises(ValueError, match="max_durations"):
+        Grid(max_durations=(0.7, 0.3, 0.2, -1.0))
+    with pytest.raises(ValueError, match="within the grid"):
+        ShiftOcp(
+            options=OcpOptions(problem="min-jerk", durations=(1.0, 0.3, 0.2, 0.4), compiled=False)
+        )
+    with pytest.raises(ValueError, match="start state"):
+        ShiftOcp(
+            options=OcpOptions(
+                grid=Grid(intervals=(75, 50, 100), max_durations=(0.3, 0.2, 0.4), first_phase=1),
+                compiled=False,
+            )
+        )

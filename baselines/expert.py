@@ -1,0 +1,218 @@
+"""The OCP as the expert and the yardstick: cached optimal solves, J*(scenario) and policies.
+
+* ``cached_solve``: ``solve_robust`` behind a folder of solution files named by a hash of what
+  determines the answer (parameters, scenario, options, schedule, and the source of the model
+  and of the transcription), so a sweep or a scoring run that is interrupted resumes without
+  redoing finished solves, and a model change never serves a stale optimum.
+* ``optimal_cost``: J*(scenario), the optimal episode cost under the env's default cost.
+* ``OcpReplayPolicy``: replays a solution open loop in ``Gearshift-v0``.
+* ``ShrinkingHorizonPolicy``: re-solves from the env's current state (closed loop).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gearshift_env.model.cost import Weights
+from gearshift_env.model.params import Params
+from gearshift_env.model.phases import PHASES, Phase
+from gearshift_env.model.scenario import Scenario
+from gearshift_env.simulator import Schedule
+
+from .heuristic import physical_to_action
+from .ocp import ENV_DT, Grid, OcpOptions, ShiftOcp, Solution, load_solution, save_solution
+from .ocp import solve_robust as _solve_robust
+
+_SOURCES = ("gearshift_env/model", "baselines/ocp.py", "baselines/multiphase.py")
+_PHASE_OF_LABEL = {s.label: int(s.phase) for s in PHASES}
+
+
+def _source_digest() -> str:
+    root = Path(__file__).resolve().parent.parent
+    h = hashlib.sha256()
+    for name in _SOURCES:
+        path = root / name
+        for f in sorted(path.rglob("*.py")) if path.is_dir() else [path]:
+            h.update(f.read_bytes())
+    return h.hexdigest()
+
+
+def solution_key(
+    params: Params, scenario: Scenario, options: OcpOptions, schedule: Schedule | None = None
+) -> str:
+    """Hash of everything that determines an optimum (the solver's own options included)."""
+    spec = {
+        "params": dataclasses.asdict(params),
+        "scenario": dataclasses.asdict(scenario),
+        "options": dataclasses.asdict(options),
+        "schedule": dataclasses.asdict(schedule or Schedule()),
+        "source": _source_digest(),
+    }
+    return hashlib.sha256(json.dumps(spec, sort_keys=True, default=str).encode()).hexdigest()[:24]
+
+
+def default_cache() -> Path:
+    """Folder of cached solutions (``GEARSHIFT_CACHE``, default ~/.cache/gearshift)."""
+    root = os.environ.get("GEARSHIFT_CACHE") or os.path.join(
+        os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "gearshift"
+    )
+    return Path(root) / "solutions"
+
+
+def cached_solve(
+    ocp: ShiftOcp,
+    folder: str | Path | None = None,
+    warm: Solution | None = None,
+    guess: np.ndarray | None = None,
+    name: str | None = None,
+) -> Solution:
+    """``solve_robust`` unless this exact problem was solved before (then it is loaded).
+
+    Failed solves are stored too, with their status, so a resumed sweep does not repeat them;
+    delete the file to retry. ``name`` adds a readable prefix to the file name.
+    """
+    folder = Path(folder) if folder is not None else default_cache()
+    key = solution_key(ocp.params, ocp.scenario, ocp.options, ocp.schedule)
+    path = folder / f"{name + '-' if name else ''}{key}.npz"
+    if path.exists():
+        sol = load_solution(str(path))
+        sol.meta["cached"] = str(path)
+        return sol
+    sol = _solve_robust(ocp, guess=guess, warm=warm)
+    folder.mkdir(parents=True, exist_ok=True)
+    save_solution(sol, str(path))
+    return sol
+
+
+def optimal_cost(
+    scenario: Scenario | None = None,
+    params: Params | None = None,
+    folder: str | Path | None = None,
+) -> Solution:
+    """J*(scenario): the jerk + fuel optimum under the env's default cost (``Weights()``), on
+    the env's fixed schedule. Its ``objective`` is the best episode cost ``J`` an agent can
+    reach in ``Gearshift-v0`` for the scenario; check ``stats.success`` before scoring with it.
+    """
+    options = OcpOptions(problem="min-jerk-fuel", delta=Weights().fuel)
+    return cached_solve(ShiftOcp(params, scenario, options), folder, name="jstar")
+
+
+class OcpReplayPolicy:
+    """Open-loop replay of a solution: the action at each env step is the solution's control at
+    the step's end, interpolated on the OCP grid of the current phase (on the default grid and
+    durations the grid is the env's step grid and the replay reproduces the OCP exactly)."""
+
+    def __init__(self, sol: Solution, params: Params | None = None) -> None:
+        self.params = params or sol.params
+        self.first_phase = int(sol.phases[0].phase)
+        self.plan = {int(p.phase): (p.t - p.t[0], p.u) for p in sol.phases}
+
+    def control(self, phase: int, time_in_phase: float, dt: float = ENV_DT) -> np.ndarray:
+        """The physical control [u_mf, u_wg, P_gen] commanded for the step ending at
+        ``time_in_phase + dt`` (held at the phase's last node beyond its end)."""
+        t, u = self.plan[phase]
+        tau = min(time_in_phase + dt, float(t[-1]))
+        return np.array([np.interp(tau, t, u[:, i]) for i in range(u.shape[1])])
+
+    def __call__(self, info: dict[str, Any]) -> np.ndarray:
+        """The env action (in [-1, 1]) from the env's ``info`` of the previous step."""
+        u = self.control(_PHASE_OF_LABEL[info["phase"]], float(info["time_in_phase"]))
+        return np.asarray(physical_to_action(u, self.params), dtype=np.float32)
+
+
+class ShrinkingHorizonPolicy(OcpReplayPolicy):
+    """Closed loop: every ``every`` env steps (and at each phase start) re-solve the remaining
+    shift from the env's current state, warm-started from the current plan, and follow the new
+    plan. A re-solve that does not succeed keeps the current plan and is recorded in
+    ``self.log``. Fixed-duration problems only (the remaining durations are known)."""
+
+    def __init__(
+        self, sol: Solution, every: int = 25, max_iter: int = 60, dt: float = ENV_DT
+    ) -> None:
+        if sol.options.problem == "min-time":
+            raise ValueError("the shrinking horizon needs fixed phase durations")
+        super().__init__(sol)
+        self.sol, self.every, self.max_iter, self.dt = sol, every, max_iter, dt
+        self.durations = {int(p.phase): p.duration for p in sol.phases}
+        self.h = {int(p.phase): p.duration / (len(p.t) - 1) for p in sol.phases}
+        self.steps = 0
+        self.log: list[dict[str, Any]] = []
+        self._last_phase = -1
+
+    def __call__(self, info: dict[str, Any]) -> np.ndarray:
+        phase, tau = _PHASE_OF_LABEL[info["phase"]], float(info["time_in_phase"])
+        if phase != self._last_phase or self.steps % self.every == 0:
+            self._resolve(phase, tau, np.asarray(info["state"]), np.asarray(info["controls"]))
+            self._last_phase = phase
+        self.steps += 1
+        return super().__call__(info)
+
+    def _resolve(self, phase: int, tau: float, z: np.ndarray, u: np.ndarray) -> None:
+        remaining = self.durations[phase] - tau
+        n_first = round(remaining / self.h[phase])
+        if n_first < 2:
+            return
+        later = [s.phase for s in PHASES[phase + 1 :]]
+        intervals = (n_first, *[round(self.durations[k] / self.h[k]) for k in later])
+        durations = (n_first * self.h[phase], *[self.durations[k] for k in later])
+        base = self.sol.options
+        grid = Grid(
+            intervals=intervals,
+            max_durations=durations,
+            first_phase=phase,
+            h_max=base.grid.h_max,
+            h_lash=base.grid.h_lash,
+        )
+        options = dataclasses.replace(
+            base, grid=grid, durations=durations, compiled=False, max_iter=self.max_iter
+        )
+        ocp = ShiftOcp(self.sol.params, self.sol.scenario, options, start=(z, u))
+        guess = ocp.guess_from_trajectory(*self._plan_trajectory(phase, tau, z, u))
+        sol = ocp.solve(guess, extra={"ipopt.mu_strategy": "adaptive"})
+        self.log.append(
+            {
+                "phase": Phase(phase).name,
+                "time_in_phase": tau,
+                "status": sol.stats.status,
+                "iterations": sol.stats.iterations,
+                "solve_time": sol.stats.solve_time,
+            }
+        )
+        if sol.stats.success:
+            for p in sol.phases:
+                t = p.t - p.t[0]
+                if int(p.phase) == phase:
+                    t = t + tau  # the plan of the current phase is in time since its start
+                self.plan[int(p.phase)] = (t, p.u)
+
+    def _plan_trajectory(
+        self, phase: int, tau: float, z: np.ndarray, u: np.ndarray
+    ) -> tuple[np.ndarray, ...]:
+        """The current plan from the current state on, as (t, z, u, phase) samples."""
+        ts, zs, us, ph = [], [], [], []
+        t0 = 0.0
+        for p in self.sol.phases:
+            k = int(p.phase)
+            if k < phase:
+                continue
+            t_plan, u_plan = self.plan[k]
+            t_sol = p.t - p.t[0]
+            zp = np.stack([np.interp(t_plan, t_sol, p.z[:, i]) for i in range(p.z.shape[1])], 1)
+            keep = t_plan >= tau - 1e-12 if k == phase else np.ones(len(t_plan), bool)
+            tk, zk, uk = t_plan[keep], zp[keep], u_plan[keep]
+            if k == phase:  # start from where the env is
+                tk, zk, uk = np.r_[tau, tk], np.vstack([z, zk]), np.vstack([u, uk])
+                tk = tk - tau
+            ts.append(t0 + tk)
+            zs.append(zk)
+            us.append(uk)
+            ph.append(np.full(len(tk), k))
+            t0 = float(ts[-1][-1])
+        return np.concatenate(ts), np.vstack(zs), np.vstack(us), np.concatenate(ph)

@@ -1,0 +1,39 @@
+"""The OCP as a policy: closed loop against model mismatch (slow: many re-solves)."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import pytest
+
+import gearshift_env  # noqa: F401
+from baselines.expert import OcpReplayPolicy, ShrinkingHorizonPolicy, cached_solve
+from baselines.ocp import OcpOptions, ShiftOcp
+
+
+def _episode(env: gym.Env, policy) -> dict:
+    _, info = env.reset(seed=0)
+    while True:
+        _, _, term, trunc, info = env.step(policy(info))
+        if term or trunc:
+            return dict(info["shift"])
+
+
+@pytest.mark.slow
+def test_shrinking_horizon_corrects_a_heavier_truck(tmp_path):
+    """The plan is optimal for 40 t; the env's truck weighs 43 t. Open loop the shift ends off
+    its targets; re-solving from the measured state every 50 steps lands closer."""
+    sol = cached_solve(ShiftOcp(options=OcpOptions(problem="min-jerk-fuel")), tmp_path)
+    assert sol.stats.success
+    env = gym.make("Gearshift-v0", scenario={"m_veh": 43_000.0})
+    open_loop = _episode(env, OcpReplayPolicy(sol))
+    policy = ShrinkingHorizonPolicy(sol, every=50)
+    closed_loop = _episode(env, policy)
+    print(open_loop, closed_loop, policy.log)
+    assert any(entry["status"] == "Solve_Succeeded" for entry in policy.log)
+    assert closed_loop["success"]
+
+    def boundary(summary: dict) -> float:  # the penalty of missed end conditions, (miss/tol)^2
+        return sum(p["boundary"] for p in summary["phases"].values())
+
+    assert boundary(closed_loop) < 0.5 * boundary(open_loop)
+    assert closed_loop["J"] < open_loop["J"]
