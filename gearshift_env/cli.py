@@ -84,15 +84,18 @@ def cmd_solve(args: argparse.Namespace) -> int:
     from baselines.ocp import OcpOptions, ShiftOcp, save_solution, solve_robust
     from gearshift_env.model.scenario import scenario_from
 
-    options = OcpOptions(problem=args.problem, delta=args.delta)
+    options = OcpOptions(problem=args.problem, delta=args.delta, compiled=not args.no_compile)
     ocp = ShiftOcp(scenario=scenario_from(args.scenario or None), options=options)
     sol = solve_robust(ocp)
     st = sol.stats
     print(
-        f"{args.problem}: status={st.status}, iterations={st.iterations}, "
-        f"solve time={st.solve_time:.1f} s (build {st.build_time:.1f} s), "
-        f"max violation={st.max_violation:.2e}"
+        f"{args.problem}: status={st.status}, "
+        f"iterations={sol.meta.get('total_iterations', st.iterations)}, "
+        f"solve time={sol.meta.get('total_solve_time', st.solve_time):.1f} s "
+        f"(build {st.build_time:.1f} s), max violation={st.max_violation:.2e}"
     )
+    for a in sol.meta.get("attempts", []):
+        print(f"  {a['rung']}: {a['status']}, {a['iterations']} it, {a['solve_time']:.1f} s")
     print(
         f"duration={sum(sol.durations):.3f} s {[round(d, 3) for d in sol.durations]}, "
         f"jerk={sol.jerk:.5g}, fuel={sol.fuel * 1e3:.4f} g, objective={sol.objective:.6g}"
@@ -100,7 +103,15 @@ def cmd_solve(args: argparse.Namespace) -> int:
     if args.out:
         save_solution(sol, args.out)
         print(f"wrote {args.out}")
-    return 0 if st.status == "Solve_Succeeded" else 1
+    return 0 if st.success else 1
+
+
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    """Solve the paper's problems and write its figures and Table 3."""
+    from baselines.reproduce import reproduce
+
+    summary = reproduce(args.out)
+    return 0 if all(s["success"] for s in summary["solves"].values()) else 1
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -126,7 +137,13 @@ def main(argv: list[str] | None = None) -> int:
     solve.add_argument("--delta", type=float, default=None, help="fuel weight [1/g]")
     solve.add_argument("--scenario", type=_scenario_arg, default=None)
     solve.add_argument("--out", default=None, help="write the solution (.npz)")
+    solve.add_argument(
+        "--no-compile", action="store_true", help="evaluate the NLP in CasADi's VM (no C compiler)"
+    )
     solve.set_defaults(func=cmd_solve)
+    rep = sub.add_parser("reproduce", help="the paper's Figs. 4, 6-10 and Table 3 (PNG + CSV)")
+    rep.add_argument("--out", default="out/reproduce", help="output folder (resumable)")
+    rep.set_defaults(func=cmd_reproduce)
     args = parser.parse_args(argv)
     try:
         return int(args.func(args))

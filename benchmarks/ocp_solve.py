@@ -1,0 +1,113 @@
+"""Benchmark of the OCPs: build and solve time and iterations per problem, against the naive
+formulation of the same NLP (CasADi's virtual machine instead of compiled C) in the same run; a
+mesh check (twice the shooting intervals); and the wall time of a whole ``gearshift reproduce``.
+
+    python benchmarks/ocp_solve.py [--skip-naive] [--skip-mesh] [--skip-reproduce]
+        [--out results/benchmarks/ocp_solve.json]
+
+Solves go through the retry ladder (``solve_robust``); times and iterations are the ladder's
+totals. The compiled library is built (or loaded from the cache) before the timing starts; its
+build time is reported separately.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import tempfile
+import time
+from typing import Any
+
+import casadi as ca
+
+from baselines.ocp import Grid, OcpOptions, ShiftOcp, Solution, solve_robust
+
+PROBLEMS = ("min-time", "min-jerk", "min-jerk-fuel")
+
+
+def _run(problem: str, compiled: bool, grid: Grid | None = None) -> tuple[Solution, float]:
+    t0 = time.perf_counter()
+    options = OcpOptions(problem=problem, compiled=compiled, grid=grid or Grid())
+    ocp = ShiftOcp(options=options)
+    build = time.perf_counter() - t0
+    return solve_robust(ocp), build
+
+
+def _row(sol: Solution, build: float) -> dict[str, Any]:
+    return {
+        "status": sol.stats.status,
+        "success": sol.stats.success,
+        "iterations": sol.meta.get("total_iterations", sol.stats.iterations),
+        "solve_time": sol.meta.get("total_solve_time", sol.stats.solve_time),
+        "build_time": build,
+        "objective": sol.objective,
+        "max_violation": sol.stats.max_violation,
+        "durations": sol.durations,
+        "rungs": [a["rung"] for a in sol.meta.get("attempts", [])],
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--skip-naive", action="store_true")
+    ap.add_argument("--skip-mesh", action="store_true")
+    ap.add_argument("--skip-reproduce", action="store_true")
+    ap.add_argument("--out", default="results/benchmarks/ocp_solve.json")
+    args = ap.parse_args()
+    result: dict[str, Any] = {
+        "machine": {
+            "python": platform.python_version(),
+            "casadi": ca.__version__,
+            "processor": platform.processor() or platform.machine(),
+        },
+        "problems": {},
+    }
+    for problem in PROBLEMS:
+        entry: dict[str, Any] = {}
+        sol, build = _run(problem, compiled=True)
+        entry["compiled"] = _row(sol, build)
+        if not args.skip_naive:
+            naive, build = _run(problem, compiled=False)
+            entry["naive"] = _row(naive, build)
+            entry["speedup"] = entry["naive"]["solve_time"] / entry["compiled"]["solve_time"]
+            entry["speedup_per_iteration"] = (
+                entry["naive"]["solve_time"] / entry["naive"]["iterations"]
+            ) / (entry["compiled"]["solve_time"] / entry["compiled"]["iterations"])
+        if not args.skip_mesh:
+            fine, build = _run(problem, compiled=True, grid=Grid().refined(2))
+            entry["mesh_x2"] = _row(fine, build)
+            entry["mesh_rel_change"] = fine.objective / sol.objective - 1.0
+        result["problems"][problem] = entry
+        print(problem, json.dumps(entry, indent=1, default=float), flush=True)
+    if not args.skip_reproduce:
+        from baselines.reproduce import reproduce
+
+        with tempfile.TemporaryDirectory() as tmp:
+            t0 = time.perf_counter()
+            summary = reproduce(tmp)
+            result["reproduce"] = {
+                "wall_time": time.perf_counter() - t0,
+                "all_succeeded": all(s["success"] for s in summary["solves"].values()),
+                "solves": len(summary["solves"]),
+            }
+    print("| problem | status | iterations | solve [s] | naive solve [s] | speed-up | mesh x2 |")
+    print("|---|---|---|---|---|---|---|")
+    for problem, e in result["problems"].items():
+        c = e["compiled"]
+        naive = e.get("naive", {})
+        print(
+            f"| {problem} | {c['status']} | {c['iterations']} | {c['solve_time']:.1f} | "
+            f"{naive.get('solve_time', float('nan')):.1f} | {e.get('speedup', float('nan')):.1f}x"
+            f" | {100 * e.get('mesh_rel_change', float('nan')):+.3f} % |"
+        )
+    if "reproduce" in result:
+        print(f"gearshift reproduce: {result['reproduce']['wall_time']:.0f} s")
+    from pathlib import Path
+
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(result, indent=2, default=float))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,87 @@
+"""The figure and table writers of ``gearshift reproduce`` (on stand-in solutions)."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+
+import numpy as np
+import pytest
+
+from baselines import reproduce as R
+from baselines.multiphase import NlpResult
+from baselines.ocp import ENV_DT, OcpOptions, ShiftOcp, Solution, simulate_heuristic
+
+
+def _stand_in(problem: str, fuel_scale: float = 1.0) -> Solution:
+    """A 'solution' read from a heuristic rollout (the writers only need its data)."""
+    ocp = ShiftOcp(options=OcpOptions(problem=problem, compiled=False))
+    t, z, u, phase = simulate_heuristic(ocp.params, ocp.scenario, ocp.schedule, ENV_DT)
+    x = ocp.guess_from_trajectory(t, z, u, phase)
+    res = NlpResult(
+        x, np.zeros(len(ocp.nlp.lbg)), np.zeros_like(x), 1.0, "Solve_Succeeded", True, 1, 0.0, 0.0
+    )
+    sol = ocp._solution(res)
+    sol.stats.success = True
+    for p in sol.phases:  # a different fuel use per phase, to check Table 3's arithmetic
+        p.fuel *= fuel_scale
+    return sol
+
+
+@pytest.fixture(scope="module")
+def results() -> R.Results:
+    jerk_only = _stand_in("min-jerk")
+    with_fuel = _stand_in("min-jerk-fuel", fuel_scale=0.9)
+    return R.Results(
+        min_time=_stand_in("min-time"),
+        min_jerk=jerk_only,
+        fuel={R.TABLE3_DELTA: with_fuel, 3.0: with_fuel},
+        trade_off=[(0.5, jerk_only)],
+        first_min_jerk=jerk_only,
+    )
+
+
+def test_every_figure_writes_a_png_and_a_csv(results, tmp_path):
+    R.fig4_kappa(tmp_path, results.min_jerk.params)
+    R.fig6_trade_off(tmp_path, results)
+    R.fig7_fuel_penalty(tmp_path, results)
+    R.table3(tmp_path, results)
+    R.fig8_energy(tmp_path, results)
+    R.fig9_transients(tmp_path, results)
+    R.fig10_torques(tmp_path, results)
+    stems = [
+        "fig4_kappa",
+        "fig6_trade_off",
+        "fig7_fuel_penalty",
+        "table3",
+        "fig8_energy",
+        "fig9_transients",
+        "fig10_torques",
+    ]
+    for stem in stems:
+        assert (tmp_path / f"{stem}.png").stat().st_size > 1000
+        with open(tmp_path / f"{stem}.csv") as f:
+            rows = list(csv.reader(f))
+        assert len(rows) > 2 and all(len(r) == len(rows[0]) for r in rows), stem
+    assert not list(tmp_path.glob("*.tmp*"))
+
+
+def test_table3_is_the_change_per_phase_and_in_total(results, tmp_path):
+    rows = R.table3(tmp_path, results)
+    assert [r[0] for r in rows] == list(R.PAPER_TABLE3)
+    for r in rows:
+        assert r[1] == pytest.approx(-10.0)  # every phase burns 0.9 x the fuel
+        assert (r[3], r[4]) == R.PAPER_TABLE3[r[0]]
+    a, b = results.min_jerk, results.fuel[R.TABLE3_DELTA]
+    assert rows[-1][2] == pytest.approx(100 * (b.jerk / a.jerk - 1))
+
+
+def test_fig4_kappa_is_one_in_the_gap_and_small_past_the_contacts(results, tmp_path):
+    R.fig4_kappa(tmp_path, results.min_jerk.params)
+    data = np.loadtxt(tmp_path / "fig4_kappa.csv", delimiter=",", skiprows=1)
+    theta, soft, sharp = data.T
+    half = np.deg2rad(20.0) / 2
+    assert sharp[np.abs(theta) < 0.5 * half].min() > 0.999
+    assert sharp[np.abs(theta) > 1.05 * half].max() < 1e-6
+    assert soft[np.abs(theta) > 1.05 * half].max() > sharp[np.abs(theta) > 1.05 * half].max()
+    assert dataclasses.replace(results.min_jerk.params.backlash).psi1 == 1000.0
