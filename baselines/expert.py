@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from gearshift_env.model import state as S
 from gearshift_env.model.cost import Weights
 from gearshift_env.model.params import Params
 from gearshift_env.model.phases import PHASES, Phase
@@ -130,16 +131,25 @@ class OcpReplayPolicy:
 class ShrinkingHorizonPolicy(OcpReplayPolicy):
     """Closed loop: every ``every`` env steps (and at each phase start) re-solve the remaining
     shift from the env's current state, warm-started from the current plan, and follow the new
-    plan. A re-solve that does not succeed keeps the current plan and is recorded in
-    ``self.log``. Fixed-duration problems only (the remaining durations are known)."""
+    plan. A re-solve is adopted when it succeeds or, stopped by its iteration limit, when its
+    point is feasible to ``feasible_tol`` (scaled rows: a plan that meets the constraints from
+    the measured state, if not yet optimal); otherwise the current plan is kept. ``self.log``
+    records each re-solve's status, violation and whether it was adopted. Fixed durations only.
+    """
 
     def __init__(
-        self, sol: Solution, every: int = 25, max_iter: int = 60, dt: float = ENV_DT
+        self,
+        sol: Solution,
+        every: int = 25,
+        max_iter: int = 100,
+        feasible_tol: float = 1e-4,
+        dt: float = ENV_DT,
     ) -> None:
         if sol.options.problem == "min-time":
             raise ValueError("the shrinking horizon needs fixed phase durations")
         super().__init__(sol)
         self.sol, self.every, self.max_iter, self.dt = sol, every, max_iter, dt
+        self.feasible_tol = feasible_tol
         self.durations = {int(p.phase): p.duration for p in sol.phases}
         self.h = {int(p.phase): p.duration / (len(p.t) - 1) for p in sol.phases}
         self.steps = 0
@@ -149,7 +159,10 @@ class ShrinkingHorizonPolicy(OcpReplayPolicy):
     def __call__(self, info: dict[str, Any]) -> np.ndarray:
         phase, tau = _PHASE_OF_LABEL[info["phase"]], float(info["time_in_phase"])
         if phase != self._last_phase or self.steps % self.every == 0:
-            self._resolve(phase, tau, np.asarray(info["state"]), np.asarray(info["controls"]))
+            # the fuel state only offsets the fuel integral: its start value does not matter
+            z = np.array([*(info["state"][k] for k in S.STATE_NAMES), 0.0])
+            u = np.array([info["controls"][k] for k in S.CONTROL_NAMES])
+            self._resolve(phase, tau, z, u)
             self._last_phase = phase
         self.steps += 1
         return super().__call__(info)
@@ -176,16 +189,19 @@ class ShrinkingHorizonPolicy(OcpReplayPolicy):
         ocp = ShiftOcp(self.sol.params, self.sol.scenario, options, start=(z, u))
         guess = ocp.guess_from_trajectory(*self._plan_trajectory(phase, tau, z, u))
         sol = ocp.solve(guess, extra={"ipopt.mu_strategy": "adaptive"})
+        adopted = sol.stats.success or sol.stats.max_violation <= self.feasible_tol
         self.log.append(
             {
                 "phase": Phase(phase).name,
                 "time_in_phase": tau,
                 "status": sol.stats.status,
+                "max_violation": sol.stats.max_violation,
+                "adopted": adopted,
                 "iterations": sol.stats.iterations,
                 "solve_time": sol.stats.solve_time,
             }
         )
-        if sol.stats.success:
+        if adopted:
             for p in sol.phases:
                 t = p.t - p.t[0]
                 if int(p.phase) == phase:

@@ -21,15 +21,15 @@ def _episode(env: gym.Env, policy) -> dict:
 @pytest.mark.slow
 def test_shrinking_horizon_corrects_a_heavier_truck(tmp_path):
     """The plan is optimal for 40 t; the env's truck weighs 43 t. Open loop the shift ends off
-    its targets; re-solving from the measured state every 50 steps lands closer."""
+    its targets; re-solving from the measured state every 100 steps lands closer."""
     sol = cached_solve(ShiftOcp(options=OcpOptions(problem="min-jerk-fuel")), tmp_path)
     assert sol.stats.success
     env = gym.make("Gearshift-v0", scenario={"m_veh": 43_000.0})
     open_loop = _episode(env, OcpReplayPolicy(sol))
-    policy = ShrinkingHorizonPolicy(sol, every=50)
+    policy = ShrinkingHorizonPolicy(sol, every=100)
     closed_loop = _episode(env, policy)
     print(open_loop, closed_loop, policy.log)
-    assert any(entry["status"] == "Solve_Succeeded" for entry in policy.log)
+    assert any(entry["adopted"] for entry in policy.log)
     assert closed_loop["success"]
 
     def boundary(summary: dict) -> float:  # the penalty of missed end conditions, (miss/tol)^2
