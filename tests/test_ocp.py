@@ -174,3 +174,44 @@ def test_invalid_grids_and_durations_raise():
                 compiled=False,
             )
         )
+
+
+def test_optimal_cost_poses_the_env_default_cost(tmp_path, monkeypatch):
+    """J* is the jerk + fuel problem with the env's default weights, cached under 'jstar'."""
+    import baselines.expert as expert
+    from gearshift_env.model.cost import Weights
+
+    seen = []
+
+    def fake_solve(ocp, guess=None, warm=None):
+        seen.append(ocp)
+        x = ocp.nlp.pack(
+            [np.zeros((n + 1, len(Z_SCALE))) for n in ocp.counts],
+            [np.zeros((n + 1, 3)) for n in ocp.counts],
+            ocp.t_lo,
+        )
+        res = NlpResult(
+            x,
+            np.zeros(len(ocp.nlp.lbg)),
+            np.zeros_like(x),
+            1.0,
+            "Solve_Succeeded",
+            True,
+            1,
+            0.0,
+            0.0,
+        )
+        return ocp._solution(res)
+
+    monkeypatch.setattr(expert, "_solve_robust", fake_solve)
+    monkeypatch.setattr(
+        expert,
+        "OcpOptions",
+        lambda **kw: OcpOptions(**kw, compiled=False),  # no compile in this unit test
+    )
+    expert.optimal_cost(folder=tmp_path)
+    (ocp,) = seen
+    w = Weights()
+    assert ocp.options.problem == "min-jerk-fuel"
+    assert (ocp.weights.jerk, ocp.weights.fuel, ocp.weights.time) == (w.jerk, w.fuel, w.time)
+    assert ocp.schedule.mode == "fixed" and list(tmp_path.glob("jstar-*.npz"))
