@@ -1,6 +1,7 @@
 """Benchmark of the OCPs: build and solve time and iterations per problem, against the naive
 formulation of the same NLP (CasADi's virtual machine instead of compiled C) in the same run; a
-mesh check (twice the shooting intervals); and the wall time of a whole ``gearshift reproduce``.
+mesh check (twice the shooting intervals, started from the coarse optimum); and the wall time
+of a whole ``gearshift reproduce``.
 
     python benchmarks/ocp_solve.py [--skip-naive] [--skip-mesh] [--skip-reproduce]
         [--out results/benchmarks/ocp_solve.json]
@@ -26,12 +27,16 @@ from baselines.ocp import Grid, OcpOptions, ShiftOcp, Solution, solve_robust
 PROBLEMS = ("min-time", "min-jerk", "min-jerk-fuel")
 
 
-def _run(problem: str, compiled: bool, grid: Grid | None = None) -> tuple[Solution, float]:
+def _run(
+    problem: str, compiled: bool, grid: Grid | None = None, start: Solution | None = None
+) -> tuple[Solution, float]:
+    """Solve from the heuristic guess, or from ``start`` interpolated onto the grid."""
     t0 = time.perf_counter()
     options = OcpOptions(problem=problem, compiled=compiled, grid=grid or Grid())
     ocp = ShiftOcp(options=options)
     build = time.perf_counter() - t0
-    return solve_robust(ocp), build
+    guess = ocp.guess_from_solution(start) if start is not None else None
+    return solve_robust(ocp, guess=guess), build
 
 
 def _row(sol: Solution, build: float) -> dict[str, Any]:
@@ -75,7 +80,8 @@ def main() -> None:
                 entry["naive"]["solve_time"] / entry["naive"]["iterations"]
             ) / (entry["compiled"]["solve_time"] / entry["compiled"]["iterations"])
         if not args.skip_mesh:
-            fine, build = _run(problem, compiled=True, grid=Grid().refined(2))
+            # from the coarse optimum: the fine grid nests it (same substeps, FOH nodes kept)
+            fine, build = _run(problem, compiled=True, grid=Grid().refined(2), start=sol)
             entry["mesh_x2"] = _row(fine, build)
             entry["mesh_rel_change"] = fine.objective / sol.objective - 1.0
         result["problems"][problem] = entry
