@@ -27,12 +27,17 @@ import casadi as ca
 CFLAGS = ("-O1", "-fPIC", "-shared")
 
 
-def cache_dir() -> Path:
-    """Where compiled NLP libraries are kept (``GEARSHIFT_CACHE``, default ~/.cache/gearshift)."""
+def cache_root() -> Path:
+    """The project's cache folder (``GEARSHIFT_CACHE``, default ~/.cache/gearshift)."""
     root = os.environ.get("GEARSHIFT_CACHE") or os.path.join(
         os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "gearshift"
     )
-    return Path(root) / "nlp"
+    return Path(root)
+
+
+def cache_dir() -> Path:
+    """Where compiled NLP libraries are kept."""
+    return cache_root() / "nlp"
 
 
 def compiler() -> str | None:

@@ -14,7 +14,6 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import os
 from pathlib import Path
 from typing import Any
 
@@ -27,6 +26,7 @@ from gearshift_env.model.phases import PHASES, Phase
 from gearshift_env.model.scenario import Scenario
 from gearshift_env.simulator import Schedule
 
+from .codegen import cache_root
 from .heuristic import physical_to_action
 from .ocp import ENV_DT, Grid, OcpOptions, ShiftOcp, Solution, load_solution, save_solution
 from .ocp import solve_robust as _solve_robust
@@ -60,11 +60,8 @@ def solution_key(
 
 
 def default_cache() -> Path:
-    """Folder of cached solutions (``GEARSHIFT_CACHE``, default ~/.cache/gearshift)."""
-    root = os.environ.get("GEARSHIFT_CACHE") or os.path.join(
-        os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "gearshift"
-    )
-    return Path(root) / "solutions"
+    """Folder of cached solutions (under ``codegen.cache_root``)."""
+    return cache_root() / "solutions"
 
 
 def cached_solve(

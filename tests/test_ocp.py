@@ -20,6 +20,21 @@ from gearshift_env.model.cost import MIN_JERK
 from gearshift_env.simulator import Simulator
 
 
+def _result_at(ocp, x, status, success=False, iterations=0):
+    """An NLP result at the point x (zero multipliers, the violation recomputed)."""
+    return NlpResult(
+        x,
+        np.zeros(len(ocp.nlp.lbg)),
+        np.zeros_like(x),
+        1.0,
+        status,
+        success,
+        iterations,
+        0.0,
+        ocp.max_violation(x),
+    )
+
+
 @pytest.fixture(scope="module")
 def min_jerk_ocp():
     return ShiftOcp(options=OcpOptions(problem="min-jerk", compiled=False))
@@ -50,19 +65,7 @@ def test_solution_file_round_trip(min_jerk_ocp, tmp_path):
     ocp = min_jerk_ocp
     t, z, u, phase = simulate_heuristic(ocp.params, ocp.scenario, ocp.schedule, ENV_DT)
     x = ocp.guess_from_trajectory(t, z, u, phase)
-    n = len(ocp.nlp.lbg)
-    res = NlpResult(
-        x,
-        np.zeros(n),
-        np.zeros_like(x),
-        0.0,
-        "not solved (a guess)",
-        False,
-        0,
-        0.0,
-        ocp.max_violation(x),
-    )
-    sol = ocp._solution(res)
+    sol = ocp._solution(_result_at(ocp, x, "not solved (a guess)"))
     path = tmp_path / "guess.npz"
     save_solution(sol, str(path))
     back = load_solution(str(path))
@@ -132,17 +135,7 @@ def test_cached_solve_resumes_without_solving_again(min_jerk_ocp, tmp_path, monk
         calls.append(ocp.options)
         t, z, u, phase = simulate_heuristic(ocp.params, ocp.scenario, ocp.schedule, ENV_DT)
         x = ocp.guess_from_trajectory(t, z, u, phase)
-        res = NlpResult(
-            x,
-            np.zeros(len(ocp.nlp.lbg)),
-            np.zeros_like(x),
-            1.0,
-            "Maximum_Iterations_Exceeded",
-            False,
-            400,
-            1.0,
-            ocp.max_violation(x),
-        )
+        res = _result_at(ocp, x, "Maximum_Iterations_Exceeded", iterations=400)
         return ocp._solution(res)
 
     monkeypatch.setattr(expert, "_solve_robust", fake_solve)
@@ -190,17 +183,7 @@ def test_optimal_cost_poses_the_env_default_cost(tmp_path, monkeypatch):
             [np.zeros((n + 1, 3)) for n in ocp.counts],
             ocp.t_lo,
         )
-        res = NlpResult(
-            x,
-            np.zeros(len(ocp.nlp.lbg)),
-            np.zeros_like(x),
-            1.0,
-            "Solve_Succeeded",
-            True,
-            1,
-            0.0,
-            0.0,
-        )
+        res = _result_at(ocp, x, "Solve_Succeeded", success=True, iterations=1)
         return ocp._solution(res)
 
     monkeypatch.setattr(expert, "_solve_robust", fake_solve)
