@@ -64,8 +64,9 @@ class Grid:
     interval). From ``first_phase`` on (a shrinking-horizon re-solve starts mid-shift).
     """
 
-    intervals: tuple[int, ...] = (175, 75, 50, 100)
-    max_durations: tuple[float, ...] = (0.7, 0.3, 0.2, 0.4)  # s
+    # default: the env's step grid over the schedule's fixed durations (175/75/50/100)
+    intervals: tuple[int, ...] = tuple(round(d / ENV_DT) for d in Schedule().durations)
+    max_durations: tuple[float, ...] = Schedule().durations  # s
     first_phase: int = Phase.TORQUE
     h_max: float = H_MAX
     h_lash: float = H_LASH
