@@ -43,6 +43,20 @@ class Scenario:
         return p.vehicle.j_w + self.m_veh * p.vehicle.r_w**2
 
 
+# The numbers of a scenario, in the order the compiled functions (env kernel, OCP) take them.
+NUMERIC_FIELDS = ("i_g1", "i_g2", "w_e0", "m_veh", "grade", "backlash_deg")
+
+
+def scenario_numbers(sc: Scenario) -> list[float]:
+    """The scenario's numbers in ``NUMERIC_FIELDS`` order."""
+    return [float(getattr(sc, k)) for k in NUMERIC_FIELDS]
+
+
+def scenario_of(values: Any, side: str) -> Scenario:
+    """A scenario whose numbers are ``values[i]`` (symbols of a compiled function; unchecked)."""
+    return Scenario(**{k: values[i] for i, k in enumerate(NUMERIC_FIELDS)}, backlash_side=side)
+
+
 def validate_scenario(s: Scenario) -> Scenario:
     """Raise ``ValueError`` naming the field if ``s`` is not a valid up-shift scenario."""
 

@@ -1,0 +1,185 @@
+"""C code of CasADi Functions, compiled once and cached by the hash of the source.
+
+``soa_loop(f, name)`` writes the C of an SX Function as a loop over many evaluations in
+structure-of-arrays layout, which the C compiler vectorises (``-fopenmp-simd``, the vector
+maths of glibc's libmvec): the batched env step. ``compile_cached(source, name, cflags, kind)``
+hashes the C together with the compiler command, CasADi's version and (for ``-march=native``)
+the CPU, and compiles it into ``$GEARSHIFT_CACHE/<kind>/<name>-<hash>.so`` unless that file is
+already there. The same model code gives the same C, so a later process (or a CI
+run with a warm cache) loads the library in milliseconds; any change of model or parameters
+changes the hash. The library is written under a temporary name and renamed, so an interrupted
+compile leaves nothing half-written behind.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import os
+import platform
+import shutil
+import subprocess
+from collections.abc import Sequence
+from pathlib import Path
+
+import casadi as ca
+
+
+def cache_root() -> Path:
+    """The project's cache folder (``GEARSHIFT_CACHE``, default ~/.cache/gearshift)."""
+    root = os.environ.get("GEARSHIFT_CACHE") or os.path.join(
+        os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "gearshift"
+    )
+    return Path(root)
+
+
+def compiler() -> str | None:
+    """The C compiler to use (``CC``, else gcc or cc on the PATH), or None."""
+    for cc in (os.environ.get("CC"), "gcc", "cc"):
+        if cc and shutil.which(cc):
+            return cc
+    return None
+
+
+def compile_cached(source: Path, name: str, cflags: Sequence[str], kind: str) -> str:
+    """Path of the shared library of the C file ``source`` (compiling it if needed).
+
+    Raises ``RuntimeError`` with the compiler's message if no compiler is found or it fails.
+    """
+    cc = compiler()
+    if cc is None:
+        raise RuntimeError("no C compiler found (set CC)")
+    digest = hashlib.sha256()
+    digest.update(" ".join((cc, *cflags, str(getattr(ca, "__version__", "")))).encode())
+    if "-march=native" in cflags:
+        digest.update(_cpu_identity().encode())
+    digest.update(source.read_bytes())
+    target = cache_root() / kind / f"{name}-{digest.hexdigest()[:20]}.so"
+    if target.exists():
+        return str(target)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    partial = target.with_suffix(f".{os.getpid()}.tmp")
+    proc = subprocess.run(
+        [cc, *cflags, str(source), "-o", str(partial), "-lm"], capture_output=True, text=True
+    )
+    if proc.returncode != 0:
+        partial.unlink(missing_ok=True)
+        raise RuntimeError(f"compiling {source.name} failed:\n{proc.stderr[-2000:]}")
+    os.replace(partial, target)
+    return str(target)
+
+
+def _cpu_identity() -> str:
+    """The CPU model and feature flags (a library built for one CPU may not run on another)."""
+    try:
+        lines = Path("/proc/cpuinfo").read_text().splitlines()
+    except OSError:
+        return platform.processor()
+    keep = [line for line in lines if line.startswith(("model name", "flags"))]
+    return "\n".join(sorted(set(keep)))
+
+
+def native_cflags() -> tuple[str, ...]:
+    """Flags of the vectorised batch code: the host's vector units, no errno from maths, and
+    sin/cos kept apart (fused into sincos they would have no vector version)."""
+    flags = ["-O3", "-fno-math-errno", "-fopenmp-simd", "-fno-builtin-sin", "-fno-builtin-cos"]
+    if platform.machine() in ("x86_64", "AMD64"):
+        flags += ["-march=native", "-mprefer-vector-width=512"]
+    return (*flags, "-fPIC", "-shared")
+
+
+# glibc's libmvec has vector versions of these; declared so, a loop that calls them vectorises
+_SIMD_HEADER = """#include <math.h>
+#if defined(__GLIBC__) && defined(__x86_64__)
+#define GS_SIMD __attribute__((simd("notinbranch"), const))
+double exp(double) GS_SIMD;
+double log(double) GS_SIMD;
+double pow(double, double) GS_SIMD;
+double tanh(double) GS_SIMD;
+double sin(double) GS_SIMD;
+double cos(double) GS_SIMD;
+#endif
+"""
+
+_BINARY = {
+    "ADD": "{0} + {1}",
+    "SUB": "{0} - {1}",
+    "MUL": "{0} * {1}",
+    "DIV": "{0} / {1}",
+    "POW": "pow({0}, {1})",
+    "CONSTPOW": "exp({1} * log({0}))",  # every exponent is a constant; log x is shared
+    "LT": "(double) ({0} < {1})",
+    "LE": "(double) ({0} <= {1})",
+    "EQ": "(double) ({0} == {1})",
+    "NE": "(double) ({0} != {1})",
+    "AND": "(double) ({0} != 0 && {1} != 0)",
+    "OR": "(double) ({0} != 0 || {1} != 0)",
+    "FMIN": "({1} < {0} ? {1} : {0})",  # Python's min(a, b)
+    "FMAX": "({1} > {0} ? {1} : {0})",  # Python's max(a, b)
+    "IF_ELSE_ZERO": "({0} != 0 ? {1} : 0.0)",
+    "COPYSIGN": "copysign({0}, {1})",
+    "ATAN2": "atan2({0}, {1})",
+}
+_UNARY = {
+    "ASSIGN": "{0}",
+    "NEG": "-{0}",
+    "TWICE": "2.0 * {0}",
+    "SQ": "{0} * {0}",
+    "INV": "1.0 / {0}",
+    "NOT": "(double) ({0} == 0)",
+    **{op: f"{op.lower()}({{0}})" for op in ("EXP", "LOG", "SQRT", "SIN", "COS", "TAN", "TANH")},
+    "FABS": "fabs({0})",
+}
+_OP_NAMES = {getattr(ca, k): k[3:] for k in dir(ca) if k.startswith("OP_")}
+
+
+def _literal(v: float) -> str:
+    if math.isnan(v):
+        return "NAN"
+    if math.isinf(v):
+        return "INFINITY" if v > 0 else "-INFINITY"
+    return repr(float(v))
+
+
+def soa_loop(f: ca.Function, name: str) -> str:
+    """C of ``f`` (SX, one dense input vector, one dense output vector) over selected columns.
+
+    ``static void name(long m, const long long* idx, long n, const double* in, double* out)``
+    evaluates ``f`` for the columns ``idx[0..m)`` of the structure-of-arrays ``in`` (element k
+    of column i at ``in[k n + i]``) into ``out`` likewise, one instruction of ``f``'s algorithm
+    per C statement.
+    """
+    if not f.is_a("SXFunction") or f.n_in() != 1 or f.n_out() != 1:
+        raise ValueError(f"{f.name()}: soa_loop needs an SX Function of one input and one output")
+    work = ", ".join(f"w{k}" for k in range(f.sz_w()))
+    lines = [
+        f"static void {name}(long m, const long long* restrict idx, long n,",
+        "                    const double* restrict in, double* restrict out) {",
+        "  long j;",
+        "#pragma omp simd",
+        "  for (j = 0; j < m; ++j) {",
+        "    const long long i = idx[j];",
+        f"    double {work};",
+    ]
+    for k in range(f.n_instructions()):
+        op = _OP_NAMES[f.instruction_id(k)]
+        args, res = f.instruction_input(k), f.instruction_output(k)
+        if op == "INPUT":
+            lines.append(f"    w{res[0]} = in[{args[1]} * n + i];")
+        elif op == "OUTPUT":
+            lines.append(f"    out[{res[1]} * n + i] = w{args[0]};")
+        elif op == "CONST":
+            lines.append(f"    w{res[0]} = {_literal(f.instruction_constant(k))};")
+        elif op in _BINARY:
+            lines.append(f"    w{res[0]} = {_BINARY[op].format(f'w{args[0]}', f'w{args[1]}')};")
+        elif op in _UNARY:
+            lines.append(f"    w{res[0]} = {_UNARY[op].format(f'w{args[0]}')};")
+        else:
+            raise ValueError(f"{f.name()}: operation {op} has no C form in soa_loop")
+    lines += ["  }", "}", ""]
+    return "\n".join(lines)
+
+
+def soa_header() -> str:
+    """The includes and vector-maths declarations that ``soa_loop`` code needs."""
+    return _SIMD_HEADER
