@@ -29,6 +29,7 @@ from gearshift_env.model.engine import engine_torque, generator_shaft_power
 from gearshift_env.model.params import Params
 from gearshift_env.model.phases import PHASES, Phase, rhs, shaft_torque_at
 from gearshift_env.model.scenario import Scenario
+from gearshift_env.observation import action_of, control_box
 from gearshift_env.ops import FLOAT
 from gearshift_env.simulator import Schedule
 from gearshift_env.steady import shift_boundary
@@ -222,12 +223,8 @@ class HeuristicController:
 
 
 def physical_to_action(u: Any, p: Params) -> np.ndarray:
-    """Map physical controls to the env's action in [-1, 1]^3."""
-    lim = p.limits
-    lo = np.array([lim.u_mf[0], lim.u_wg[0], lim.p_gen[0]])
-    hi = np.array([lim.u_mf[1], lim.u_wg[1], lim.p_gen[1]])
-    a = 2.0 * (np.asarray(u, dtype=float) - lo) / (hi - lo) - 1.0
-    return np.clip(a, -1.0, 1.0).astype(np.float32)
+    """Map physical controls to the env's action in [-1, 1]^3 (clipped, float32)."""
+    return np.clip(action_of(u, control_box(p)), -1.0, 1.0).astype(np.float32)
 
 
 class HeuristicPolicy:

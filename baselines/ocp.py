@@ -38,7 +38,13 @@ from gearshift_env.model.cost import MIN_JERK, MIN_TIME, Weights, running_cost
 from gearshift_env.model.integrate import H_LASH, H_MAX, rk4_interval, substeps
 from gearshift_env.model.params import Params, validate
 from gearshift_env.model.phases import PHASES, Phase, PhaseSpec, enter, rhs
-from gearshift_env.model.scenario import Scenario, validate_scenario
+from gearshift_env.model.scenario import (
+    NUMERIC_FIELDS,
+    Scenario,
+    scenario_numbers,
+    scenario_of,
+    validate_scenario,
+)
 from gearshift_env.simulator import Schedule
 from gearshift_env.steady import shift_boundary
 
@@ -51,7 +57,7 @@ U_SCALE = np.array([100.0, 1.0, 1e5])
 
 # the NLP parameter vector: cost weights, scenario numbers, start state and controls
 WEIGHT_PARAMS = ("jerk", "fuel", "time")
-SCENARIO_PARAMS = ("i_g1", "i_g2", "w_e0", "m_veh", "grade", "backlash_deg")
+SCENARIO_PARAMS = NUMERIC_FIELDS
 N_PARAMS = len(WEIGHT_PARAMS) + len(SCENARIO_PARAMS) + S.N_Z + S.N_U
 ENV_DT = 0.004  # s, the env's step: the default grid's interval at the default durations
 
@@ -217,8 +223,7 @@ def _symbolic(p: ca.SX, side: str) -> tuple[_SymbolicWeights, Scenario]:
     """Cost weights and scenario whose numbers are entries of the parameter vector."""
     nw = len(WEIGHT_PARAMS)
     w = _SymbolicWeights(*(p[i] for i in range(nw)))
-    values = {k: p[nw + i] for i, k in enumerate(SCENARIO_PARAMS)}
-    return w, Scenario(**values, backlash_side=side)  # type: ignore[arg-type]
+    return w, scenario_of(p[nw:], side)
 
 
 def parameter_vector(w: Weights, sc: Scenario, z0: Any, u0: Any) -> np.ndarray:
@@ -226,7 +231,7 @@ def parameter_vector(w: Weights, sc: Scenario, z0: Any, u0: Any) -> np.ndarray:
     return np.concatenate(
         [
             [getattr(w, k) for k in WEIGHT_PARAMS],
-            [float(getattr(sc, k)) for k in SCENARIO_PARAMS],
+            scenario_numbers(sc),
             np.asarray(z0, float),
             np.asarray(u0, float),
         ]
@@ -508,7 +513,11 @@ def simulate_heuristic(
 
     from .heuristic import HeuristicController
 
-    sim = Simulator(params, scenario, schedule, dt=dt)
+    # The Python reference, not the compiled step: the two agree to ~1e-13, but IPOPT's path on
+    # the jerk problems is that sensitive to its start (measured: min-jerk from the compiled
+    # path's guess, 1e-13 away, took 367 iterations to a local optimum of 11.59 instead of 182
+    # to 9.391), so the guess is pinned to one evaluation of the model.
+    sim = Simulator(params, scenario, schedule, dt=dt, backend="reference")
     ctl = HeuristicController(params, scenario, schedule)
     st = sim.state
     rows = [(0.0, int(st.phase), list(st.z), list(st.u))]

@@ -12,7 +12,10 @@ from gymnasium.envs.registration import register
 
 __version__ = "0.1.0"
 
-register(id="Gearshift-v0", entry_point="gearshift_env.env:GearshiftEnv")
+_VECTOR = "gearshift_env.vector:GearshiftVectorEnv"
+register(
+    id="Gearshift-v0", entry_point="gearshift_env.env:GearshiftEnv", vector_entry_point=_VECTOR
+)
 register(
     id="GearshiftMinTime-v0",
     entry_point="gearshift_env.env:GearshiftEnv",
@@ -21,6 +24,7 @@ register(
 register(
     id="GearshiftRandom-v0",
     entry_point="gearshift_env.env:GearshiftEnv",
+    vector_entry_point=_VECTOR,
     kwargs={"randomize": True},
 )
 

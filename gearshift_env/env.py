@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any
+from collections.abc import Callable
+from typing import Any, TypeVar
 
 import gymnasium as gym
 import numpy as np
@@ -14,15 +15,11 @@ from .model import state as S
 from .model.cost import MIN_TIME, Weights
 from .model.integrate import H_LASH, H_MAX
 from .model.params import Params, replace_nested
-from .model.phases import PHASES, Phase
+from .model.phases import PHASES
 from .model.scenario import Scenario, scenario_from
+from .observation import N_OBS, OBS_LIMIT, control_box, observation
+from .ops import FLOAT
 from .simulator import Schedule, Simulator
-
-# Observation scaling of the physical states: (x - center) / scale.
-_CENTER = (150.0, 2.0e5, 2.0e5, 7500.0, 25.0, 0.0, 0.0, 10.0, 0.0)
-_SCALE = (100.0, 1.0e5, 1.0e5, 5000.0, 15.0, 0.1, 1.0, 5.0, 1.0e5)
-OBS_LIMIT = 10.0
-N_OBS = S.N_X + len(PHASES) + 2 + S.N_U + 7
 
 RANDOM_RANGES: dict[str, tuple[float, float]] = {
     "m_veh": (30_000.0, 45_000.0),  # kg
@@ -30,6 +27,30 @@ RANDOM_RANGES: dict[str, tuple[float, float]] = {
     "backlash_deg": (20.0, 40.0),  # crankshaft degrees ([P] citing Lagerberg 2004a)
     "w_e0": (1300.0 * math.pi / 30.0, 1500.0 * math.pi / 30.0),  # rad/s
 }
+
+
+T = TypeVar("T")
+
+
+def draw_feasible(
+    rng: np.random.Generator,
+    ranges: dict[str, tuple[float, float]],
+    base: Scenario,
+    build: Callable[[Scenario], T],
+    tries: int = 50,
+) -> T:
+    """``build`` of the first scenario drawn uniformly from ``ranges`` that it accepts.
+
+    ``build`` raises ``ValueError`` for a scenario without a steady start or target within the
+    engine's limits; after ``tries`` such draws the ranges are reported as infeasible.
+    """
+    for _ in range(tries):
+        draw = {k: float(rng.uniform(lo, hi)) for k, (lo, hi) in ranges.items()}
+        try:
+            return build(scenario_from(draw, base))
+        except ValueError:
+            continue
+    raise ValueError(f"no feasible scenario found in the ranges {ranges}")
 
 
 class GearshiftEnv(gym.Env[np.ndarray, np.ndarray]):
@@ -99,6 +120,7 @@ class GearshiftEnv(gym.Env[np.ndarray, np.ndarray]):
         h_lash: float = H_LASH,
         randomize: bool | dict[str, tuple[float, float]] = False,
         render_mode: str | None = None,
+        backend: str = "auto",
     ) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"invalid render_mode = {render_mode!r}: None or 'rgb_array'")
@@ -121,7 +143,7 @@ class GearshiftEnv(gym.Env[np.ndarray, np.ndarray]):
                 raise ValueError(f"unknown weights {sorted(unknown)}")
             weights = dataclasses.replace(default_w, **weights)
         self.weights = weights or default_w
-        self.dt, self.h_max, self.h_lash = dt, h_max, h_lash
+        self.dt, self.h_max, self.h_lash, self.backend = dt, h_max, h_lash, backend
         if randomize is True:
             randomize = dict(RANDOM_RANGES)
         if randomize:
@@ -133,9 +155,9 @@ class GearshiftEnv(gym.Env[np.ndarray, np.ndarray]):
                 )
         self.randomize: dict[str, tuple[float, float]] = dict(randomize or {})
         self.sim = self._simulator(self.base_scenario)
-        lo = self.params.limits
-        self._u_lo = (lo.u_mf[0], lo.u_wg[0], lo.p_gen[0])
-        self._u_hi = (lo.u_mf[1], lo.u_wg[1], lo.p_gen[1])
+        self._box = control_box(self.params)
+        self._event = self.schedule.mode == "event"
+        self._t_end = self.schedule.t_max if self._event else self.schedule.total
         self.action_space = spaces.Box(-1.0, 1.0, (S.N_U,), np.float32)
         self.observation_space = spaces.Box(-OBS_LIMIT, OBS_LIMIT, (N_OBS,), np.float32)
         self._history: list[tuple[float, int, list[float], list[float]]] = []
@@ -164,28 +186,26 @@ class GearshiftEnv(gym.Env[np.ndarray, np.ndarray]):
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """Apply one command for dt seconds."""
-        a = np.asarray(action, dtype=np.float64)
-        if a.shape != (S.N_U,):
-            raise ValueError(f"action must have shape (3,), got {a.shape}")
-        if not np.all(np.isfinite(a)):
-            raise ValueError(f"action must be finite, got {a.tolist()}")
-        if self.sim.state.done:
+        if type(action) is not np.ndarray or action.shape != (S.N_U,):  # the fast case first
+            action = np.asarray(action, dtype=np.float64)
+            if action.shape != (S.N_U,):
+                raise ValueError(f"action must have shape (3,), got {action.shape}")
+        values = action.tolist()
+        if not all(map(math.isfinite, values)):
+            raise ValueError(f"action must be finite, got {values}")
+        sim = self.sim
+        if sim.state.done:
             raise RuntimeError("step() after the episode ended; call reset()")
-        a = np.clip(a, -1.0, 1.0)
-        lo, hi = self._u_lo, self._u_hi
-        u_cmd = [lo[i] + 0.5 * (float(a[i]) + 1.0) * (hi[i] - lo[i]) for i in range(S.N_U)]
-        report = self.sim.step(u_cmd)
-        self._record()
+        report = sim.step_action(values)
+        if self.render_mode is not None:
+            self._record()
         terminated = report.finished
-        truncated = (
-            not terminated
-            and self.schedule.mode == "event"
-            and self.sim.state.t >= self.schedule.t_max - 1e-9
-        )
+        truncated = not terminated and self._event and sim.state.t >= self._t_end - 1e-9
         info = self._info(report)
         if terminated or truncated:
-            info["shift"] = self.sim.summary()
-        return self._obs(), float(-report.cost), bool(terminated), bool(truncated), info
+            info["shift"] = sim.summary()
+        obs = self._obs() if report.obs is None else np.array(report.obs, np.float32)
+        return obs, -report.cost, terminated, truncated, info
 
     def render(self) -> np.ndarray | None:
         """An RGB picture of the shift so far (``render_mode="rgb_array"``)."""
@@ -205,67 +225,44 @@ class GearshiftEnv(gym.Env[np.ndarray, np.ndarray]):
             dt=self.dt,
             h_max=self.h_max,
             h_lash=self.h_lash,
+            backend=self.backend,
         )
 
     def _sample_simulator(self) -> Simulator:
         """A simulator of a scenario drawn from the randomisation ranges (feasible ones only)."""
-        rng = self.np_random
-        for _ in range(50):
-            draw = {k: float(rng.uniform(lo, hi)) for k, (lo, hi) in self.randomize.items()}
-            try:
-                return self._simulator(scenario_from(draw, self.base_scenario))
-            except ValueError:  # no steady start or target within the engine's limits
-                continue
-        raise ValueError(f"no feasible scenario found in the ranges {self.randomize}")
+        return draw_feasible(self.np_random, self.randomize, self.base_scenario, self._simulator)
 
     def _record(self) -> None:
         st = self.sim.state
         self._history.append((st.t, int(st.phase), list(st.z), list(st.u)))
 
-    def _targets(self) -> list[float]:
-        """The scenario part of the observation (cached per simulator)."""
-        sim = self.sim
-        if getattr(self, "_targets_of", None) is not sim:
-            sc, p = sim.scenario, self.params
-            self._target_obs = [
-                (sc.w_e_final() - _CENTER[S.W_E]) / _SCALE[S.W_E],
-                (sc.w_w0(p) - _CENTER[S.W_W]) / _SCALE[S.W_W],
-                sc.i_g1 / 5.0,
-                sc.i_g2 / 5.0,
-                sc.beta(p) / 0.05,
-                sc.m_veh / 40_000.0 - 1.0,
-                sc.grade / 0.05,
-            ]
-            self._half_beta = sc.beta(p) / 2.0
-            self._targets_of = sim
-        return self._target_obs
-
     def _obs(self) -> np.ndarray:
         st = self.sim.state
-        targets = self._targets()
-        z, u = st.z, st.u
-        x = [(z[i] - _CENTER[i]) / _SCALE[i] for i in range(S.N_X)]
-        x[S.TH_BL] = z[S.TH_BL] / self._half_beta
-        onehot = [0.0] * len(PHASES)
-        onehot[min(int(st.phase), Phase.ACCEL)] = 1.0
-        end = self.schedule.total if self.schedule.mode == "fixed" else self.schedule.t_max
-        lo, hi = self._u_lo, self._u_hi
-        u_scaled = [2.0 * (u[i] - lo[i]) / (hi[i] - lo[i]) - 1.0 for i in range(S.N_U)]
-        obs = np.array(x + onehot + [st.t_phase, end - st.t] + u_scaled + targets, np.float32)
-        # the simulator never returns a non-finite state; clipping keeps obs in the space
-        return np.clip(obs, -OBS_LIMIT, OBS_LIMIT, out=obs)
+        values = observation(
+            st.z,
+            st.u,
+            st.phase,
+            st.t_phase,
+            self._t_end - st.t,
+            self.sim.scenario,
+            self.params,
+            FLOAT,
+        )
+        return np.array(values, np.float32)
 
     def _info(self, report: Any) -> dict[str, Any]:
         st = self.sim.state
-        phase = Phase(min(int(st.phase), Phase.ACCEL))
         return {
-            "phase": PHASES[phase].label,
+            "phase": _LABELS[st.phase],
             "time": st.t,
             "time_in_phase": st.t_phase,
-            "state": {name: st.z[i] for i, name in enumerate(S.STATE_NAMES)},
-            "controls": {name: st.u[i] for i, name in enumerate(S.CONTROL_NAMES)},
+            "state": dict(zip(S.STATE_NAMES, st.z, strict=False)),  # z[9] is the fuel integral
+            "controls": dict(zip(S.CONTROL_NAMES, st.u, strict=True)),
             "jerk": report.jerk if report else 0.0,
             "fuel": report.fuel if report else 0.0,
             "cost": report.path_violation if report else 0.0,
             "limited": report.limited if report else dict.fromkeys(S.CONTROL_NAMES, False),
         }
+
+
+_LABELS = tuple(spec.label for spec in PHASES)

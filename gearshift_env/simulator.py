@@ -20,18 +20,31 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
+from .codegen import compiler
+from .kernel import IN, N_DYNAMIC, N_IN, N_OUT, OUT, WEIGHT_FIELDS, step_kernel
 from .model import state as S
-from .model.actuators import limit_controls
-from .model.constraints import path_constraints
+from .model.actuators import limit_controls, limited_flags
+from .model.constraints import STATE_CHECKS, path_constraints
 from .model.cost import Weights, boundary_cost, path_cost, running_cost
 from .model.integrate import H_LASH, H_MAX, rk4_interval, substeps
 from .model.params import Params, validate
 from .model.phases import PHASES, Condition, Phase, PhaseSpec, enter, rhs
-from .model.scenario import Scenario, validate_scenario
+from .model.scenario import Scenario, scenario_numbers, validate_scenario
+from .observation import action_of, command, control_box
 from .ops import FLOAT
 from .steady import Boundary, shift_boundary
 
 _EPS_T = 1e-9
+BACKENDS = ("auto", "compiled", "reference")
+_JERK, _FUEL, _COST, _VIOL, _FINITE = (
+    OUT[k].start for k in ("jerk", "fuel", "cost", "violation", "finite")
+)
+_Z_OUT, _Z_NEXT, _U_OUT = OUT["z"], OUT["z_next"], OUT["u"]
+_RESIDUALS, _MARGINS = OUT["residuals"], OUT["margins"]
+_LIM = OUT["limited"].start
+assert S.CONTROL_NAMES == ("u_mf", "u_wg", "P_gen")
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -107,6 +120,7 @@ class StepReport:
     failure: str | None
     phases_ended: list[Phase]
     limited: dict[str, bool]  # which applied controls the limiters changed from the command
+    obs: Any = None  # the env's observation (a view, copy it), when the compiled step made it
 
 
 class _BlowUp(Exception):
@@ -122,18 +136,7 @@ def _finite(z: Any) -> bool:
 
 def _check_state(z: list[float]) -> str | None:
     """A physical reason to end the shift, or None."""
-    w_e, p_im, p_em, w_tc = z[S.W_E], z[S.P_IM], z[S.P_EM], z[S.W_TC]
-    if w_e < 50.0:
-        return "stall: engine speed below 50 rad/s"
-    if w_e > 300.0:
-        return "engine overspeed: above 300 rad/s"
-    if not 100.0 < w_tc < 25_000.0:
-        return "turbocharger speed out of range"
-    if not (2e4 < p_im < 8e5 and 2e4 < p_em < 8e5):
-        return "manifold pressure out of the model's range"
-    if abs(z[S.TH_TW] - z[S.TH_BL]) > 1.0:
-        return "driveshaft overload: net twist beyond 1 rad"
-    return None
+    return next((reason for reason, margin in STATE_CHECKS if margin(z, FLOAT) > 0), None)
 
 
 class Simulator:
@@ -148,6 +151,7 @@ class Simulator:
         dt: float = 0.004,
         h_max: float = H_MAX,
         h_lash: float = H_LASH,
+        backend: str = "auto",
     ) -> None:
         self.params = validate(params or Params())
         self.scenario = validate_scenario(scenario or Scenario())
@@ -163,7 +167,57 @@ class Simulator:
         self.h_max = float(h_max)
         self.h_lash = float(h_lash)
         self.boundary: Boundary = shift_boundary(self.params, self.scenario)
+        self._box = control_box(self.params)
         self.state = self.initial_state()
+        self.backend, self.backend_note = self._choose_backend(backend)
+
+    def __getstate__(self) -> dict[str, Any]:
+        """Pickle without the compiled kernel's buffers (``__setstate__`` binds them again)."""
+        state = dict(self.__dict__)
+        for key in ("_kernel_step", "_row_in", "_row_out", "_obs_views"):
+            state.pop(key, None)
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        if self.backend == "compiled":
+            self._choose_backend("compiled")
+
+    def _choose_backend(self, backend: str) -> tuple[str, str]:
+        """``"compiled"`` (``kernel.StepKernel``) where it applies, else ``"reference"``.
+
+        The compiled step covers a step that stays inside one phase: the fixed schedule with
+        every phase duration a whole number of steps. ``"auto"`` falls back to the reference
+        (this module's Python) elsewhere or without a C compiler and says why.
+        """
+        if backend not in BACKENDS:
+            raise ValueError(f"invalid backend = {backend!r}: one of {BACKENDS}")
+        if backend == "reference":
+            return "reference", "requested"
+        steps = [d / self.dt for d in self.schedule.durations]
+        why = None
+        if self.schedule.mode != "fixed":
+            why = "the event schedule ends phases inside a step"
+        elif any(abs(k - round(k)) > 1e-9 for k in steps):
+            why = f"the phase durations are not whole numbers of dt = {self.dt} s"
+        elif compiler() is None:
+            why = "no C compiler found"
+        if why is not None:
+            if backend == "compiled":
+                raise ValueError(f"the compiled backend does not apply: {why}")
+            return "reference", why
+        kernel = step_kernel(
+            self.params, self.dt, self.h_max, self.h_lash, self.scenario.backlash_side
+        )
+        self._row_in, self._row_out = np.zeros(N_IN), np.zeros(N_OUT)
+        self._row_in[IN["scenario"]] = scenario_numbers(self.scenario)
+        self._row_in[IN["w"]] = [getattr(self.weights, k) for k in WEIGHT_FIELDS]
+        self._row_in[IN["t_end"]] = self.schedule.total
+        self._kernel_step = kernel.bind(self._row_in, self._row_out)
+        self._obs_views = (self._row_out[OUT["obs"]], self._row_out[OUT["obs_next"]])
+        # a phase ends after its whole number of steps (t_phase is a sum of dt, hence the slack)
+        self._phase_ends = [round(k) * self.dt - _EPS_T for k in steps]
+        return "compiled", kernel.path
 
     # -- state ---------------------------------------------------------------------------
     def initial_state(self) -> SimState:
@@ -225,17 +279,26 @@ class Simulator:
     # -- stepping ------------------------------------------------------------------------
     def step(self, u_cmd: list[float]) -> StepReport:
         """Advance by dt with the command ``u_cmd`` (physical units)."""
+        if self.backend == "compiled":
+            return self.step_action(action_of(u_cmd, self._box))
+        return self._step_reference(u_cmd)
+
+    def step_action(self, action: list[float]) -> StepReport:
+        """``step`` with the env's action in [-1, 1]^3 (clipped, mapped onto the control box)."""
+        if self.backend == "compiled":
+            return self._step_compiled(action)
+        return self._step_reference(command(action, self._box, FLOAT))
+
+    def _step_reference(self, u_cmd: list[float]) -> StepReport:
+        """``step`` in Python: any schedule, phase ends inside a step, events located."""
         st = self.state
         if st.done:
             raise RuntimeError("the shift has ended; call reset()")
         p, dt = self.params, self.dt
         u0 = list(st.u)
         u1 = [float(v) for v in limit_controls(u_cmd, u0, st.z, dt, p, FLOAT)]
-        boxes = (p.limits.u_mf, p.limits.u_wg, p.limits.p_gen)
-        limited = {
-            name: abs(min(max(c, lo), hi) - a) > 1e-9 * max(1.0, abs(hi))
-            for name, c, a, (lo, hi) in zip(S.CONTROL_NAMES, u_cmd, u1, boxes, strict=True)
-        }
+        flags = limited_flags(u_cmd, u1, p, FLOAT)
+        limited = {name: f > 0 for name, f in zip(S.CONTROL_NAMES, flags, strict=True)}
         jerk = fuel = cost = 0.0
         ended: list[Phase] = []
         tau = 0.0  # time into the step
@@ -260,13 +323,8 @@ class Simulator:
                         switch = True
                 fuel_b = z_b[S.M_FUEL] - st.z[S.M_FUEL]
                 c = running_cost(j_b, fuel_b, seg, self.weights)
-                tot = st.totals[st.phase]
-                tot.duration += seg
-                tot.jerk += j_b
-                tot.fuel += fuel_b
-                tot.cost += c
+                self._advance(z_b, seg, j_b, fuel_b, c)
                 jerk, fuel, cost = jerk + j_b, fuel + fuel_b, cost + c
-                st.z, st.t, st.t_phase = z_b, st.t + seg, st.t_phase + seg
                 tau += seg
                 if switch:
                     cost += self._end_phase(spec, u_b)
@@ -279,14 +337,7 @@ class Simulator:
         st.u = u1
         g = path_constraints(st.z, u1, p, self.scenario, FLOAT) if not st.failure else []
         viol = float(sum(max(0.0, v) for v in g))
-        c_path = path_cost(viol, dt, self.weights)
-        st.totals[min(st.phase, Phase.ACCEL)].path += viol * dt
-        st.totals[min(st.phase, Phase.ACCEL)].cost += c_path
-        cost += c_path
-        if not st.done:
-            reason = _check_state(st.z)
-            if reason:
-                cost += self._fail(reason)
+        cost += self._step_end(viol, _check_state(st.z))
         return StepReport(
             u=u1,
             jerk=jerk,
@@ -298,6 +349,72 @@ class Simulator:
             phases_ended=ended,
             limited=limited,
         )
+
+    def _step_compiled(self, action: list[float]) -> StepReport:
+        """``step`` through the compiled kernel (a step that stays inside one phase)."""
+        st = self.state
+        if st.done:
+            raise RuntimeError("the shift has ended; call reset()")
+        phase = st.phase
+        self._row_in[:N_DYNAMIC] = [*st.z, *st.u, *action, st.t, st.t_phase]
+        self._kernel_step(phase)
+        out = self._row_out.tolist()
+        u1 = out[_U_OUT]
+        limited = {"u_mf": out[_LIM] > 0, "u_wg": out[_LIM + 1] > 0, "P_gen": out[_LIM + 2] > 0}
+        ended: list[Phase] = []
+        obs = None
+        if out[_FINITE] - out[_FINITE] != 0.0:  # NaN or inf
+            jerk = fuel = viol = 0.0
+            cost = self._fail("numerical blow-up (non-finite state)")
+        else:
+            jerk, fuel, cost, viol = out[_JERK], out[_FUEL], out[_COST], out[_VIOL]
+            self._advance(out[_Z_OUT], self.dt, jerk, fuel, cost)
+            obs = self._obs_views[0]
+            if st.t_phase >= self._phase_ends[phase]:
+                spec = PHASES[phase]
+                values = out[_RESIDUALS][: len(spec.end_conditions)]
+                cost += self._end_phase(spec, u1, values, out[_Z_NEXT])
+                ended.append(spec.phase)
+                obs = self._obs_views[1]
+        st.u = u1
+        margins = out[_MARGINS]
+        reason = None
+        if max(margins) > 0:
+            reason = next(r for (r, _), m in zip(STATE_CHECKS, margins, strict=True) if m > 0)
+        cost += self._step_end(viol, reason)
+        return StepReport(
+            u1,
+            jerk,
+            fuel,
+            viol,
+            cost,
+            st.done,
+            st.failure,
+            ended,
+            limited,
+            None if st.done else obs,
+        )
+
+    def _advance(self, z: list[float], seg: float, jerk: float, fuel: float, cost: float) -> None:
+        """Book a stretch of ``seg`` seconds of the current phase that ended in state ``z``."""
+        st = self.state
+        tot = st.totals[st.phase]
+        tot.duration += seg
+        tot.jerk += jerk
+        tot.fuel += fuel
+        tot.cost += cost
+        st.z, st.t, st.t_phase = z, st.t + seg, st.t_phase + seg
+
+    def _step_end(self, violation: float, reason: str | None) -> float:
+        """Book the path violation held over the step; fail on a state check. Return the cost."""
+        st = self.state
+        c_path = path_cost(violation, self.dt, self.weights)
+        tot = st.totals[st.phase]  # the phase index never passes ACCEL
+        tot.path += violation * self.dt
+        tot.cost += c_path
+        if not st.done and reason:
+            c_path += self._fail(reason)
+        return c_path
 
     def _final_conditions_hold(self, u: list[float]) -> bool:
         """Event mode: the acceleration phase may end once every final condition holds."""
@@ -331,16 +448,30 @@ class Simulator:
                 lo = mid
         return max(hi, 1e-9)
 
-    def _end_phase(self, spec: PhaseSpec, u: list[float]) -> float:
-        """Score the phase's end conditions, fail on a gross miss, enter the next phase."""
+    def _end_phase(
+        self,
+        spec: PhaseSpec,
+        u: list[float],
+        values: list[float] | None = None,
+        z_next: list[float] | None = None,
+    ) -> float:
+        """Score the phase's end conditions, fail on a gross miss, enter the next phase.
+
+        ``values`` (the residuals at the state) and ``z_next`` (the state entered into the next
+        phase) when the compiled step has computed them already.
+        """
         st = self.state
         st.phase_end_states.append(list(st.z))
         scaled = []
-        for cond, value in self._residuals(spec, st.z, u):
+        if values is None:
+            residuals = self._residuals(spec, st.z, u)
+        else:
+            residuals = list(zip(spec.end_conditions, values, strict=True))
+        for cond, value in residuals:
             st.residuals[f"{spec.phase.name.lower()}.{cond.name}"] = value
             v = cond.violation(value)
             scaled.append(v / cond.tol)
-            if cond.fail is not None and v > cond.fail and st.failure is None:
+            if cond.gross(v) and st.failure is None:
                 st.failure = f"{cond.name} missed at the end of the {spec.label} phase"
         penalty = boundary_cost(scaled, self.weights)
         st.totals[spec.phase].boundary += penalty
@@ -352,14 +483,16 @@ class Simulator:
             return penalty
         st.phase = Phase(spec.phase + 1)
         st.t_phase = 0.0
-        st.z = [float(v) for v in enter(PHASES[st.phase], st.z, self.params, self.scenario, FLOAT)]
+        if z_next is None:
+            z_next = enter(PHASES[st.phase], st.z, self.params, self.scenario, FLOAT)
+        st.z = [float(v) for v in z_next]
         return penalty
 
     def _fail(self, reason: str) -> float:
         st = self.state
         st.failure = st.failure or reason
         st.done = True
-        st.totals[min(st.phase, Phase.ACCEL)].cost += self.weights.failure
+        st.totals[st.phase].cost += self.weights.failure
         return self.weights.failure
 
     # -- summaries -----------------------------------------------------------------------

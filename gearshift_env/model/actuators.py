@@ -98,3 +98,14 @@ def limit_controls(u_cmd: Any, u_prev: Any, z: Any, dt: Any, p: Params, ops: Any
         ops,
     )
     return ops.stack([u_mf, u_wg, p_gen])
+
+
+def limited_flags(u_cmd: Any, u_applied: Any, p: Params, ops: Any) -> list[Any]:
+    """Per control, 1.0 where a limiter changed the applied value from the boxed command."""
+    lim = p.limits
+    boxes = (lim.u_mf, lim.u_wg, lim.p_gen)
+    flags = []
+    for i, (lo, hi) in enumerate(boxes):
+        change = _clip(u_cmd[i], lo, hi, ops) - u_applied[i]
+        flags.append(ops.if_else(ops.fmax(change, -change) > 1e-9 * max(1.0, abs(hi)), 1.0, 0.0))
+    return flags

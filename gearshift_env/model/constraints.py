@@ -5,6 +5,7 @@ The env reports the sum of the positive parts as ``info["cost"]``; the OCP impos
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 from . import state as S
@@ -61,3 +62,25 @@ def path_constraints(z: Any, u: Any, p: Params, sc: Scenario, ops: Any) -> list[
         (z[S.W_W] - lim.w_w_rel[1] * w_w0) / 0.1,
     ]
     return g
+
+
+def _outside(x: Any, lo: float, hi: float, ops: Any) -> Any:
+    return ops.fmax(lo - x, x - hi)
+
+
+# Physical reasons to end a shift: (reason, margin(z, ops)); the shift fails where margin > 0.
+STATE_CHECKS: tuple[tuple[str, Callable[[Any, Any], Any]], ...] = (
+    ("stall: engine speed below 50 rad/s", lambda z, ops: 50.0 - z[S.W_E]),
+    ("engine overspeed: above 300 rad/s", lambda z, ops: z[S.W_E] - 300.0),
+    ("turbocharger speed out of range", lambda z, ops: _outside(z[S.W_TC], 100.0, 25e3, ops)),
+    (
+        "manifold pressure out of the model's range",
+        lambda z, ops: ops.fmax(
+            _outside(z[S.P_IM], 2e4, 8e5, ops), _outside(z[S.P_EM], 2e4, 8e5, ops)
+        ),
+    ),
+    (
+        "driveshaft overload: net twist beyond 1 rad",
+        lambda z, ops: _outside(z[S.TH_TW] - z[S.TH_BL], -1.0, 1.0, ops),
+    ),
+)

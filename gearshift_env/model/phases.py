@@ -47,9 +47,15 @@ class Condition:
     fail: float | None = None
     implied: bool = False
 
-    def violation(self, value: float) -> float:
-        """Non-negative violation of a numeric residual."""
-        return abs(value) if self.kind == "eq" else max(0.0, -value)
+    def violation(self, value: Any, ops: Any = None) -> Any:
+        """Non-negative violation of a residual (numbers; arrays with ``ops=NUMPY``)."""
+        if ops is None:
+            return abs(value) if self.kind == "eq" else max(0.0, -value)
+        return ops.fmax(value, -value) if self.kind == "eq" else ops.fmax(0.0 * value, -value)
+
+    def gross(self, violation: Any) -> Any:
+        """Whether a violation is a gross miss that fails the shift."""
+        return violation > self.fail if self.fail is not None else 0.0 * violation > 0.0
 
 
 @dataclass(frozen=True, slots=True)

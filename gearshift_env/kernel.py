@@ -1,0 +1,218 @@
+"""The env step as compiled C, generated from the shared model (the fast path of issue 4).
+
+For each phase one CasADi Function composes what ``Simulator.step`` does in a step that stays
+inside that phase, from the same model functions: the action map (``observation.command``), the
+limiters (``actuators.limit_controls``),
+the RK4 substeps with first-order-hold controls (``integrate.rk4_interval``, substep count of
+``integrate.substeps``), the running cost (``cost.running_cost``), the path constraints at the
+step end (``constraints.path_constraints``), which controls a limiter changed
+(``actuators.limited_flags``), the phase's end-condition residuals at the step end, the state
+map into the next phase (``phases.enter``), the state checks (``constraints.STATE_CHECKS``) and
+the observation (``observation.observation``) for both outcomes of the step.
+Whether the phase ends, what the residuals cost and the bookkeeping stay in ``Simulator``.
+
+The four Functions are written as C loops over envs in structure-of-arrays layout
+(``codegen.soa_loop``; the compiler vectorises them with glibc's vector maths) plus a
+dispatcher that groups the envs by phase; the library is compiled once per model and CPU into
+``$GEARSHIFT_CACHE/kernels/`` and called through ctypes on pre-bound buffers: one call per env
+step (a batch of one), or one per vector-env step.
+
+Layouts (float64): the slices ``IN`` and ``OUT`` below, one column per env. No fast-math: a NaN
+from leaving the model's domain propagates into ``OUT["finite"]``, which the caller checks; the
+vector maths is within a few ulp of the scalar maths of the Python reference.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import tempfile
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from .casadi_ops import CASADI
+from .codegen import compile_cached, native_cflags, soa_header, soa_loop
+from .model import state as S
+from .model.actuators import limit_controls, limited_flags
+from .model.constraints import STATE_CHECKS, path_constraints
+from .model.cost import running_cost
+from .model.integrate import rk4_interval, substeps
+from .model.params import Params
+from .model.phases import PHASES, enter, rhs
+from .model.scenario import NUMERIC_FIELDS, scenario_of
+from .observation import N_OBS, command, control_box, observation
+
+WEIGHT_FIELDS = ("jerk", "fuel", "time")
+MAX_CONDITIONS = max(len(spec.end_conditions) for spec in PHASES)
+
+
+def _layout(*sizes: tuple[str, int]) -> tuple[dict[str, slice], int]:
+    out, k = {}, 0
+    for name, n in sizes:
+        out[name] = slice(k, k + n)
+        k += n
+    return out, k
+
+
+IN, N_IN = _layout(
+    ("z", S.N_Z),
+    ("u", S.N_U),  # applied controls at the step start
+    ("action", S.N_U),  # the env's action: the command for the step end in [-1, 1]^3
+    ("t", 1),  # time of the shift at the step start [s]
+    ("t_phase", 1),  # time in the phase at the step start [s]
+    ("scenario", len(NUMERIC_FIELDS)),
+    ("w", 3),  # weights jerk, fuel, time
+    ("t_end", 1),  # end of the schedule [s] (the observation's time left)
+)
+N_DYNAMIC = IN["t_phase"].stop  # z, u, action, t, t_phase: what changes from step to step
+
+OUT, N_OUT = _layout(
+    ("z", S.N_Z),  # state at the step end (before any phase change)
+    ("z_next", S.N_Z),  # the same state mapped into the next phase (phases.enter)
+    ("u", S.N_U),  # applied controls at the step end
+    ("jerk", 1),
+    ("fuel", 1),  # kg
+    ("cost", 1),  # running cost of the step
+    ("violation", 1),  # sum of the positive parts of the scaled path constraints
+    ("limited", S.N_U),  # 1.0 where a limiter changed the command
+    ("residuals", MAX_CONDITIONS),  # end conditions of the phase at the step end (padded)
+    ("margins", len(STATE_CHECKS)),  # > 0: the state check failed
+    ("finite", 1),  # sum of the state and the jerk: NaN or inf when anything left the domain
+    ("obs", N_OBS),  # observation after the step if the phase goes on
+    ("obs_next", N_OBS),  # observation after the step if the next phase starts
+)
+
+_DRIVER = """
+/* n envs in structure-of-arrays layout (element k of env i at in[k n + i]); env i is in phase
+   phase[i], or skipped if phase[i] < 0; idx is scratch for n indices. Returns 1 if a phase is
+   out of range (nothing is stepped then), else 0. */
+int gearshift_step_batch(long n, const long long* phase, long long* idx,
+                         const double* in, double* out) {
+  long count[4] = {0, 0, 0, 0}, fill[4], i, k;
+  for (i = 0; i < n; ++i) {
+    if (phase[i] > 3) return 1;
+    if (phase[i] >= 0) count[phase[i]]++;
+  }
+  fill[0] = 0;
+  for (k = 1; k < 4; ++k) fill[k] = fill[k - 1] + count[k - 1];
+  for (i = 0; i < n; ++i)
+    if (phase[i] >= 0) idx[fill[phase[i]]++] = i;
+  for (k = 0; k < 4; ++k) fill[k] -= count[k];
+  if (count[0]) phase_0(count[0], idx + fill[0], n, in, out);
+  if (count[1]) phase_1(count[1], idx + fill[1], n, in, out);
+  if (count[2]) phase_2(count[2], idx + fill[2], n, in, out);
+  if (count[3]) phase_3(count[3], idx + fill[3], n, in, out);
+  return 0;
+}
+"""
+
+
+def phase_function(
+    k: int, params: Params, dt: float, h_max: float, h_lash: float, side: str
+) -> ca.Function:
+    """The CasADi Function of one env step inside phase ``k`` (row ``IN`` -> row ``OUT``)."""
+    spec = PHASES[k]
+    row = ca.SX.sym("in", N_IN)
+    z, u0 = row[IN["z"]], row[IN["u"]]
+    cmd = command(ca.vertsplit(row[IN["action"]]), control_box(params), CASADI)
+    sc = scenario_of(row[IN["scenario"]], side)
+    t, t_phase, t_end = row[IN["t"].start], row[IN["t_phase"].start], row[IN["t_end"].start]
+    t_left = t_end - (t + dt)
+    w = SimpleNamespace(**dict(zip(WEIGHT_FIELDS, ca.vertsplit(row[IN["w"]]), strict=True)))
+
+    u1 = limit_controls(cmd, u0, z, dt, params, CASADI)
+    z_end, jerk = rk4_interval(
+        spec, z, u0, u1, dt, substeps(spec, dt, h_max, h_lash), params, sc, CASADI
+    )
+    fuel = z_end[S.M_FUEL] - z[S.M_FUEL]
+    g = path_constraints(z_end, u1, params, sc, CASADI)
+    zdot = rhs(spec, z_end, u1, params, sc, CASADI)
+    residuals = [c.residual(z_end, u1, zdot, params, sc, CASADI) for c in spec.end_conditions]
+    residuals += [0.0] * (MAX_CONDITIONS - len(residuals))
+    z_next = enter(PHASES[k + 1], z_end, params, sc, CASADI) if k + 1 < len(PHASES) else z_end
+    out = ca.vertcat(
+        z_end,
+        z_next,
+        u1,
+        jerk,
+        fuel,
+        running_cost(jerk, fuel, dt, w),
+        sum(ca.fmax(gi, 0.0) for gi in g),
+        *limited_flags(cmd, u1, params, CASADI),
+        *residuals,
+        *[margin(z_end, CASADI) for _, margin in STATE_CHECKS],
+        ca.sum1(z_end) + jerk,
+        *observation(z_end, u1, k, t_phase + dt, t_left, sc, params, CASADI),
+        *observation(z_next, u1, k + 1, 0.0, t_left, sc, params, CASADI),
+    )
+    assert out.shape[0] == N_OUT
+    return ca.Function(f"phase_{k}", [row], [out], {"cse": True})
+
+
+class StepKernel:
+    """The compiled env step of one model, step length and substep rule (shared per process)."""
+
+    def __init__(self, params: Params, dt: float, h_max: float, h_lash: float, side: str):
+        self.substeps = tuple(substeps(spec, dt, h_max, h_lash) for spec in PHASES)
+        fns = [phase_function(k, params, dt, h_max, h_lash, side) for k in range(len(PHASES))]
+        code = soa_header() + "".join(soa_loop(f, f.name()) for f in fns) + _DRIVER
+        with tempfile.TemporaryDirectory(prefix="gearshift-kernel-") as tmp:
+            source = Path(tmp) / "gearshift_step.c"
+            source.write_text(code)
+            self.path = compile_cached(source, "gearshift_step", native_cflags(), "kernels")
+        self._lib = ctypes.CDLL(self.path)
+        self._batch = self._lib.gearshift_step_batch
+        self._batch.restype = ctypes.c_int
+        self._batch.argtypes = [ctypes.c_long] + [ctypes.c_void_p] * 4
+
+    def bind(self, row_in: np.ndarray, row_out: np.ndarray) -> Any:
+        """A call ``f(phase)`` stepping ``row_in`` into ``row_out`` (the caller owns both)."""
+        for buf, n in ((row_in, N_IN), (row_out, N_OUT)):
+            if buf.dtype != np.float64 or buf.shape != (n,) or not buf.flags.c_contiguous:
+                raise ValueError(f"kernel buffers must be contiguous float64 of shape ({n},)")
+        phase, idx = np.zeros(1, np.int64), np.zeros(1, np.int64)
+        batch, args = self._batch, (phase.ctypes.data, idx.ctypes.data)
+        pin, pout = row_in.ctypes.data, row_out.ctypes.data
+
+        def call(k: int) -> None:
+            phase[0] = k
+            if batch(1, *args, pin, pout):
+                raise ValueError(f"invalid phase {k}")
+
+        call.buffers = (row_in, row_out, phase, idx)  # type: ignore[attr-defined]  # keep alive
+        return call
+
+    def step_batch(self, phases: np.ndarray, cols_in: np.ndarray, cols_out: np.ndarray) -> None:
+        """Step every env i with ``phases[i] >= 0``: columns of ``IN`` -> columns of ``OUT``.
+
+        ``cols_in`` (N_IN, n) and ``cols_out`` (N_OUT, n): one column per env, C order.
+        """
+        n = len(phases)
+        if (
+            phases.dtype != np.int64
+            or cols_in.shape != (N_IN, n)
+            or cols_out.shape != (N_OUT, n)
+            or cols_in.dtype != np.float64
+            or cols_out.dtype != np.float64
+            or not (cols_in.flags.c_contiguous and cols_out.flags.c_contiguous)
+        ):
+            raise ValueError("step_batch needs int64 phases and C-ordered float64 columns")
+        idx = np.empty(n, np.int64)
+        if self._batch(
+            n, phases.ctypes.data, idx.ctypes.data, cols_in.ctypes.data, cols_out.ctypes.data
+        ):
+            raise ValueError("step_batch: a phase index is out of range")
+
+
+_KERNELS: dict[Any, StepKernel] = {}
+
+
+def step_kernel(params: Params, dt: float, h_max: float, h_lash: float, side: str) -> StepKernel:
+    """The kernel of a model (built, compiled or loaded once per process)."""
+    key = (params, float(dt), float(h_max), float(h_lash), side)
+    if key not in _KERNELS:
+        _KERNELS[key] = StepKernel(params, dt, h_max, h_lash, side)
+    return _KERNELS[key]

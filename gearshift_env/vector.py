@@ -1,0 +1,354 @@
+"""``Gearshift-v0`` natively batched: N shifts stepped by one compiled call per step (issue 4).
+
+``gym.make_vec("Gearshift-v0", num_envs=N, vectorization_mode="vector_entry_point")`` builds a
+``GearshiftVectorEnv``. Each env is the single env's problem: the same compiled step
+(``kernel``) advances every env in its own phase and scenario in one C loop; what a step costs
+and when a phase ends follow the same rules as ``Simulator`` (the boundary conditions scored by
+``Condition.violation`` / ``Condition.gross`` and ``cost.boundary_cost``, here over arrays), so
+a batch of envs gives the single env's trajectories (a test checks it against
+``SyncVectorEnv``).
+
+Vector semantics are Gymnasium's: ``autoreset_mode`` NEXT_STEP (default: the step after an
+episode ends resets that env and ignores its action) or SAME_STEP (reset at once; the last
+observation and info in ``info["final_obs"]`` / ``info["final_info"]``); ``info`` holds arrays
+with ``_key`` masks; at an episode end ``info["shift"]`` has its KPIs (success,
+within_tolerance, reason, duration, jerk, fuel, J).
+
+Domain randomisation (``randomize``) draws each episode's scenario from a pool of
+``scenario_pool`` scenarios sampled once from the ranges (seeded by ``pool_seed``): a steady
+start costs ~3 ms of Newton iterations, far more than a batched step, so it is solved once per
+pool member. The fixed schedule is required (the event-driven minimum-time schedule ends phases
+inside a step; use ``SyncVectorEnv`` of ``GearshiftMinTime-v0``).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from .env import GearshiftEnv, draw_feasible
+from .kernel import IN, N_DYNAMIC, N_IN, N_OUT, OUT, WEIGHT_FIELDS, step_kernel
+from .model import state as S
+from .model.constraints import STATE_CHECKS
+from .model.cost import boundary_cost
+from .model.phases import PHASES, Phase
+from .model.scenario import Scenario, scenario_numbers, scenario_of
+from .observation import N_OBS, observation
+from .ops import FLOAT, NUMPY
+from .simulator import Simulator
+
+_LABELS = np.array([spec.label for spec in PHASES], dtype=object)
+_EPS_T = 1e-9
+# failure reasons by code (0: none): blow-up, the state checks, then the gross misses per phase
+_REASONS = (
+    "",
+    "numerical blow-up (non-finite state)",
+    *(reason for reason, _ in STATE_CHECKS),
+    *(
+        f"{c.name} missed at the end of the {spec.label} phase"
+        for spec in PHASES
+        for c in spec.end_conditions
+    ),
+)
+_BLOW_UP, _CHECK0 = 1, 2
+_GROSS0 = 2 + len(STATE_CHECKS)
+
+
+class GearshiftVectorEnv(VectorEnv):
+    """``num_envs`` up-shifts of ``Gearshift-v0`` stepped together (arguments as the single env).
+
+    Extra arguments: ``scenario_pool`` (pool size under randomisation), ``pool_seed``,
+    ``autoreset_mode`` (``AutoresetMode`` or its value).
+    """
+
+    metadata: dict[str, Any] = {  # noqa: RUF012
+        "autoreset_mode": AutoresetMode.NEXT_STEP,
+        "render_modes": [],
+    }
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        *,
+        scenario_pool: int = 1024,
+        pool_seed: int = 0,
+        autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+        render_mode: str | None = None,
+        **kwargs: Any,
+    ) -> None:
+        if not isinstance(num_envs, int) or num_envs < 1:
+            raise ValueError(f"invalid num_envs = {num_envs!r}: an int >= 1")
+        if render_mode is not None:
+            raise ValueError("the batched env does not render; use the single env")
+        mode = AutoresetMode(autoreset_mode)
+        if mode not in (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP):
+            raise ValueError(f"invalid autoreset_mode = {mode}: NEXT_STEP or SAME_STEP")
+        if kwargs.pop("backend", "compiled") != "compiled":
+            raise ValueError("the batched env always uses the compiled step")
+        # the single env parses and checks every argument (and the compiled step applies)
+        self.template = GearshiftEnv(**kwargs, backend="compiled")
+        t = self.template
+        self.params, self.schedule, self.weights = t.params, t.schedule, t.weights
+        self.dt = t.dt
+        self.num_envs = num_envs
+        self.render_mode = None
+        self.metadata = {**self.metadata, "autoreset_mode": mode}
+        self.autoreset_mode = mode
+        self.single_observation_space = t.observation_space
+        self.single_action_space = t.action_space
+        self.observation_space = batch_space(t.observation_space, num_envs)
+        self.action_space = batch_space(t.action_space, num_envs)
+        self.kernel = step_kernel(t.params, t.dt, t.h_max, t.h_lash, t.base_scenario.backlash_side)
+        steps = [d / t.dt for d in self.schedule.durations]
+        self._phase_end = np.array([round(k) * t.dt - _EPS_T for k in steps])
+        if t.randomize and not (isinstance(scenario_pool, int) and scenario_pool >= 1):
+            raise ValueError(f"invalid scenario_pool = {scenario_pool!r}: an int >= 1")
+        self._pool = self._build_pool(scenario_pool if t.randomize else 1, pool_seed)
+        n = num_envs
+        # one column per env (the kernel's layout); the _rows views index them env by env
+        self._cols_in, self._cols_out = np.zeros((N_IN, n)), np.zeros((N_OUT, n))
+        self._rows_in, self._rows_out = self._cols_in.T, self._cols_out.T
+        self._rows_in[:, IN["w"]] = [getattr(self.weights, k) for k in WEIGHT_FIELDS]
+        self._rows_in[:, IN["t_end"]] = self.schedule.total
+        self._phase = np.zeros(n, np.int64)
+        self._member = np.zeros(n, np.int64)  # pool member of each env's episode
+        self._obs = np.zeros((n, N_OBS))
+        self._needs_reset = np.zeros(n, bool)
+        self._totals = np.zeros((n, 3))  # J, jerk, fuel of the episode
+        self._within = np.ones(n, bool)
+        self._reason = np.zeros(n, np.int64)
+
+    # -- scenarios -----------------------------------------------------------------------
+    def _build_pool(self, size: int, seed: int) -> dict[str, np.ndarray]:
+        """Scenario numbers, steady starts and first observations of the pool members."""
+        t = self.template
+        rng = np.random.default_rng(seed)
+        sims: list[Simulator] = []
+        for _ in range(size):
+            if t.randomize:
+                sims.append(draw_feasible(rng, t.randomize, t.base_scenario, self._sim))
+            else:
+                sims.append(self._sim(t.base_scenario))
+        return {
+            "scenario": np.array([scenario_numbers(s.scenario) for s in sims]),
+            "z": np.array([s.state.z for s in sims]),
+            "u": np.array([s.state.u for s in sims]),
+            "obs": np.array([_first_obs(s, self.schedule.total) for s in sims]),
+        }
+
+    def _sim(self, sc: Scenario) -> Simulator:
+        t = self.template
+        return Simulator(
+            t.params, sc, t.schedule, t.weights, t.dt, t.h_max, t.h_lash, backend="reference"
+        )
+
+    @property
+    def scenarios(self) -> np.ndarray:
+        """Each env's current scenario numbers (``scenario.NUMERIC_FIELDS``), shape (N, 6)."""
+        return self._pool["scenario"][self._member]
+
+    # -- Gymnasium API -------------------------------------------------------------------
+    def reset(
+        self, *, seed: int | list[int] | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Start a shift in every env (``seed`` seeds the draws from the scenario pool)."""
+        if isinstance(seed, list):
+            seed = seed[0] if seed else None
+        super().reset(seed=seed)
+        if options:
+            raise ValueError(f"unknown reset options {sorted(options)}; none are known")
+        self._reset(np.ones(self.num_envs, bool))
+        return self._obs.astype(np.float32), self._info()
+
+    def step(
+        self, actions: Any
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        """Step every env; envs whose episode ended at the last step are reset (NEXT_STEP)."""
+        a = np.asarray(actions, dtype=np.float64)
+        if a.shape != (self.num_envs, S.N_U):
+            raise ValueError(f"actions must have shape ({self.num_envs}, 3), got {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError("actions must be finite")
+        rows = self._rows_in
+        resetting = self._needs_reset.copy()
+        active = ~resetting
+        rows[:, IN["action"]] = a
+        self.kernel.step_batch(np.where(active, self._phase, -1), self._cols_in, self._cols_out)
+        reward, terminated, step_info = self._advance(active)
+        truncated = np.zeros(self.num_envs, bool)  # the fixed schedule always ends the shift
+        if self.autoreset_mode == AutoresetMode.NEXT_STEP:
+            self._reset(resetting)
+            self._needs_reset = terminated.copy()
+        info = self._info(step_info, terminated)
+        if self.autoreset_mode == AutoresetMode.SAME_STEP and terminated.any():
+            # reset at once; the episode's last observation and info go into final_*
+            final_obs = np.full(self.num_envs, None, dtype=object)
+            for i in np.flatnonzero(terminated):
+                final_obs[i] = self._obs[i].astype(np.float32)
+            self._reset(terminated)
+            quiet = {k: np.where(_rows(terminated, v), 0 * v, v) for k, v in step_info.items()}
+            info = {
+                **self._info(quiet),
+                "final_obs": final_obs,
+                "_final_obs": terminated,
+                "final_info": info,
+                "_final_info": terminated,
+            }
+        return self._obs.astype(np.float32), reward, terminated, truncated, info
+
+    # -- the rules of a step, over arrays ------------------------------------------------
+    def _advance(self, active: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
+        """Book the kernel's step of the active envs (``Simulator._step_compiled``'s rules).
+
+        Returns the rewards, the terminations and the step's jerk, fuel, path violation and
+        limiter flags.
+        """
+        rows, out, w, dt = self._rows_in, self._rows_out, self.weights, self.dt
+        phase = self._phase
+        finite = active & np.isfinite(out[:, OUT["finite"].start])
+        cost = np.where(finite, out[:, OUT["cost"].start], 0.0)
+        t_phase = rows[:, IN["t_phase"].start] + dt
+        ends = finite & (t_phase >= self._phase_end[phase])
+        gross = np.zeros(self.num_envs, np.int64)  # reason code of a gross miss, 0 if none
+        for spec in PHASES:
+            at = ends & (phase == spec.phase)
+            if not at.any():
+                continue
+            values = out[at, OUT["residuals"].start :]
+            scaled, code = [], np.zeros(int(at.sum()), np.int64)
+            for j, cond in enumerate(spec.end_conditions):
+                v = cond.violation(values[:, j], NUMPY)
+                scaled.append(v / cond.tol)
+                self._within[at] &= v <= cond.tol
+                code[(code == 0) & cond.gross(v)] = _GROSS0 + _gross_index(spec.phase, j)
+            cost[at] += boundary_cost(scaled, w)
+            gross[at] = code
+        blown = active & ~finite
+        self._reason[blown] = _BLOW_UP
+        self._reason[gross > 0] = gross[gross > 0]
+        failed = blown | (gross > 0)
+        advance = ends & ~failed & (phase < Phase.ACCEL)
+        success = ends & ~failed & (phase == Phase.ACCEL)
+        # the entered state where the next phase starts, the step-end state elsewhere
+        z = np.where(advance[:, None], out[:, OUT["z_next"]], out[:, OUT["z"]])
+        rows[finite, IN["z"]] = z[finite]
+        rows[active, IN["u"]] = out[active, OUT["u"]]
+        rows[finite, IN["t"].start] += dt
+        rows[finite, IN["t_phase"].start] = np.where(advance, 0.0, t_phase)[finite]
+        self._phase[advance] += 1
+        obs = np.where(advance[:, None], out[:, OUT["obs_next"]], out[:, OUT["obs"]])
+        self._obs[finite] = obs[finite]
+        for i in np.flatnonzero(blown):  # the old state with the new controls, as the env does
+            self._obs[i] = self._observe(int(i))
+        viol = np.where(finite, out[:, OUT["violation"].start], 0.0)
+        cost += w.path * viol * dt
+        margins = out[:, OUT["margins"]]
+        broken = finite & ~failed & ~success & (margins > 0).any(axis=1)
+        self._reason[broken] = _CHECK0 + np.argmax(margins[broken] > 0, axis=1)
+        failed |= broken
+        cost += np.where(failed, w.failure, 0.0)
+        jerk = np.where(finite, out[:, OUT["jerk"].start], 0.0)
+        fuel = np.where(finite, out[:, OUT["fuel"].start], 0.0)
+        self._totals += np.stack([cost, jerk, fuel], axis=1)
+        step_info = {
+            "jerk": jerk,
+            "fuel": fuel,
+            "cost": viol,
+            "limited": active[:, None] & (out[:, OUT["limited"]] > 0),
+        }
+        return -cost, failed | success, step_info
+
+    def _observe(self, i: int) -> list[float]:
+        """Env ``i``'s observation computed in Python (the rare states the kernel did not see)."""
+        row = self._rows_in[i]
+        return observation(
+            row[IN["z"]].tolist(),
+            row[IN["u"]].tolist(),
+            int(self._phase[i]),
+            float(row[IN["t_phase"].start]),
+            self.schedule.total - float(row[IN["t"].start]),
+            scenario_of(row[IN["scenario"]].tolist(), self.template.base_scenario.backlash_side),
+            self.params,
+            FLOAT,
+        )
+
+    def _reset(self, mask: np.ndarray) -> None:
+        """Start new episodes in the envs of ``mask`` (scenarios drawn from the pool)."""
+        k = int(mask.sum())
+        if k == 0:
+            return
+        size = len(self._pool["z"])
+        member = self.np_random.integers(size, size=k) if size > 1 else np.zeros(k, np.int64)
+        self._member[mask] = member
+        rows = self._rows_in
+        rows[mask, :N_DYNAMIC] = 0.0
+        rows[mask, IN["z"]] = self._pool["z"][member]
+        rows[mask, IN["u"]] = self._pool["u"][member]
+        rows[mask, IN["scenario"]] = self._pool["scenario"][member]
+        self._phase[mask] = 0
+        self._obs[mask] = self._pool["obs"][member]
+        self._totals[mask] = 0.0
+        self._within[mask] = True
+        self._reason[mask] = 0
+        self._needs_reset[mask] = False
+
+    def _info(
+        self, step: dict[str, np.ndarray] | None = None, done: np.ndarray | None = None
+    ) -> dict[str, Any]:
+        """The single env's info keys as arrays (with ``_key`` masks); ``shift`` at an end."""
+        n, rows = self.num_envs, self._rows_in
+        if step is None:
+            step = {k: np.zeros(n) for k in ("jerk", "fuel", "cost")}
+            step["limited"] = np.zeros((n, S.N_U), bool)
+        info: dict[str, Any] = {
+            "phase": _LABELS[self._phase],
+            "time": rows[:, IN["t"].start].copy(),
+            "time_in_phase": rows[:, IN["t_phase"].start].copy(),
+            "state": {k: rows[:, i].copy() for i, k in enumerate(S.STATE_NAMES)},
+            "controls": {
+                k: rows[:, IN["u"].start + i].copy() for i, k in enumerate(S.CONTROL_NAMES)
+            },
+            "jerk": step["jerk"],
+            "fuel": step["fuel"],
+            "cost": step["cost"],
+            "limited": {k: step["limited"][:, i] for i, k in enumerate(S.CONTROL_NAMES)},
+        }
+        every = np.ones(n, bool)
+        for key in ("state", "controls", "limited"):
+            info[key].update({f"_{k}": every for k in list(info[key])})
+        info.update({f"_{k}": every for k in list(info)})
+        if done is not None and done.any():
+            success = done & (self._reason == 0)
+            reason = np.array([_REASONS[r] for r in self._reason], dtype=object)
+            reason[success] = np.where(
+                self._within[success], "completed", "completed, boundary conditions missed"
+            )
+            info["shift"] = {
+                "success": success,
+                "within_tolerance": success & self._within,
+                "reason": reason,
+                "duration": rows[:, IN["t"].start].copy(),
+                "jerk": self._totals[:, 1].copy(),
+                "fuel": self._totals[:, 2].copy(),
+                "J": self._totals[:, 0].copy(),
+            }
+            info["shift"].update({f"_{k}": done for k in list(info["shift"])})
+            info["_shift"] = done
+        return info
+
+
+def _rows(mask: np.ndarray, like: np.ndarray) -> np.ndarray:
+    """``mask`` over envs, shaped to broadcast against ``like`` (N, ...)."""
+    return mask.reshape(mask.shape + (1,) * (like.ndim - 1))
+
+
+def _gross_index(phase: int, j: int) -> int:
+    return sum(len(spec.end_conditions) for spec in PHASES[:phase]) + j
+
+
+def _first_obs(sim: Simulator, t_end: float) -> list[float]:
+    st = sim.state
+    return observation(st.z, st.u, 0, 0.0, t_end, sim.scenario, sim.params, FLOAT)
