@@ -1,0 +1,96 @@
+"""The batched ``Gearshift-v0`` as a stable-baselines3 ``VecEnv`` (PPO and SAC train on it).
+
+SB3 resets an env in the step that ends its episode and passes the last observation in
+``infos[i]["terminal_observation"]``: Gymnasium's SAME_STEP autoreset, which this adapter
+requests from ``GearshiftVectorEnv``. ``infos`` are kept small (a per-env list of dicts each
+step would cost more than the step): empty while an episode runs; at its end the terminal
+observation, ``TimeLimit.truncated`` and the shift's KPIs (``"shift"``). Wrap it in
+``VecMonitor`` for episode returns and lengths, in ``VecNormalize`` for normalised observations.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.vector import AutoresetMode
+from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvStepReturn
+
+import gearshift_env  # noqa: F401  (registers the envs)
+
+
+class GearshiftSb3VecEnv(VecEnv):
+    """``num_envs`` shifts of ``env_id`` stepped by one compiled call per step."""
+
+    def __init__(self, env_id: str = "Gearshift-v0", num_envs: int = 8, **kwargs: Any) -> None:
+        self.venv = gym.make_vec(
+            env_id,
+            num_envs,
+            vectorization_mode="vector_entry_point",
+            autoreset_mode=AutoresetMode.SAME_STEP,
+            **kwargs,
+        ).unwrapped
+        self.render_mode = None
+        self._actions: np.ndarray | None = None
+        super().__init__(
+            num_envs, self.venv.single_observation_space, self.venv.single_action_space
+        )
+
+    def reset(self) -> np.ndarray:
+        seed = self._seeds[0]
+        obs, _ = self.venv.reset(seed=seed)
+        self._reset_seeds()
+        self._reset_options()
+        self.reset_infos = [{} for _ in range(self.num_envs)]
+        return obs
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = np.asarray(actions)
+
+    def step_wait(self) -> VecEnvStepReturn:
+        if self._actions is None:
+            raise RuntimeError("step_wait() without step_async()")
+        actions = self._actions.reshape(self.num_envs, -1)
+        self._actions = None
+        obs, rewards, terminated, truncated, info = self.venv.step(actions)
+        dones = terminated | truncated
+        infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
+        if dones.any():
+            final, shift = info["final_obs"], info["final_info"]["shift"]
+            keys = [k for k in shift if not k.startswith("_")]
+            for i in np.flatnonzero(dones):
+                infos[i] = {
+                    "terminal_observation": final[i],
+                    "TimeLimit.truncated": bool(truncated[i] and not terminated[i]),
+                    "shift": {k: shift[k][i] for k in keys},
+                }
+        return obs, rewards.astype(np.float32), dones, infos
+
+    def close(self) -> None:
+        self.venv.close()
+
+    # -- the VecEnv attribute protocol (one batched env stands for all) -----------------
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        value = getattr(self.venv, attr_name)
+        return [value for _ in self._get_indices(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        raise AttributeError("the batched env's attributes are shared: set them at construction")
+
+    def env_method(
+        self,
+        method_name: str,
+        *method_args: Any,
+        indices: VecEnvIndices = None,
+        **method_kwargs: Any,
+    ) -> list[Any]:
+        result = getattr(self.venv, method_name)(*method_args, **method_kwargs)
+        return [result for _ in self._get_indices(indices)]
+
+    def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None) -> list[bool]:
+        return [False for _ in self._get_indices(indices)]
+
+    def get_images(self) -> Sequence[np.ndarray | None]:
+        return [None for _ in range(self.num_envs)]
