@@ -1,4 +1,4 @@
-"""The ``gearshift`` command line: ``gearshift simulate`` (later issues add more)."""
+"""The ``gearshift`` command line: simulate, solve, reproduce, bench."""
 
 from __future__ import annotations
 
@@ -114,6 +114,21 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     return 0 if all(s["success"] for s in summary["solves"].values()) else 1
 
 
+def cmd_bench(args: argparse.Namespace) -> int:
+    """Env throughput against peers measured in the same run; table + JSON."""
+    from .bench import run, table
+
+    sizes = tuple(int(n) for n in args.sizes.split(","))
+    result = run(sizes=sizes, shifts=args.shifts, repeat=args.repeat, sb3=not args.no_sb3)
+    print(table(result))
+    if args.out:
+        out = Path(args.out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        _write_atomic(out, json.dumps(result, indent=2))
+        print(f"wrote {out}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``gearshift`` console script."""
     parser = argparse.ArgumentParser(prog="gearshift", description=__doc__)
@@ -144,6 +159,13 @@ def main(argv: list[str] | None = None) -> int:
     rep = sub.add_parser("reproduce", help="the paper's Figs. 4, 6-10 and Table 3 (PNG + CSV)")
     rep.add_argument("--out", default="out/reproduce", help="output folder (resumable)")
     rep.set_defaults(func=cmd_reproduce)
+    bench = sub.add_parser("bench", help="env throughput against Pendulum, CartPole, SyncVectorEnv")
+    bench.add_argument("--sizes", default="64,256,1024,4096", help="batch sizes N")
+    bench.add_argument("--shifts", type=int, default=10, help="shifts per single-env run")
+    bench.add_argument("--repeat", type=int, default=3, help="best of this many runs")
+    bench.add_argument("--no-sb3", action="store_true", help="skip the SB3 frames/s runs")
+    bench.add_argument("--out", default="results/benchmarks/throughput.json", help="JSON file")
+    bench.set_defaults(func=cmd_bench)
     args = parser.parse_args(argv)
     try:
         return int(args.func(args))

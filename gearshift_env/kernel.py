@@ -107,6 +107,18 @@ int gearshift_step_batch(long n, const long long* phase, long long* idx,
   if (count[3]) phase_3(count[3], idx + fill[3], n, in, out);
   return 0;
 }
+
+/* One env (n = 1) in phase `phase`; returns 1 if the phase is out of range. */
+int gearshift_step_one(long phase, const double* in, double* out) {
+  static const long long zero = 0;
+  switch (phase) {
+    case 0: phase_0(1, &zero, 1, in, out); return 0;
+    case 1: phase_1(1, &zero, 1, in, out); return 0;
+    case 2: phase_2(1, &zero, 1, in, out); return 0;
+    case 3: phase_3(1, &zero, 1, in, out); return 0;
+    default: return 1;
+  }
+}
 """
 
 
@@ -167,22 +179,22 @@ class StepKernel:
         self._batch = self._lib.gearshift_step_batch
         self._batch.restype = ctypes.c_int
         self._batch.argtypes = [ctypes.c_long] + [ctypes.c_void_p] * 4
+        self._one = self._lib.gearshift_step_one
+        self._one.restype = ctypes.c_int
+        self._one.argtypes = [ctypes.c_long, ctypes.c_void_p, ctypes.c_void_p]
 
     def bind(self, row_in: np.ndarray, row_out: np.ndarray) -> Any:
         """A call ``f(phase)`` stepping ``row_in`` into ``row_out`` (the caller owns both)."""
         for buf, n in ((row_in, N_IN), (row_out, N_OUT)):
             if buf.dtype != np.float64 or buf.shape != (n,) or not buf.flags.c_contiguous:
                 raise ValueError(f"kernel buffers must be contiguous float64 of shape ({n},)")
-        phase, idx = np.zeros(1, np.int64), np.zeros(1, np.int64)
-        batch, args = self._batch, (phase.ctypes.data, idx.ctypes.data)
-        pin, pout = row_in.ctypes.data, row_out.ctypes.data
+        one, pin, pout = self._one, row_in.ctypes.data, row_out.ctypes.data
 
         def call(k: int) -> None:
-            phase[0] = k
-            if batch(1, *args, pin, pout):
+            if one(k, pin, pout):
                 raise ValueError(f"invalid phase {k}")
 
-        call.buffers = (row_in, row_out, phase, idx)  # type: ignore[attr-defined]  # keep alive
+        call.buffers = (row_in, row_out)  # type: ignore[attr-defined]  # keep them alive
         return call
 
     def step_batch(self, phases: np.ndarray, cols_in: np.ndarray, cols_out: np.ndarray) -> None:
