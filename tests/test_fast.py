@@ -246,3 +246,27 @@ def test_bench_command_runs_and_reports_every_peer(tmp_path):
     assert all(row[k] > 0 for k in ("gearshift_batched", "gearshift_sync", "cartpole_vector"))
     assert result["memory"]["rss_mb"] > result["memory"]["rss_imports_mb"] > 0
     assert result["versions"]["gymnasium"] == gym.__version__
+
+
+def test_gymnasium_vector_wrappers_accept_the_batched_env():
+    """Gymnasium ships no vector-env checker; its vector wrappers read the autoreset mode and
+    the info masks, so episode statistics over autoresets are the check here."""
+    from gymnasium.wrappers.vector import ClipAction, RecordEpisodeStatistics
+
+    n = 3
+    vec = ClipAction(
+        RecordEpisodeStatistics(
+            gym.make_vec("Gearshift-v0", n, vectorization_mode="vector_entry_point")
+        )
+    )
+    vec.reset(seed=0)
+    returns, seen = np.zeros(n), 0
+    for _ in range(600):  # full commands: each shift fails at the end of synchronisation
+        _, rewards, _, _, info = vec.step(np.full((n, 3), 2.0))  # clipped to 1
+        returns += rewards
+        if "episode" in info:
+            m = info["_episode"]
+            _close(info["episode"]["r"][m], returns[m])
+            assert np.all(info["episode"]["l"][m] == 250)
+            returns[m], seen = 0.0, seen + int(m.sum())
+    assert seen >= n
