@@ -78,8 +78,9 @@ class GearshiftEnv(gym.Env[np.ndarray, np.ndarray]):
     and the rate limits of u_wg and P_gen.
 
     ## Observation Space
-    ``Box(-10, 10, (25,), float32)``: the nine physical states scaled ((x - c) / s; theta_bl in
-    units of beta/2), the phase one-hot (4), time in phase [s], time left in the schedule (or to
+    ``Box(-10, 10, (26,), float32)``: the nine physical states scaled ((x - c) / s; theta_bl in
+    units of beta/2), the genset torque M_gs [kN m] (eq. 5, which the torque phase must bring to
+    zero), the phase one-hot (4), time in phase [s], time left in the schedule (or to
     the time limit) [s], the previous applied controls in [-1, 1] (3), and the scenario's targets
     (final engine speed, wheel speed, i_g1, i_g2, beta, vehicle mass, grade), all clipped.
 

@@ -11,14 +11,15 @@ from typing import Any
 
 from .model import state as S
 from .model.params import Params
-from .model.phases import PHASES
+from .model.phases import PHASES, genset_out
 from .model.scenario import Scenario
 
 # Scaling of the physical states: (x - center) / scale (theta_bl in units of beta/2 instead).
 CENTER = (150.0, 2.0e5, 2.0e5, 7500.0, 25.0, 0.0, 0.0, 10.0, 0.0)
 SCALE = (100.0, 1.0e5, 1.0e5, 5000.0, 15.0, 0.1, 1.0, 5.0, 1.0e5)
 OBS_LIMIT = 10.0
-N_OBS = S.N_X + len(PHASES) + 2 + S.N_U + 7
+N_OBS = S.N_X + 1 + len(PHASES) + 2 + S.N_U + 7
+M_GS_SCALE = 1000.0  # N m
 
 
 def control_box(p: Params) -> tuple[tuple[float, ...], tuple[float, ...]]:
@@ -58,13 +59,14 @@ def observation(
     p: Params,
     ops: Any,
 ) -> list[Any]:
-    """The 25 observation entries, clipped to +-OBS_LIMIT (see ``GearshiftEnv``).
+    """The 26 observation entries, clipped to +-OBS_LIMIT (see ``GearshiftEnv``).
 
     ``phase``: the phase index; ``t_phase``: time in the phase; ``t_left``: time to the end of
     the schedule (or to the time limit).
     """
     x = [(z[i] - CENTER[i]) / SCALE[i] for i in range(S.N_X)]
     x[S.TH_BL] = z[S.TH_BL] / (sc.beta(p) / 2.0)
+    m_gs = genset_out(z, u, p, ops)[1] / M_GS_SCALE  # the torque the torque phase must zero
     onehot = [1.0 if phase == k else 0.0 for k in range(len(PHASES))]
     lo, hi = control_box(p)
     u_scaled = [2.0 * (u[i] - lo[i]) / (hi[i] - lo[i]) - 1.0 for i in range(S.N_U)]
@@ -77,5 +79,5 @@ def observation(
         sc.m_veh / 40_000.0 - 1.0,
         sc.grade / 0.05,
     ]
-    obs = [*x, *onehot, t_phase, t_left, *u_scaled, *targets]
+    obs = [*x, m_gs, *onehot, t_phase, t_left, *u_scaled, *targets]
     return [ops.fmin(ops.fmax(v, -OBS_LIMIT), OBS_LIMIT) for v in obs]

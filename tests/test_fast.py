@@ -189,7 +189,7 @@ def test_vector_env_seeding_spaces_and_bad_input():
     vec = gym.make_vec(
         "GearshiftRandom-v0", 8, vectorization_mode="vector_entry_point", scenario_pool=16
     )
-    assert vec.observation_space.shape == (8, 25) and vec.action_space.shape == (8, 3)
+    assert vec.observation_space.shape == (8, 26) and vec.action_space.shape == (8, 3)
     a, _ = vec.reset(seed=1)
     b, _ = vec.reset(seed=1)
     c, _ = vec.reset(seed=2)

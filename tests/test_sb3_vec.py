@@ -17,7 +17,7 @@ def test_adapter_resets_in_the_step_that_ends_and_passes_the_terminal_observatio
     env = GearshiftSb3VecEnv(num_envs=4)
     env.seed(0)
     obs = env.reset()
-    assert obs.shape == (4, 25) and obs.dtype == np.float32
+    assert obs.shape == (4, 26) and obs.dtype == np.float32
     first = obs.copy()
     done_seen = 0
     for _ in range(180):  # constant commands: every shift misses M_gs = 0 after 175 steps
@@ -25,7 +25,7 @@ def test_adapter_resets_in_the_step_that_ends_and_passes_the_terminal_observatio
         assert rewards.dtype == np.float32 and dones.dtype == bool
         for i in np.flatnonzero(dones):
             info = infos[i]
-            assert info["terminal_observation"].shape == (25,)
+            assert info["terminal_observation"].shape == (26,)
             assert not np.array_equal(info["terminal_observation"], obs[i])
             np.testing.assert_array_equal(obs[i], first[i])  # the reset start
             assert info["shift"]["success"] is np.False_ and info["TimeLimit.truncated"] is False
