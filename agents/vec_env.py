@@ -4,8 +4,14 @@ SB3 resets an env in the step that ends its episode and passes the last observat
 ``infos[i]["terminal_observation"]``: Gymnasium's SAME_STEP autoreset, which this adapter
 requests from ``GearshiftVectorEnv``. ``infos`` are kept small (a per-env list of dicts each
 step would cost more than the step): empty while an episode runs; at its end the terminal
-observation, ``TimeLimit.truncated`` and the shift's KPIs (``"shift"``). Wrap it in
-``VecMonitor`` for episode returns and lengths, in ``VecNormalize`` for normalised observations.
+observation, ``TimeLimit.truncated`` and the shift's KPIs (``"shift"``, whose ``J`` is the
+episode's true cost). Wrap it in ``VecMonitor`` for episode returns and lengths, in
+``VecNormalize`` for normalised observations.
+
+``reward_transform="symlog"`` trains on sign(r) log(1 + |r|) of each step's reward: the same
+reward where it is small (near the optimum, where the ranking of shifts is decided) and a
+compressed one for the huge penalties of failed shifts, which would otherwise dominate the
+learner's value scale. The env, ``info["shift"]["J"]`` and every evaluation keep the true cost.
 """
 
 from __future__ import annotations
@@ -20,11 +26,28 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices,
 
 import gearshift_env  # noqa: F401  (registers the envs)
 
+REWARD_TRANSFORMS = (None, "symlog")
+
+
+def symlog(r: np.ndarray) -> np.ndarray:
+    """sign(r) log(1 + |r|): the identity near zero, logarithmic for the huge costs of wild
+    shifts (an optimal shift costs ~0.04 per step, a gross boundary miss 1e3 to 1e6 at once)."""
+    return np.sign(r) * np.log1p(np.abs(r))
+
 
 class GearshiftSb3VecEnv(VecEnv):
     """``num_envs`` shifts of ``env_id`` stepped by one compiled call per step."""
 
-    def __init__(self, env_id: str = "Gearshift-v0", num_envs: int = 8, **kwargs: Any) -> None:
+    def __init__(
+        self,
+        env_id: str = "Gearshift-v0",
+        num_envs: int = 8,
+        reward_transform: str | None = None,
+        **kwargs: Any,
+    ) -> None:
+        if reward_transform not in REWARD_TRANSFORMS:
+            raise ValueError(f"invalid reward_transform {reward_transform!r}: {REWARD_TRANSFORMS}")
+        self.reward_transform = reward_transform
         self.venv = gym.make_vec(
             env_id,
             num_envs,
@@ -66,6 +89,8 @@ class GearshiftSb3VecEnv(VecEnv):
                     "TimeLimit.truncated": bool(truncated[i] and not terminated[i]),
                     "shift": {k: shift[k][i] for k in keys},
                 }
+        if self.reward_transform == "symlog":
+            rewards = symlog(rewards)
         return obs, rewards.astype(np.float32), dones, infos
 
     def close(self) -> None:

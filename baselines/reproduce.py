@@ -23,6 +23,7 @@ from gearshift_env.model.cost import Weights
 from gearshift_env.model.driveline import kappa
 from gearshift_env.model.params import Params
 from gearshift_env.model.phases import PHASES, genset_out, rhs, shaft_torque_at
+from gearshift_env.model.scenario import Scenario
 from gearshift_env.ops import NUMPY
 from gearshift_env.simulator import Schedule
 
@@ -110,7 +111,7 @@ def _write_csv(path: Path, header: Sequence[str], rows: Sequence[Sequence[Any]])
     os.replace(tmp, path)
 
 
-def _save(fig: Any, path: Path) -> None:
+def save_figure(fig: Any, path: Path) -> None:
     tmp = path.with_suffix(".tmp.png")
     fig.savefig(tmp, dpi=110, bbox_inches="tight")
     os.replace(tmp, path)
@@ -119,7 +120,7 @@ def _save(fig: Any, path: Path) -> None:
     plt.close(fig)
 
 
-def _plt() -> Any:
+def pyplot() -> Any:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -133,29 +134,35 @@ def _mark_phases(ax: Any, sol: Solution, color: str = "0.6") -> None:
         ax.axvline(p.t[-1], color=color, lw=0.7, ls=":")
 
 
-def _series(sol: Solution) -> dict[str, np.ndarray]:
-    """Node-wise trajectories of a solution with derived torques (physical units)."""
-    p, sc = sol.params, sol.scenario
-    cols: dict[str, list[np.ndarray]] = {k: [] for k in ("t", "phase", "M_ds", "M_gs")}
-    z_all, u_all = [], []
-    for ph in sol.phases:
-        spec = PHASES[ph.phase]
-        z, u = ph.z.T, ph.u.T
-        zdot = rhs(spec, z, u, p, sc, NUMPY)
-        cols["t"].append(ph.t)
-        cols["phase"].append(np.full(len(ph.t), int(ph.phase)))
-        cols["M_ds"].append(np.asarray(shaft_torque_at(spec, z, zdot, p)) * np.ones(len(ph.t)))
-        cols["M_gs"].append(np.asarray(genset_out(z, u, p, NUMPY)[1]))
-        z_all.append(ph.z)
-        u_all.append(ph.u)
-    out = {k: np.concatenate(v) for k, v in cols.items()}
-    z, u = np.vstack(z_all), np.vstack(u_all)
+def series(
+    t: np.ndarray, phase: np.ndarray, z: np.ndarray, u: np.ndarray, p: Params, sc: Scenario
+) -> dict[str, np.ndarray]:
+    """Named trajectories (physical units) of samples (t, phase, z, u), with the driveshaft
+    torque M_ds (eq. 12) and the genset torque M_gs (eq. 5) derived from the model."""
+    m_ds, m_gs = np.zeros(len(t)), np.zeros(len(t))
+    for spec in PHASES:
+        at = phase == spec.phase
+        if at.any():
+            zk, uk = z[at].T, u[at].T
+            zdot = rhs(spec, zk, uk, p, sc, NUMPY)
+            m_ds[at] = shaft_torque_at(spec, zk, zdot, p)
+            m_gs[at] = genset_out(zk, uk, p, NUMPY)[1]
+    out = {"t": np.asarray(t), "phase": np.asarray(phase), "M_ds": m_ds, "M_gs": m_gs}
     for i, name in enumerate(S.STATE_NAMES):
         out[name] = z[:, i]
     out["m_fuel"] = z[:, S.M_FUEL]
     for i, name in enumerate(S.CONTROL_NAMES):
         out[name] = u[:, i]
     return out
+
+
+def _series(sol: Solution) -> dict[str, np.ndarray]:
+    """Node-wise trajectories of a solution with derived torques (physical units)."""
+    t = np.concatenate([ph.t for ph in sol.phases])
+    phase = np.concatenate([np.full(len(ph.t), int(ph.phase)) for ph in sol.phases])
+    z = np.vstack([ph.z for ph in sol.phases])
+    u = np.vstack([ph.u for ph in sol.phases])
+    return series(t, phase, z, u, sol.params, sol.scenario)
 
 
 def _trajectory_csv(path: Path, named: dict[str, Solution], columns: Sequence[str]) -> None:
@@ -172,7 +179,7 @@ def _trajectory_csv(path: Path, named: dict[str, Solution], columns: Sequence[st
 # -- figures ---------------------------------------------------------------------------------
 def fig4_kappa(out: Path, params: Params) -> None:
     """Fig. 4: kappa(theta_bl) for psi1 = 1000, beta = 20 deg and psi2 = 1 and 10."""
-    plt = _plt()
+    plt = pyplot()
     beta = np.deg2rad(20.0)
     theta = np.linspace(-0.3, 0.3, 1201)
     curves = {
@@ -188,7 +195,7 @@ def fig4_kappa(out: Path, params: Params) -> None:
         xlabel="theta_bl [rad]", ylabel="kappa [-]", title="Fig. 4: backlash switch, psi1 = 1000"
     )
     ax.legend()
-    _save(fig, out / "fig4_kappa.png")
+    save_figure(fig, out / "fig4_kappa.png")
     _write_csv(
         out / "fig4_kappa.csv",
         ["theta_bl_rad", "kappa_psi2_1", "kappa_psi2_10"],
@@ -198,7 +205,7 @@ def fig4_kappa(out: Path, params: Params) -> None:
 
 def fig6_trade_off(out: Path, r: Results) -> None:
     """Fig. 6: jerk against the gearshift duration."""
-    plt = _plt()
+    plt = pyplot()
     points = [("min-time", 0.0, r.min_time)]
     points += [("min-jerk", s, sol) for s, sol in r.trade_off] + [("min-jerk", 1.0, r.min_jerk)]
     ok = [(n, s, sol) for n, s, sol in points if sol.stats.success]
@@ -211,7 +218,7 @@ def fig6_trade_off(out: Path, r: Results) -> None:
         title="Fig. 6: time-jerk trade-off",
     )
     ax.legend()
-    _save(fig, out / "fig6_trade_off.png")
+    save_figure(fig, out / "fig6_trade_off.png")
     _write_csv(
         out / "fig6_trade_off.csv",
         ["problem", "s", "T1", "T2", "T3a", "T3b", "duration", "jerk", "fuel_g", "status"],
@@ -224,7 +231,7 @@ def fig6_trade_off(out: Path, r: Results) -> None:
 
 def fig7_fuel_penalty(out: Path, r: Results) -> None:
     """Fig. 7: fuel and jerk as the fuel penalty delta grows."""
-    plt = _plt()
+    plt = pyplot()
     pts = [(0.0, r.min_jerk), *sorted(r.fuel.items())]
     ok = [(d, s) for d, s in pts if s.stats.success]
     fuel0, jerk0 = r.min_jerk.fuel, r.min_jerk.jerk
@@ -247,7 +254,7 @@ def fig7_fuel_penalty(out: Path, r: Results) -> None:
         ylabel="fuel change [%]",
         title="Fig. 7: increasing the fuel penalty delta [1/g]",
     )
-    _save(fig, out / "fig7_fuel_penalty.png")
+    save_figure(fig, out / "fig7_fuel_penalty.png")
     _write_csv(
         out / "fig7_fuel_penalty.csv",
         ["delta_per_g", "fuel_g", "jerk", "d_fuel_pct", "d_jerk_pct", "objective", "status"],
@@ -288,7 +295,7 @@ def table3(out: Path, r: Results) -> list[list[Any]]:
         ["phase", "d_fuel_pct", "d_jerk_pct", "paper_d_fuel_pct", "paper_d_jerk_pct"],
         rows,
     )
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6.5, 2.2))
     ax.axis("off")
     cells = [[r[0], *[f"{v:+.2f}" for v in r[1:]]] for r in rows]
@@ -298,13 +305,13 @@ def table3(out: Path, r: Results) -> list[list[Any]]:
         loc="center",
     )
     ax.set_title(f"Table 3: adding the fuel penalty (delta = {TABLE3_DELTA:g}/g)")
-    _save(fig, out / "table3.png")
+    save_figure(fig, out / "table3.png")
     return rows
 
 
 def fig8_energy(out: Path, r: Results) -> None:
     """Fig. 8: fuel used and electrical energy over time, with and without the fuel penalty."""
-    plt = _plt()
+    plt = pyplot()
     named = {"min-jerk": r.min_jerk, "min-jerk-fuel": r.fuel[TABLE3_DELTA]}
     fig, axes = plt.subplots(2, 1, figsize=(6.5, 5), sharex=True)
     for label, sol in named.items():
@@ -316,13 +323,13 @@ def fig8_energy(out: Path, r: Results) -> None:
     axes[0].set(ylabel="fuel used [g]", title="Fig. 8: fuel and electrical energy")
     axes[1].set(ylabel="E_gen [kJ]", xlabel="t [s]")
     axes[0].legend()
-    _save(fig, out / "fig8_energy.png")
+    save_figure(fig, out / "fig8_energy.png")
     _trajectory_csv(out / "fig8_energy.csv", named, ["t", "m_fuel", "E_gen"])
 
 
 def fig9_transients(out: Path, r: Results) -> None:
     """Fig. 9: states and controls, with and without the fuel penalty."""
-    plt = _plt()
+    plt = pyplot()
     named = {"min-jerk": r.min_jerk, "min-jerk-fuel": r.fuel[TABLE3_DELTA]}
     panels = ["w_e", "w_tr", "p_im", "theta_tw", "theta_bl", "w_w", "u_mf", "u_wg", "P_gen"]
     fig, axes = plt.subplots(3, 3, figsize=(11, 7.5), sharex=True)
@@ -337,13 +344,13 @@ def fig9_transients(out: Path, r: Results) -> None:
         ax.set_xlabel("t [s]")
     axes[0, 0].legend(fontsize=8)
     fig.suptitle("Fig. 9: optimal transients with and without the fuel penalty")
-    _save(fig, out / "fig9_transients.png")
+    save_figure(fig, out / "fig9_transients.png")
     _trajectory_csv(out / "fig9_transients.csv", named, ["t", *panels])
 
 
 def fig10_torques(out: Path, r: Results) -> None:
     """Fig. 10: driveshaft and genset torque, minimum time against low jerk."""
-    plt = _plt()
+    plt = pyplot()
     named = {"min-time": r.min_time, "min-jerk": r.min_jerk}
     fig, axes = plt.subplots(2, 1, figsize=(6.5, 5), sharex=True)
     for (label, sol), color in zip(named.items(), ("C3", "C0"), strict=True):
@@ -355,7 +362,7 @@ def fig10_torques(out: Path, r: Results) -> None:
     axes[0].set(ylabel="M_ds [N m]", title="Fig. 10: driveshaft and genset torque")
     axes[1].set(ylabel="M_gs [N m]", xlabel="t [s]")
     axes[0].legend()
-    _save(fig, out / "fig10_torques.png")
+    save_figure(fig, out / "fig10_torques.png")
     _trajectory_csv(out / "fig10_torques.csv", named, ["t", "M_ds", "M_gs"])
 
 

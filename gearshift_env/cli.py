@@ -1,4 +1,4 @@
-"""The ``gearshift`` command line: simulate, solve, reproduce, bench."""
+"""The ``gearshift`` command line: simulate, solve, reproduce, bench, train, evaluate."""
 
 from __future__ import annotations
 
@@ -129,6 +129,40 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_train(args: argparse.Namespace) -> int:
+    """Train PPO or SAC (resumes the run in --out if it has checkpoints)."""
+    from agents.train import TrainConfig, train
+
+    config = TrainConfig(
+        algo=args.algo,
+        env_id=args.env,
+        num_envs=args.num_envs,
+        timesteps=args.timesteps,
+        seed=args.seed,
+        hyperparameters=json.loads(args.hyperparameters) if args.hyperparameters else {},
+        checkpoint_every=args.checkpoint_every,
+        reward_transform=None if args.reward_transform == "none" else args.reward_transform,
+        progress_bar=not args.no_progress,
+    )
+    out = args.out or f"runs/{args.algo}-seed{args.seed}"
+    path = train(config, out, command=["gearshift", *sys.argv[1:]])
+    card = json.loads((Path(out) / "run_card.json").read_text())
+    print(f"{card['status']}: {card['timesteps_done']} steps, {card['wall_time_s']:.0f} s; {path}")
+    return 0 if card["status"] == "finished" else 3
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    """Score a policy on the evaluation protocol against J*."""
+    from agents.evaluate import evaluate, load_policy, table
+
+    spec = load_policy(args.policy, seed=args.seed)
+    out = args.out or f"out/evaluate/{spec.name}"
+    result = evaluate(spec, args.scenarios, args.jstar_cache, out, plots=not args.no_plots)
+    print(table(result["rows"], result["summary"]))
+    print(f"wrote {out}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``gearshift`` console script."""
     parser = argparse.ArgumentParser(prog="gearshift", description=__doc__)
@@ -166,6 +200,28 @@ def main(argv: list[str] | None = None) -> int:
     bench.add_argument("--no-sb3", action="store_true", help="skip the SB3 frames/s runs")
     bench.add_argument("--out", default="results/benchmarks/throughput.json", help="JSON file")
     bench.set_defaults(func=cmd_bench)
+    tr = sub.add_parser("train", help="train PPO or SAC on the batched env (resumable)")
+    tr.add_argument("--algo", choices=["ppo", "sac"], default="ppo")
+    tr.add_argument("--timesteps", type=int, default=1_000_000)
+    tr.add_argument("--seed", type=int, default=0)
+    tr.add_argument("--out", default=None, help="run folder (default runs/ALGO-seedS)")
+    tr.add_argument("--env", default="GearshiftRandom-v0", help="env id")
+    tr.add_argument("--num-envs", type=int, default=None, help="batched envs (per-algo default)")
+    tr.add_argument("--checkpoint-every", type=int, default=100_000)
+    tr.add_argument("--reward-transform", choices=["symlog", "none"], default="symlog")
+    tr.add_argument("--hyperparameters", default=None, help="JSON overrides of the defaults")
+    tr.add_argument("--no-progress", action="store_true", help="no progress bar")
+    tr.set_defaults(func=cmd_train)
+    ev = sub.add_parser("evaluate", help="score a policy against J* on the evaluation protocol")
+    ev.add_argument(
+        "policy", help="model path, or heuristic, ocp-replay, shrinking-horizon, random"
+    )
+    ev.add_argument("--scenarios", choices=["all", "default", "held-out"], default="all")
+    ev.add_argument("--out", default=None, help="folder (default out/evaluate/POLICY)")
+    ev.add_argument("--jstar-cache", default=None, help="solution cache (default ~/.cache)")
+    ev.add_argument("--seed", type=int, default=0, help="seed of the random policy")
+    ev.add_argument("--no-plots", action="store_true")
+    ev.set_defaults(func=cmd_evaluate)
     args = parser.parse_args(argv)
     try:
         return int(args.func(args))

@@ -1,0 +1,344 @@
+"""The evaluation protocol: any policy on fixed scenario lists, scored against J*.
+
+Protocol version ``PROTOCOL``: the paper's default shift, and ``N_HELD_OUT`` held-out scenarios
+drawn once from the randomisation ranges of ``GearshiftRandom-v0`` (mass, grade, backlash
+size, start speed) with the protocol's own seed; training draws its scenario pool from other
+seeds, and a test checks that no held-out scenario is in the default training pool. Each
+scenario is driven once, deterministically, in ``Gearshift-v0`` (the jerk + fuel cost on the
+fixed schedule), and reported with: success, J, J*, the gap (J - J*) / J* and its split by phase
+(each phase's J minus the optimum's, over J*: the parts sum to the gap), and the shift's KPIs
+(duration, jerk, fuel, the peak driveshaft-torque oscillation after engagement, the path
+violation and the worst boundary miss). J* is ``baselines.expert.optimal_cost`` (cached); a
+scenario whose J* did not solve is flagged and left out of the mean gap, never scored.
+
+Policies (``load_policy``): a stable-baselines3 model (a run folder or its ``model.zip``, with
+``vecnormalize.pkl`` beside it), ``heuristic``, ``ocp-replay`` (J*'s controls open loop),
+``shrinking-horizon`` (J* re-solved from the env's state), ``random``.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+import gearshift_env  # noqa: F401  (registers the envs)
+from baselines.reproduce import series
+from gearshift_env.env import RANDOM_RANGES, draw_feasible
+from gearshift_env.model import state as S
+from gearshift_env.model.driveline import road_load
+from gearshift_env.model.params import Params
+from gearshift_env.model.phases import PHASES, Phase
+from gearshift_env.model.scenario import Scenario
+from gearshift_env.ops import FLOAT
+from gearshift_env.steady import shift_boundary
+
+PROTOCOL = "1"
+N_HELD_OUT = 8
+_HELD_OUT_SEED = 20_261_214
+_LABELS = [spec.label for spec in PHASES]
+
+Policy = Callable[[np.ndarray, dict[str, Any]], np.ndarray]
+
+
+def held_out_scenarios(n: int = N_HELD_OUT, params: Params | None = None) -> list[Scenario]:
+    """The protocol's held-out scenarios (feasible draws from ``RANDOM_RANGES``)."""
+    p = params or Params()
+    rng = np.random.default_rng(_HELD_OUT_SEED)
+
+    def feasible(sc: Scenario) -> Scenario:
+        shift_boundary(p, sc)  # raises ValueError without a steady start and target
+        return sc
+
+    return [draw_feasible(rng, RANDOM_RANGES, Scenario(), feasible) for _ in range(n)]
+
+
+def scenarios(which: str = "all") -> list[tuple[str, Scenario]]:
+    """Named scenarios of the protocol: ``default``, ``held-out`` or ``all``."""
+    if which not in ("default", "held-out", "all"):
+        raise ValueError(f"invalid scenario set {which!r}: default, held-out or all")
+    out: list[tuple[str, Scenario]] = []
+    if which in ("default", "all"):
+        out.append(("default", Scenario()))
+    if which in ("held-out", "all"):
+        out += [(f"held-out-{k}", sc) for k, sc in enumerate(held_out_scenarios())]
+    return out
+
+
+# -- policies ------------------------------------------------------------------------------
+@dataclass
+class PolicySpec:
+    """A policy by name; ``make(env, jstar)`` builds it for one scenario's env."""
+
+    name: str
+    make: Callable[[gym.Env, Any], Policy]
+    needs_jstar: bool = False
+
+
+def _info_policy(policy: Callable[[dict[str, Any]], np.ndarray]) -> Policy:
+    return lambda obs, info: policy(info)
+
+
+def _sb3_policy(path: Path) -> PolicySpec:
+    """A saved SB3 model with its observation normalisation (from ``gearshift train``)."""
+    from stable_baselines3 import PPO, SAC
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    folder = path if path.is_dir() else path.parent
+    model_file = path / "model.zip" if path.is_dir() else path
+    card = folder / "run_card.json"
+    algo = json.loads(card.read_text())["config"]["algo"] if card.exists() else None
+    cls: Any = {"ppo": PPO, "sac": SAC}.get(algo or "", PPO)
+    model = cls.load(str(model_file), device="cpu")
+    norm_file = folder / "vecnormalize.pkl"
+    norm = None
+    if norm_file.exists():
+        norm = VecNormalize.load(str(norm_file), DummyVecEnv([lambda: gym.make("Gearshift-v0")]))
+        norm.training = False
+
+    def make(env: gym.Env, jstar: Any) -> Policy:
+        def act(obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
+            x: Any = obs
+            if norm is not None:
+                batch: Any = norm.normalize_obs(obs[None])
+                x = batch[0]
+            action, _ = model.predict(x, deterministic=True)
+            return np.asarray(action, np.float32)
+
+        return act
+
+    return PolicySpec(name=folder.name if path.is_dir() else path.stem, make=make)
+
+
+def load_policy(spec: str, seed: int = 0) -> PolicySpec:
+    """A policy of the protocol by its name or model path (see the module docstring)."""
+    from baselines.expert import OcpReplayPolicy, ShrinkingHorizonPolicy
+    from baselines.heuristic import HeuristicPolicy
+
+    if spec == "random":
+
+        def make_random(env: gym.Env, jstar: Any) -> Policy:
+            rng = np.random.default_rng(seed)
+            return lambda obs, info: rng.uniform(-1, 1, 3).astype(np.float32)
+
+        return PolicySpec("random", make_random)
+    if spec == "heuristic":
+        return PolicySpec("heuristic", lambda env, j: _info_policy(HeuristicPolicy(env)))
+    if spec == "ocp-replay":
+        return PolicySpec("ocp-replay", lambda env, j: _info_policy(OcpReplayPolicy(j)), True)
+    if spec == "shrinking-horizon":
+        return PolicySpec(
+            "shrinking-horizon", lambda env, j: _info_policy(ShrinkingHorizonPolicy(j)), True
+        )
+    path = Path(spec)
+    if path.exists():
+        return _sb3_policy(path)
+    raise ValueError(
+        f"unknown policy {spec!r}: a model path, heuristic, ocp-replay, shrinking-horizon, random"
+    )
+
+
+# -- one episode ---------------------------------------------------------------------------
+@dataclass
+class Episode:
+    """One evaluated shift: the env's summary and the trajectory (step ends)."""
+
+    summary: dict[str, Any]
+    params: Params
+    scenario: Scenario
+    t: np.ndarray
+    phase: np.ndarray
+    z: np.ndarray
+    u: np.ndarray
+    path_violation: float  # integral of the scaled path violation [s]
+    kpis: dict[str, float] = field(default_factory=dict)
+
+
+def run_episode(env: gym.Env, policy: Policy) -> Episode:
+    """Drive one shift; record the trajectory and the KPIs."""
+    obs, info = env.reset(seed=0)
+    rows = [(info["time"], _LABELS.index(info["phase"]), info["state"], info["controls"])]
+    fuel = [0.0]  # kg used so far (the state's fuel integral, which info does not carry)
+    violation = 0.0
+    inner: Any = env.unwrapped
+    dt = inner.dt
+    while True:
+        obs, _, terminated, truncated, info = env.step(policy(obs, info))
+        rows.append((info["time"], _LABELS.index(info["phase"]), info["state"], info["controls"]))
+        fuel.append(fuel[-1] + info["fuel"])
+        violation += info["cost"] * dt
+        if terminated or truncated:
+            break
+    t = np.array([r[0] for r in rows])
+    z = np.array([[*(r[2][k] for k in S.STATE_NAMES), f] for r, f in zip(rows, fuel, strict=True)])
+    u = np.array([[r[3][k] for k in S.CONTROL_NAMES] for r in rows])
+    sim = inner.sim
+    phase = np.array([r[1] for r in rows])
+    ep = Episode(info["shift"], sim.params, sim.scenario, t, phase, z, u, violation)
+    ep.kpis = kpis(ep)
+    return ep
+
+
+def kpis(ep: Episode) -> dict[str, float]:
+    """The shift's KPIs (see the module docstring)."""
+    s, p, sc = ep.summary, ep.params, ep.scenario
+    m_ds = series(ep.t, ep.phase, ep.z, ep.u, p, sc)["M_ds"]
+    after = ep.phase == Phase.ACCEL
+    load = float(road_load(sc.w_w0(p), p, sc, FLOAT))
+    oscillation = float(np.max(np.abs(m_ds[after] - load))) if after.any() else math.nan
+    misses = []
+    for key, value in s["residuals"].items():
+        phase_name, cond_name = key.split(".")
+        spec = PHASES[Phase[phase_name.upper()]]
+        cond = next(c for c in spec.end_conditions if c.name == cond_name)
+        misses.append(cond.violation(value) / cond.tol)
+    return {
+        "duration": float(s["duration"]),
+        "jerk": float(s["jerk"]),
+        "fuel_g": float(s["fuel"]) * 1e3,
+        "torque_oscillation": oscillation,
+        "path_violation": ep.path_violation,
+        "worst_boundary_miss": max(misses) if misses else math.nan,
+    }
+
+
+# -- the protocol --------------------------------------------------------------------------
+def evaluate(
+    spec: PolicySpec,
+    which: str = "all",
+    jstar_folder: str | Path | None = None,
+    out: str | Path | None = None,
+    plots: bool = True,
+) -> dict[str, Any]:
+    """Run the protocol for one policy; write ``results.csv``, ``results.md``, ``summary.json``
+    and, with ``plots``, an overlay of each shift on its optimum into ``out``."""
+    from baselines.expert import optimal_cost
+
+    rows: list[dict[str, Any]] = []
+    episodes: dict[str, tuple[Episode, Any]] = {}
+    for name, sc in scenarios(which):
+        jstar = optimal_cost(sc, folder=jstar_folder)
+        solved = bool(jstar.stats.success)
+        if spec.needs_jstar and not solved:
+            rows.append(_row(name, sc, None, jstar, solved))
+            continue
+        env = gym.make("Gearshift-v0", scenario=_scenario_dict(sc))
+        ep = run_episode(env, spec.make(env, jstar))
+        episodes[name] = (ep, jstar)
+        rows.append(_row(name, sc, ep, jstar, solved))
+    summary = _summarise(spec.name, rows)
+    if out is not None:
+        folder = Path(out)
+        folder.mkdir(parents=True, exist_ok=True)
+        _write_csv(folder / "results.csv", rows)
+        _write_text(folder / "results.md", table(rows, summary))
+        _write_text(folder / "summary.json", json.dumps(summary, indent=2, default=float))
+        if plots:
+            from .plots import overlay
+
+            for name, (ep, jstar) in episodes.items():
+                overlay(ep, jstar if jstar.stats.success else None, folder / f"{name}.png", name)
+    return {"rows": rows, "summary": summary}
+
+
+def _scenario_dict(sc: Scenario) -> dict[str, Any]:
+    return {k: getattr(sc, k) for k in Scenario.__dataclass_fields__}
+
+
+def _row(name: str, sc: Scenario, ep: Episode | None, jstar: Any, solved: bool) -> dict[str, Any]:
+    row: dict[str, Any] = {"scenario": name, **_scenario_dict(sc)}
+    row["jstar"] = float(jstar.objective) if solved else math.nan
+    row["jstar_status"] = jstar.stats.status
+    if ep is None:
+        row.update({"success": None, "J": math.nan, "gap": math.nan, "note": "J* not solved"})
+        return row
+    s = ep.summary
+    row["success"] = bool(s["success"])
+    row["reason"] = s["reason"]
+    row["J"] = float(s["J"])
+    row["gap"] = (row["J"] - row["jstar"]) / row["jstar"] if solved else math.nan
+    for k, spec_ in enumerate(PHASES):
+        opt = float(jstar.phases[k].cost) if solved else math.nan
+        row[f"gap_{spec_.phase.name.lower()}"] = (
+            (float(s["phases"][spec_.label]["cost"]) - opt) / row["jstar"] if solved else math.nan
+        )
+    row.update(ep.kpis)
+    row["note"] = "" if solved else "J* not solved: left out of the mean gap"
+    return row
+
+
+def _summarise(policy: str, rows: list[dict[str, Any]]) -> dict[str, Any]:
+    def group(prefix: str) -> dict[str, Any]:
+        sel = [r for r in rows if r["scenario"].startswith(prefix)]
+        scored = [r["gap"] for r in sel if not math.isnan(r["gap"])]
+        ran = [r for r in sel if r["success"] is not None]
+        return {
+            "scenarios": len(sel),
+            "scored": len(scored),
+            "success_rate": sum(bool(r["success"]) for r in ran) / len(ran) if ran else math.nan,
+            "mean_gap": float(np.mean(scored)) if scored else math.nan,
+            "flagged": [r["scenario"] for r in sel if math.isnan(r["jstar"])],
+        }
+
+    return {
+        "protocol": PROTOCOL,
+        "policy": policy,
+        "default": group("default"),
+        "held_out": group("held-out"),
+    }
+
+
+def table(rows: list[dict[str, Any]], summary: dict[str, Any]) -> str:
+    """A Markdown table of the rows, with the summary underneath."""
+    head = (
+        "| scenario | success | J | J* | gap | torque | sync | 3a | 3b | duration s | jerk "
+        "| fuel g | osc. N m |"
+    )
+    lines = [head, "|" + "---|" * 13]
+    for r in rows:
+        if r["success"] is None:
+            lines.append(
+                f"| {r['scenario']} | – | – | unsolved ({r['jstar_status']}) |" + " – |" * 9
+            )
+            continue
+        parts = [f"{100 * r[f'gap_{p.name.lower()}']:+.0f} %" for p in Phase]
+        lines.append(
+            f"| {r['scenario']} | {'yes' if r['success'] else 'no'} | {r['J']:.4g} | "
+            f"{r['jstar']:.4g} | {100 * r['gap']:+.1f} % | " + " | ".join(parts) + " | "
+            f"{r['duration']:.3f} | {r['jerk']:.3g} | {r['fuel_g']:.3f} | "
+            f"{r['torque_oscillation']:.0f} |"
+        )
+    for key in ("default", "held_out"):
+        g = summary[key]
+        lines.append(
+            f"\n{key}: {g['scored']}/{g['scenarios']} scored, success rate "
+            f"{100 * g['success_rate']:.0f} %, mean gap {100 * g['mean_gap']:+.1f} %"
+            + (f"; flagged (J* unsolved): {', '.join(g['flagged'])}" if g["flagged"] else "")
+        )
+    return "\n".join(lines) + "\n"
+
+
+def _write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
+    keys: list[str] = []
+    for r in rows:
+        keys += [k for k in r if k not in keys]
+    tmp = path.with_suffix(".tmp")
+    with tmp.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=keys)
+        w.writeheader()
+        w.writerows(rows)
+    os.replace(tmp, path)
+
+
+def _write_text(path: Path, text: str) -> None:
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)

@@ -1,0 +1,276 @@
+"""Training PPO and SAC on the batched ``Gearshift`` env, resumable, with a run card.
+
+``gearshift train --algo {ppo,sac} [--timesteps N] [--seed S] [--out DIR]`` trains on
+``GearshiftSb3VecEnv`` (the natively batched env) behind ``VecMonitor`` and ``VecNormalize``
+(observations normalised), on symlog-compressed rewards by default (an episode's cost spans
+1e1 for an optimal shift to 1e6 for a wild one; ``agents.vec_env``). The run folder holds:
+
+* ``run_card.json``: command, versions, hyperparameters, seed, env kwargs, timesteps done,
+  wall time (summed over resumed sessions), status;
+* ``checkpoints/``: the model, the normalisation statistics (and SAC's replay buffer) every
+  ``checkpoint_every`` steps and when the run is interrupted (Ctrl-C or SIGTERM);
+* ``tb/``: TensorBoard logs; ``model.zip`` and ``vecnormalize.pkl`` at the end.
+
+Running the same command on a folder with checkpoints resumes from the latest one: the step
+counter, the optimiser, the normalisation and the replay buffer continue, so no finished step is
+lost or repeated (the episodes that were running restart, from freshly drawn scenarios).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import signal
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+# Defaults for this task. PPO: rollouts of 16 envs x 256 steps (ten shifts per env update
+# round), large batches, gamma close to 1 because the shift's costs come at its phase ends,
+# up to 400 steps away. SAC: SB3's defaults with a larger buffer warm-up.
+DEFAULTS: dict[str, dict[str, Any]] = {
+    "ppo": {
+        "n_steps": 256,
+        "batch_size": 512,
+        "n_epochs": 10,
+        "gamma": 0.999,
+        "gae_lambda": 0.95,
+        "learning_rate": 3e-4,
+        "clip_range": 0.2,
+        "ent_coef": 0.0,
+        "policy_kwargs": {"net_arch": [128, 128]},
+    },
+    "sac": {
+        "buffer_size": 1_000_000,
+        "batch_size": 256,
+        "gamma": 0.999,
+        "learning_rate": 3e-4,
+        "learning_starts": 10_000,
+        "train_freq": 1,
+        "gradient_steps": 1,
+        "policy_kwargs": {"net_arch": [256, 256]},
+    },
+}
+NUM_ENVS = {"ppo": 16, "sac": 4}
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class TrainConfig:
+    """One training run."""
+
+    algo: str = "ppo"
+    env_id: str = "GearshiftRandom-v0"
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    num_envs: int | None = None  # default per algorithm (NUM_ENVS)
+    timesteps: int = 1_000_000
+    seed: int = 0
+    hyperparameters: dict[str, Any] = field(default_factory=dict)  # overrides of DEFAULTS
+    checkpoint_every: int = 100_000
+    reward_transform: str | None = "symlog"  # see agents.vec_env
+    progress_bar: bool = True
+
+    def __post_init__(self) -> None:
+        if self.algo not in DEFAULTS:
+            raise ValueError(f"invalid algo = {self.algo!r}: one of {sorted(DEFAULTS)}")
+        for name in ("timesteps", "checkpoint_every"):
+            if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
+                raise ValueError(f"invalid {name} = {getattr(self, name)!r}: an int >= 1")
+        unknown = set(self.hyperparameters) - set(DEFAULTS[self.algo])
+        if unknown:
+            raise ValueError(f"unknown {self.algo} hyperparameters {sorted(unknown)}")
+
+    @property
+    def envs(self) -> int:
+        return self.num_envs or NUM_ENVS[self.algo]
+
+    def merged(self) -> dict[str, Any]:
+        """The hyperparameters used: the defaults with the overrides."""
+        return {**DEFAULTS[self.algo], **self.hyperparameters}
+
+
+def _versions() -> dict[str, str]:
+    import gymnasium
+    import stable_baselines3
+    import torch
+
+    import gearshift_env
+
+    return {
+        "gearshift": gearshift_env.__version__,
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "gymnasium": gymnasium.__version__,
+        "stable_baselines3": stable_baselines3.__version__,
+        "torch": torch.__version__,
+    }
+
+
+def _latest_checkpoint(folder: Path) -> tuple[int, Path] | None:
+    """(timesteps, model file) of the newest complete checkpoint, or None."""
+    best = None
+    for path in (folder / "checkpoints").glob("model_*.zip"):
+        steps = int(path.stem.split("_")[1])
+        if (folder / "checkpoints" / f"vecnormalize_{steps}.pkl").exists() and (
+            best is None or steps > best[0]
+        ):
+            best = (steps, path)
+    return best
+
+
+def _write_json(path: Path, data: dict[str, Any]) -> None:
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(data, indent=2, default=str))
+    os.replace(tmp, path)
+
+
+class _Interrupted(Exception):
+    pass
+
+
+def make_env(config: TrainConfig, seed: int) -> Any:
+    """The training env: the batched env, monitored and normalised."""
+    from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
+
+    from .vec_env import GearshiftSb3VecEnv
+
+    venv = VecMonitor(
+        GearshiftSb3VecEnv(
+            config.env_id,
+            config.envs,
+            reward_transform=config.reward_transform,
+            **config.env_kwargs,
+        )
+    )
+    venv.seed(seed)
+    gamma = config.merged()["gamma"]
+    return VecNormalize(venv, norm_obs=True, norm_reward=False, gamma=gamma)
+
+
+def train(config: TrainConfig, out: str | Path, command: list[str] | None = None) -> Path:
+    """Train (or resume) the run of ``config`` in ``out``; return the final model's path."""
+    import torch
+    from stable_baselines3 import PPO, SAC
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    torch.set_num_threads(1)
+    out = Path(out)
+    (out / "checkpoints").mkdir(parents=True, exist_ok=True)
+    card_path = out / "run_card.json"
+    card = json.loads(card_path.read_text()) if card_path.exists() else {}
+    if card and card.get("config") != _config_dict(config):
+        raise ValueError(
+            f"{out} holds a run of another configuration; use a new --out "
+            f"(theirs: {card.get('config')})"
+        )
+    algo_cls: Any = {"ppo": PPO, "sac": SAC}[config.algo]
+    latest = _latest_checkpoint(out)
+    done = latest[0] if latest else 0
+    env = make_env(config, config.seed + done)  # a resumed run draws new scenarios
+    if latest is not None:
+        steps, path = latest
+        env = VecNormalize.load(str(out / "checkpoints" / f"vecnormalize_{steps}.pkl"), env.venv)
+        model = algo_cls.load(str(path), env=env, device="cpu")
+        buffer = out / "checkpoints" / f"replay_buffer_{steps}.pkl"
+        if config.algo == "sac" and buffer.exists():
+            model.load_replay_buffer(str(buffer))
+    else:
+        model = algo_cls(
+            "MlpPolicy",
+            env,
+            seed=config.seed,
+            device="cpu",
+            tensorboard_log=str(out / "tb"),
+            verbose=0,
+            **config.merged(),
+        )
+
+    def checkpoint() -> None:
+        steps = model.num_timesteps
+        model.save(str(out / "checkpoints" / f"model_{steps}.zip"))
+        if config.algo == "sac":
+            model.save_replay_buffer(str(out / "checkpoints" / f"replay_buffer_{steps}.pkl"))
+        env.save(str(out / "checkpoints" / f"vecnormalize_{steps}.pkl"))  # last: marks complete
+
+    class Every(BaseCallback):
+        """Checkpoints at whole updates: PPO's at the start of a rollout (the previous one is
+        trained on), SAC's at any step (each step is stored and trained on)."""
+
+        def __init__(self) -> None:
+            super().__init__()
+            self.next = (done // config.checkpoint_every + 1) * config.checkpoint_every
+            self.trained = done  # timesteps whose data the weights have learned from
+
+        def _maybe(self) -> None:
+            if self.num_timesteps >= self.next:
+                checkpoint()
+                self.next += config.checkpoint_every
+
+        def _on_rollout_start(self) -> None:
+            if config.algo == "ppo":
+                self.trained = self.num_timesteps
+                self._maybe()
+
+        def _on_step(self) -> bool:
+            if config.algo == "sac":
+                self.trained = self.num_timesteps
+                self._maybe()
+            return True
+
+    every = Every()
+
+    card.update(
+        {
+            "config": _config_dict(config),
+            "hyperparameters": config.merged(),
+            "command": command or sys.argv,
+            "versions": _versions(),
+            "status": "running",
+        }
+    )
+    _write_json(card_path, card)
+
+    def on_term(signum: int, frame: Any) -> None:
+        raise _Interrupted
+
+    previous = signal.signal(signal.SIGTERM, on_term)
+    t0 = time.perf_counter()
+    status = "finished"
+    try:
+        remaining = config.timesteps - model.num_timesteps
+        if remaining > 0:
+            model.learn(
+                remaining,
+                callback=every,
+                reset_num_timesteps=False,
+                progress_bar=config.progress_bar,
+                tb_log_name=config.algo,
+            )
+    except (KeyboardInterrupt, _Interrupted):
+        status = "interrupted"
+        model.num_timesteps = every.trained  # a half-collected PPO rollout is collected again
+        checkpoint()
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+        card["wall_time_s"] = card.get("wall_time_s", 0.0) + time.perf_counter() - t0
+        card["sessions"] = card.get("sessions", 0) + 1
+        card["timesteps_done"] = int(model.num_timesteps)
+        card["status"] = status
+        _write_json(card_path, card)
+    if status == "finished":
+        checkpoint()  # a later, longer run of the same configuration resumes from here
+        model.save(str(out / "model.zip"))
+        env.save(str(out / "vecnormalize.pkl"))
+    return out / "model.zip"
+
+
+def _config_dict(config: TrainConfig) -> dict[str, Any]:
+    d = asdict(config)
+    d.pop("timesteps")  # a run may be extended
+    d.pop("progress_bar")
+    return json.loads(json.dumps(d, default=str))
