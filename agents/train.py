@@ -72,6 +72,9 @@ class TrainConfig:
     hyperparameters: dict[str, Any] = field(default_factory=dict)  # overrides of DEFAULTS
     checkpoint_every: int = 100_000
     reward_transform: str | None = "symlog"  # see agents.vec_env
+    bc_dataset: str | None = None  # folder of an expert_data.export_minari dataset: BC first
+    bc_epochs: int = 200
+    bc_log_std: float = -1.6  # PPO's exploration after BC: std 0.2 of the action range
     progress_bar: bool = True
 
     def __post_init__(self) -> None:
@@ -189,6 +192,8 @@ def train(config: TrainConfig, out: str | Path, command: list[str] | None = None
             verbose=0,
             **config.merged(),
         )
+        if config.bc_dataset is not None:
+            card["bc"] = _warm_start(model, env, config)
 
     def checkpoint() -> None:
         steps = model.num_timesteps
@@ -267,6 +272,37 @@ def train(config: TrainConfig, out: str | Path, command: list[str] | None = None
         model.save(str(out / "model.zip"))
         env.save(str(out / "vecnormalize.pkl"))
     return out / "model.zip"
+
+
+def _warm_start(model: Any, env: Any, config: TrainConfig) -> dict[str, Any]:
+    """Behaviour cloning from the expert dataset before RL; the observation normalisation
+    starts from the demonstrations' statistics."""
+    from .expert_data import behaviour_clone, dataset_arrays, load_minari
+
+    assert config.bc_dataset is not None
+    dataset = load_minari(config.bc_dataset)
+    obs, actions = dataset_arrays(dataset)
+    env.obs_rms.mean = obs.mean(axis=0).astype(np.float64)
+    env.obs_rms.var = obs.var(axis=0).astype(np.float64) + 1e-8
+    env.obs_rms.count = float(len(obs))
+    t0 = time.perf_counter()
+    losses = behaviour_clone(
+        model, env.normalize_obs(obs), actions, epochs=config.bc_epochs, seed=config.seed
+    )
+    if config.algo == "ppo":
+        import torch
+
+        with torch.no_grad():
+            model.policy.log_std.fill_(config.bc_log_std)
+    return {
+        "dataset": str(config.bc_dataset),
+        "episodes": int(dataset.total_episodes),
+        "steps": len(obs),
+        "epochs": config.bc_epochs,
+        "loss_first": losses[0],
+        "loss_last": losses[-1],
+        "time_s": time.perf_counter() - t0,
+    }
 
 
 def _config_dict(config: TrainConfig) -> dict[str, Any]:

@@ -1,4 +1,5 @@
-"""The ``gearshift`` command line: simulate, solve, reproduce, bench, train, evaluate."""
+"""The ``gearshift`` command line: simulate, solve, reproduce, bench, train, demonstrations,
+evaluate."""
 
 from __future__ import annotations
 
@@ -142,6 +143,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         hyperparameters=json.loads(args.hyperparameters) if args.hyperparameters else {},
         checkpoint_every=args.checkpoint_every,
         reward_transform=None if args.reward_transform == "none" else args.reward_transform,
+        bc_dataset=args.bc,
         progress_bar=not args.no_progress,
     )
     out = args.out or f"runs/{args.algo}-seed{args.seed}"
@@ -149,6 +151,25 @@ def cmd_train(args: argparse.Namespace) -> int:
     card = json.loads((Path(out) / "run_card.json").read_text())
     print(f"{card['status']}: {card['timesteps_done']} steps, {card['wall_time_s']:.0f} s; {path}")
     return 0 if card["status"] == "finished" else 3
+
+
+def cmd_demonstrations(args: argparse.Namespace) -> int:
+    """Optimal demonstrations over training scenarios, as a Minari dataset."""
+    from agents.expert_data import (
+        demonstration_scenarios,
+        export_minari,
+        record_demonstrations,
+    )
+
+    demos, failed = record_demonstrations(demonstration_scenarios(args.n, args.pool_seed))
+    for sc, status in failed:
+        print(f"J* not solved ({status}), left out: {sc}")
+    dataset = export_minari(demos, args.out)
+    print(
+        f"{dataset.total_episodes} optimal episodes, {dataset.total_steps} steps "
+        f"({len(failed)} scenarios left out); wrote {args.out}"
+    )
+    return 0
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
@@ -210,8 +231,14 @@ def main(argv: list[str] | None = None) -> int:
     tr.add_argument("--checkpoint-every", type=int, default=100_000)
     tr.add_argument("--reward-transform", choices=["symlog", "none"], default="symlog")
     tr.add_argument("--hyperparameters", default=None, help="JSON overrides of the defaults")
+    tr.add_argument("--bc", default=None, help="behaviour-clone from this dataset folder first")
     tr.add_argument("--no-progress", action="store_true", help="no progress bar")
     tr.set_defaults(func=cmd_train)
+    demo = sub.add_parser("demonstrations", help="OCP demonstrations as a Minari dataset")
+    demo.add_argument("--n", type=int, default=24, help="training-pool scenarios")
+    demo.add_argument("--pool-seed", type=int, default=0)
+    demo.add_argument("--out", default="out/expert", help="dataset folder")
+    demo.set_defaults(func=cmd_demonstrations)
     ev = sub.add_parser("evaluate", help="score a policy against J* on the evaluation protocol")
     ev.add_argument(
         "policy", help="model path, or heuristic, ocp-replay, shrinking-horizon, random"

@@ -145,6 +145,11 @@ class GearshiftVectorEnv(VectorEnv):
             t.params, sc, t.schedule, t.weights, t.dt, t.h_max, t.h_lash, backend="reference"
         )
 
+    def pool_scenarios(self) -> list[Scenario]:
+        """The scenarios of the pool, in draw order."""
+        side = self.template.base_scenario.backlash_side
+        return [scenario_of(row.tolist(), side) for row in self._pool["scenario"]]
+
     @property
     def scenarios(self) -> np.ndarray:
         """Each env's current scenario numbers (``scenario.NUMERIC_FIELDS``), shape (N, 6)."""

@@ -117,3 +117,33 @@ def test_evaluation_scores_the_optimum_at_zero_and_orders_the_baselines(tmp_path
     split = sum(row[f"gap_{p}"] for p in ("torque", "sync", "backlash", "accel"))
     assert split == pytest.approx(row["gap"], rel=1e-9)  # the phases' parts sum to the gap
     assert np.isfinite(row["torque_oscillation"]) or not row["success"]
+
+
+def test_demonstrations_go_through_minari_and_warm_start_training(tmp_path):
+    """The default optimum replayed as a demonstration (it lands on J*), written and read
+    back as a Minari dataset with J* per step, then behaviour cloning before PPO."""
+    from agents.expert_data import dataset_arrays, export_minari, load_minari, record_demonstrations
+    from gearshift_env.model.scenario import Scenario
+
+    demos, failed = record_demonstrations([Scenario()])
+    assert not failed and len(demos) == 1
+    (demo,) = demos
+    assert demo.summary["success"] and demo.summary["J"] == pytest.approx(demo.jstar, rel=0.01)
+    export_minari(demos, tmp_path / "data")
+    dataset = load_minari(tmp_path / "data")
+    assert dataset.total_episodes == 1 and dataset.total_steps == len(demo.actions)
+    episode = next(iter(dataset.iterate_episodes()))
+    np.testing.assert_allclose(episode.infos["jstar"], demo.jstar)
+    assert episode.infos["jstar_success"].all()
+    obs, actions = dataset_arrays(dataset)
+    np.testing.assert_array_equal(actions, demo.actions)
+    np.testing.assert_array_equal(obs, demo.observations[:-1])
+    config = dataclasses.replace(
+        _config("ppo", 128), bc_dataset=str(tmp_path / "data"), bc_epochs=50
+    )
+    train(config, tmp_path / "run")
+    card = json.loads((tmp_path / "run" / "run_card.json").read_text())
+    assert (
+        card["bc"]["steps"] == len(actions)
+        and card["bc"]["loss_last"] < card["bc"]["loss_first"] / 10
+    )
