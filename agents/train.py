@@ -71,6 +71,7 @@ class TrainConfig:
     seed: int = 0
     hyperparameters: dict[str, Any] = field(default_factory=dict)  # overrides of DEFAULTS
     checkpoint_every: int = 100_000
+    keep_checkpoints: int = 3  # the newest ones; older checkpoints are deleted
     reward_transform: str | None = "symlog"  # see agents.vec_env
     bc_dataset: str | None = None  # folder of an expert_data.export_minari dataset: BC first
     bc_epochs: int = 200
@@ -80,7 +81,7 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if self.algo not in DEFAULTS:
             raise ValueError(f"invalid algo = {self.algo!r}: one of {sorted(DEFAULTS)}")
-        for name in ("timesteps", "checkpoint_every"):
+        for name in ("timesteps", "checkpoint_every", "keep_checkpoints"):
             if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
                 raise ValueError(f"invalid {name} = {getattr(self, name)!r}: an int >= 1")
         unknown = set(self.hyperparameters) - set(DEFAULTS[self.algo])
@@ -123,6 +124,14 @@ def _latest_checkpoint(folder: Path) -> tuple[int, Path] | None:
         ):
             best = (steps, path)
     return best
+
+
+def _prune(folder: Path, keep: int) -> None:
+    """Delete all but the ``keep`` newest complete checkpoints."""
+    steps = sorted(int(p.stem.split("_")[1]) for p in folder.glob("vecnormalize_*.pkl"))
+    for old in steps[:-keep]:
+        for name in (f"model_{old}.zip", f"vecnormalize_{old}.pkl", f"replay_buffer_{old}.pkl"):
+            (folder / name).unlink(missing_ok=True)
 
 
 def _write_json(path: Path, data: dict[str, Any]) -> None:
@@ -201,6 +210,7 @@ def train(config: TrainConfig, out: str | Path, command: list[str] | None = None
         if config.algo == "sac":
             model.save_replay_buffer(str(out / "checkpoints" / f"replay_buffer_{steps}.pkl"))
         env.save(str(out / "checkpoints" / f"vecnormalize_{steps}.pkl"))  # last: marks complete
+        _prune(out / "checkpoints", config.keep_checkpoints)
 
     class Every(BaseCallback):
         """Checkpoints at whole updates: PPO's at the start of a rollout (the previous one is
@@ -307,6 +317,6 @@ def _warm_start(model: Any, env: Any, config: TrainConfig) -> dict[str, Any]:
 
 def _config_dict(config: TrainConfig) -> dict[str, Any]:
     d = asdict(config)
-    d.pop("timesteps")  # a run may be extended
-    d.pop("progress_bar")
+    for key in ("timesteps", "progress_bar", "checkpoint_every", "keep_checkpoints"):
+        d.pop(key)  # a run may be extended, and its checkpoints do not change what it learns
     return json.loads(json.dumps(d, default=str))

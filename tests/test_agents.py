@@ -60,6 +60,8 @@ def test_training_is_interrupted_then_resumed_without_losing_or_repeating_steps(
     assert card["sessions"] == 2 and card["wall_time_s"] > 0
     assert card["hyperparameters"]["batch_size"] == TINY[algo]["batch_size"]
     assert {"command", "versions", "config"} <= set(card)
+    kept = sorted(p.name for p in (tmp_path / "checkpoints").glob("vecnormalize_*.pkl"))
+    assert len(kept) == 3 and "vecnormalize_512.pkl" in kept  # the newest three
     model = cls.load(str(tmp_path / "model.zip"))
     if algo == "ppo":  # every rollout of 4 x 32 steps trained on once: 4 rollouts x 2 epochs
         assert model._n_updates == 512 // 128 * 2
