@@ -94,11 +94,14 @@ def _sb3_policy(path: Path) -> PolicySpec:
 
     folder = path if path.is_dir() else path.parent
     model_file = path / "model.zip" if path.is_dir() else path
+    norm_file = folder / "vecnormalize.pkl"
+    if model_file.stem.startswith("model_"):  # a checkpoint: checkpoints/model_<steps>.zip
+        norm_file = folder / f"vecnormalize_{model_file.stem.split('_')[1]}.pkl"
+        folder = folder.parent
     card = folder / "run_card.json"
     algo = json.loads(card.read_text())["config"]["algo"] if card.exists() else None
     cls: Any = {"ppo": PPO, "sac": SAC}.get(algo or "", PPO)
     model = cls.load(str(model_file), device="cpu")
-    norm_file = folder / "vecnormalize.pkl"
     norm = None
     if norm_file.exists():
         norm = VecNormalize.load(str(norm_file), DummyVecEnv([lambda: gym.make("Gearshift-v0")]))
@@ -211,21 +214,42 @@ def kpis(ep: Episode) -> dict[str, float]:
 
 
 # -- the protocol --------------------------------------------------------------------------
+@dataclass
+class _Status:
+    status: str = "not solved yet"
+    success: bool = False
+
+
+@dataclass
+class _Unsolved:
+    """Stands in for a J* that has not been solved (``evaluate(solve=False)``)."""
+
+    stats: _Status = field(default_factory=_Status)
+    objective: float = math.nan
+
+
+_NOT_SOLVED: Any = _Unsolved()
+
+
 def evaluate(
     spec: PolicySpec,
     which: str = "all",
     jstar_folder: str | Path | None = None,
     out: str | Path | None = None,
     plots: bool = True,
+    solve: bool = True,
 ) -> dict[str, Any]:
     """Run the protocol for one policy; write ``results.csv``, ``results.md``, ``summary.json``
-    and, with ``plots``, an overlay of each shift on its optimum into ``out``."""
-    from baselines.expert import optimal_cost
+    and, with ``plots``, an overlay of each shift on its optimum into ``out``. Without
+    ``solve`` a J* not cached yet is not solved: its scenario is flagged like an unsolved one."""
+    from baselines.expert import cached_optimal_cost, optimal_cost
 
     rows: list[dict[str, Any]] = []
     episodes: dict[str, tuple[Episode, Any]] = {}
     for name, sc in scenarios(which):
-        jstar = optimal_cost(sc, folder=jstar_folder)
+        jstar = optimal_cost(sc, folder=jstar_folder) if solve else None
+        if jstar is None:
+            jstar = cached_optimal_cost(sc, folder=jstar_folder) or _NOT_SOLVED
         solved = bool(jstar.stats.success)
         if spec.needs_jstar and not solved:
             rows.append(_row(name, sc, None, jstar, solved))
@@ -310,9 +334,13 @@ def table(rows: list[dict[str, Any]], summary: dict[str, Any]) -> str:
             )
             continue
         parts = [f"{100 * r[f'gap_{p.name.lower()}']:+.0f} %" for p in Phase]
+        jstar = f"{r['jstar']:.4g}" if math.isfinite(r["jstar"]) else r["jstar_status"]
+        if not math.isfinite(r["gap"]):
+            parts = ["–"] * len(parts)
+        gap = f"{100 * r['gap']:+.1f} %" if math.isfinite(r["gap"]) else "–"
         lines.append(
             f"| {r['scenario']} | {'yes' if r['success'] else 'no'} | {r['J']:.4g} | "
-            f"{r['jstar']:.4g} | {100 * r['gap']:+.1f} % | " + " | ".join(parts) + " | "
+            f"{jstar} | {gap} | " + " | ".join(parts) + " | "
             f"{r['duration']:.3f} | {r['jerk']:.3g} | {r['fuel_g']:.3f} | "
             f"{r['torque_oscillation']:.0f} |"
         )

@@ -11,7 +11,11 @@ episode's true cost). Wrap it in ``VecMonitor`` for episode returns and lengths,
 ``reward_transform="symlog"`` trains on sign(r) log(1 + |r|) of each step's reward: the same
 reward where it is small (near the optimum, where the ranking of shifts is decided) and a
 compressed one for the huge penalties of failed shifts, which would otherwise dominate the
-learner's value scale. The env, ``info["shift"]["J"]`` and every evaluation keep the true cost.
+learner's value scale. ``"scaled"`` keeps the ranking of costs instead: each step's cost
+clipped at ``REWARD_CLIP``, an extra ``FAILURE_PENALTY`` when the shift fails (the env charges a
+failure 100, less than a completed but poor shift costs, so a learner may prefer to fail early),
+divided by ``REWARD_SCALE``. The env, ``info["shift"]["J"]`` and every evaluation keep the true
+cost.
 """
 
 from __future__ import annotations
@@ -26,7 +30,10 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices,
 
 import gearshift_env  # noqa: F401  (registers the envs)
 
-REWARD_TRANSFORMS = (None, "symlog")
+REWARD_TRANSFORMS = (None, "symlog", "scaled")
+FAILURE_PENALTY = 1e4  # "scaled": charged on top when a shift fails (true-cost units)
+REWARD_CLIP = 1e4  # "scaled": the largest cost of one step (true-cost units)
+REWARD_SCALE = 100.0  # "scaled": costs are divided by this
 
 
 def symlog(r: np.ndarray) -> np.ndarray:
@@ -91,6 +98,11 @@ class GearshiftSb3VecEnv(VecEnv):
                 }
         if self.reward_transform == "symlog":
             rewards = symlog(rewards)
+        elif self.reward_transform == "scaled":
+            failed = np.array(
+                [bool(d and not infos[i]["shift"]["success"]) for i, d in enumerate(dones)]
+            )
+            rewards = (np.maximum(rewards, -REWARD_CLIP) - FAILURE_PENALTY * failed) / REWARD_SCALE
         return obs, rewards.astype(np.float32), dones, infos
 
     def close(self) -> None:

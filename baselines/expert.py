@@ -64,6 +64,13 @@ def default_cache() -> Path:
     return cache_root() / "solutions"
 
 
+def solution_path(ocp: ShiftOcp, folder: str | Path | None, name: str | None) -> Path:
+    """Where ``cached_solve`` keeps the solution of ``ocp``."""
+    folder = Path(folder) if folder is not None else default_cache()
+    key = solution_key(ocp.params, ocp.scenario, ocp.options, ocp.schedule)
+    return folder / f"{name + '-' if name else ''}{key}.npz"
+
+
 def cached_solve(
     ocp: ShiftOcp,
     folder: str | Path | None = None,
@@ -76,15 +83,13 @@ def cached_solve(
     Failed solves are stored too, with their status, so a resumed sweep does not repeat them;
     delete the file to retry. ``name`` adds a readable prefix to the file name.
     """
-    folder = Path(folder) if folder is not None else default_cache()
-    key = solution_key(ocp.params, ocp.scenario, ocp.options, ocp.schedule)
-    path = folder / f"{name + '-' if name else ''}{key}.npz"
+    path = solution_path(ocp, folder, name)
     if path.exists():
         sol = load_solution(str(path))
         sol.meta["cached"] = str(path)
         return sol
     sol = _solve_robust(ocp, guess=guess, warm=warm)
-    folder.mkdir(parents=True, exist_ok=True)
+    path.parent.mkdir(parents=True, exist_ok=True)
     save_solution(sol, str(path))
     return sol
 
@@ -98,8 +103,22 @@ def optimal_cost(
     the env's fixed schedule. Its ``objective`` is the best episode cost ``J`` an agent can
     reach in ``Gearshift-v0`` for the scenario; check ``stats.success`` before scoring with it.
     """
-    options = OcpOptions(problem="min-jerk-fuel", delta=Weights().fuel)
-    return cached_solve(ShiftOcp(params, scenario, options), folder, name="jstar")
+    return cached_solve(_jstar_ocp(scenario, params), folder, name="jstar")
+
+
+def cached_optimal_cost(
+    scenario: Scenario | None = None,
+    params: Params | None = None,
+    folder: str | Path | None = None,
+) -> Solution | None:
+    """``optimal_cost`` if it has been solved before, else None (nothing is solved)."""
+    ocp = _jstar_ocp(scenario, params)
+    path = solution_path(ocp, folder, "jstar")
+    return cached_solve(ocp, folder, name="jstar") if path.exists() else None
+
+
+def _jstar_ocp(scenario: Scenario | None, params: Params | None) -> ShiftOcp:
+    return ShiftOcp(params, scenario, OcpOptions(problem="min-jerk-fuel", delta=Weights().fuel))
 
 
 class OcpReplayPolicy:

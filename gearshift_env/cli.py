@@ -178,7 +178,14 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
     spec = load_policy(args.policy, seed=args.seed)
     out = args.out or f"out/evaluate/{spec.name}"
-    result = evaluate(spec, args.scenarios, args.jstar_cache, out, plots=not args.no_plots)
+    result = evaluate(
+        spec,
+        args.scenarios,
+        args.jstar_cache,
+        out,
+        plots=not args.no_plots,
+        solve=not args.no_solve,
+    )
     print(table(result["rows"], result["summary"]))
     print(f"wrote {out}")
     return 0
@@ -229,7 +236,7 @@ def main(argv: list[str] | None = None) -> int:
     tr.add_argument("--env", default="GearshiftRandom-v0", help="env id")
     tr.add_argument("--num-envs", type=int, default=None, help="batched envs (per-algo default)")
     tr.add_argument("--checkpoint-every", type=int, default=100_000)
-    tr.add_argument("--reward-transform", choices=["symlog", "none"], default="symlog")
+    tr.add_argument("--reward-transform", choices=["symlog", "scaled", "none"], default="symlog")
     tr.add_argument("--hyperparameters", default=None, help="JSON overrides of the defaults")
     tr.add_argument("--bc", default=None, help="behaviour-clone from this dataset folder first")
     tr.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -248,6 +255,9 @@ def main(argv: list[str] | None = None) -> int:
     ev.add_argument("--jstar-cache", default=None, help="solution cache (default ~/.cache)")
     ev.add_argument("--seed", type=int, default=0, help="seed of the random policy")
     ev.add_argument("--no-plots", action="store_true")
+    ev.add_argument(
+        "--no-solve", action="store_true", help="flag a J* not cached yet instead of solving it"
+    )
     ev.set_defaults(func=cmd_evaluate)
     args = parser.parse_args(argv)
     try:
