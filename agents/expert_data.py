@@ -58,14 +58,22 @@ def demonstration_scenarios(n: int, pool_seed: int = 0) -> list[Scenario]:
 
 
 def record_demonstrations(
-    scenarios: list[Scenario], jstar_folder: str | Path | None = None
+    scenarios: list[Scenario], jstar_folder: str | Path | None = None, solve: bool = True
 ) -> tuple[list[Demonstration], list[tuple[Scenario, str]]]:
-    """Demonstrations of the scenarios whose J* solved, and (scenario, status) of the others."""
-    from baselines.expert import OcpReplayPolicy, optimal_cost
+    """Demonstrations of the scenarios whose J* solved, and (scenario, status) of the others
+    (without ``solve``, a J* not cached yet counts as not solved)."""
+    from baselines.expert import OcpReplayPolicy, cached_optimal_cost, optimal_cost
 
     demos, failed = [], []
     for sc in scenarios:
-        sol = optimal_cost(sc, folder=jstar_folder)
+        sol = (
+            optimal_cost(sc, folder=jstar_folder)
+            if solve
+            else cached_optimal_cost(sc, folder=jstar_folder)
+        )
+        if sol is None:
+            failed.append((sc, "not solved yet"))
+            continue
         if not sol.stats.success:
             failed.append((sc, sol.stats.status))
             continue

@@ -74,7 +74,7 @@ class TrainConfig:
     keep_checkpoints: int = 3  # the newest ones; older checkpoints are deleted
     reward_transform: str | None = "symlog"  # see agents.vec_env
     bc_dataset: str | None = None  # folder of an expert_data.export_minari dataset: BC first
-    bc_epochs: int = 200
+    bc_epochs: int = 1000
     bc_log_std: float = -1.6  # PPO's exploration after BC: std 0.2 of the action range
     progress_bar: bool = True
 

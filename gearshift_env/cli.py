@@ -144,6 +144,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         checkpoint_every=args.checkpoint_every,
         reward_transform=None if args.reward_transform == "none" else args.reward_transform,
         bc_dataset=args.bc,
+        bc_epochs=args.bc_epochs,
         progress_bar=not args.no_progress,
     )
     out = args.out or f"runs/{args.algo}-seed{args.seed}"
@@ -161,7 +162,8 @@ def cmd_demonstrations(args: argparse.Namespace) -> int:
         record_demonstrations,
     )
 
-    demos, failed = record_demonstrations(demonstration_scenarios(args.n, args.pool_seed))
+    scenarios = demonstration_scenarios(args.n, args.pool_seed)
+    demos, failed = record_demonstrations(scenarios, solve=not args.no_solve)
     for sc, status in failed:
         print(f"J* not solved ({status}), left out: {sc}")
     dataset = export_minari(demos, args.out)
@@ -239,12 +241,14 @@ def main(argv: list[str] | None = None) -> int:
     tr.add_argument("--reward-transform", choices=["symlog", "scaled", "none"], default="symlog")
     tr.add_argument("--hyperparameters", default=None, help="JSON overrides of the defaults")
     tr.add_argument("--bc", default=None, help="behaviour-clone from this dataset folder first")
+    tr.add_argument("--bc-epochs", type=int, default=1000)
     tr.add_argument("--no-progress", action="store_true", help="no progress bar")
     tr.set_defaults(func=cmd_train)
     demo = sub.add_parser("demonstrations", help="OCP demonstrations as a Minari dataset")
     demo.add_argument("--n", type=int, default=24, help="training-pool scenarios")
     demo.add_argument("--pool-seed", type=int, default=0)
     demo.add_argument("--out", default="out/expert", help="dataset folder")
+    demo.add_argument("--no-solve", action="store_true", help="use only the J* cached so far")
     demo.set_defaults(func=cmd_demonstrations)
     ev = sub.add_parser("evaluate", help="score a policy against J* on the evaluation protocol")
     ev.add_argument(
