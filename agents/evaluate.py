@@ -370,3 +370,28 @@ def _write_text(path: Path, text: str) -> None:
     tmp = path.with_suffix(".tmp")
     tmp.write_text(text)
     os.replace(tmp, path)
+
+
+def overview(root: str | Path) -> str:
+    """One Markdown row per evaluated policy under ``root`` (its ``summary.json`` and rows)."""
+    lines = [
+        "| policy | default: success | default: J | default: gap | held-out: success "
+        "| held-out: scored | held-out: mean gap |",
+        "|---|---:|---:|---:|---:|---:|---:|",
+    ]
+    for folder in sorted(p for p in Path(root).iterdir() if (p / "summary.json").exists()):
+        s = json.loads((folder / "summary.json").read_text())
+        with (folder / "results.csv").open() as f:
+            default = next(r for r in csv.DictReader(f) if r["scenario"] == "default")
+        d, h = s["default"], s["held_out"]
+
+        def pct(x: float) -> str:
+            return "–" if x is None or not math.isfinite(x) else f"{100 * x:+.1f} %"
+
+        rate = "–" if not math.isfinite(h["success_rate"]) else f"{100 * h['success_rate']:.0f} %"
+        lines.append(
+            f"| {s['policy']} | {100 * d['success_rate']:.0f} % | {float(default['J']):.4g} | "
+            f"{pct(d['mean_gap'])} | {rate} | {h['scored']}/{h['scenarios']} | "
+            f"{pct(h['mean_gap'])} |"
+        )
+    return "\n".join(lines)
