@@ -101,7 +101,11 @@ class GearshiftEnv(gym.Env[np.ndarray, np.ndarray]):
     ``timing``, ``schedule`` (Schedule or dict), ``weights`` (Weights or dict), ``dt`` [s],
     ``h_max``, ``h_lash`` [s] (RK4 substeps, see ``model.integrate.substeps``),
     ``randomize`` (bool or {field: (lo, hi)}),
-    ``render_mode="rgb_array"``.
+    ``render_mode="rgb_array"``, ``backend`` (``"auto"``: the compiled step of ``kernel`` where
+    it applies, else the Python reference; ``"compiled"``; ``"reference"``).
+
+    ``gym.make_vec(id, num_envs=N, vectorization_mode="vector_entry_point")`` gives the natively
+    batched ``vector.GearshiftVectorEnv`` (fixed timing).
 
     ## Version History
     v0: initial release.
