@@ -123,6 +123,15 @@ class StepReport:
     obs: Any = None  # the env's observation (a view, copy it), when the compiled step made it
 
 
+def whole_step_phase_ends(schedule: Schedule, dt: float) -> list[float] | None:
+    """The time in phase at which each fixed phase ends, when every duration is a whole
+    number of steps (else None); with slack, since the time in phase is a sum of steps."""
+    steps = [d / dt for d in schedule.durations]
+    if any(abs(k - round(k)) > 1e-9 for k in steps):
+        return None
+    return [round(k) * dt - _EPS_T for k in steps]
+
+
 class _BlowUp(Exception):
     pass
 
@@ -194,11 +203,10 @@ class Simulator:
             raise ValueError(f"invalid backend = {backend!r}: one of {BACKENDS}")
         if backend == "reference":
             return "reference", "requested"
-        steps = [d / self.dt for d in self.schedule.durations]
         why = None
         if self.schedule.mode != "fixed":
             why = "the event schedule ends phases inside a step"
-        elif any(abs(k - round(k)) > 1e-9 for k in steps):
+        elif whole_step_phase_ends(self.schedule, self.dt) is None:
             why = f"the phase durations are not whole numbers of dt = {self.dt} s"
         elif compiler() is None:
             why = "no C compiler found"
@@ -215,8 +223,9 @@ class Simulator:
         self._row_in[IN["t_end"]] = self.schedule.total
         self._kernel_step = kernel.bind(self._row_in, self._row_out)
         self._obs_views = (self._row_out[OUT["obs"]], self._row_out[OUT["obs_next"]])
-        # a phase ends after its whole number of steps (t_phase is a sum of dt, hence the slack)
-        self._phase_ends = [round(k) * self.dt - _EPS_T for k in steps]
+        ends = whole_step_phase_ends(self.schedule, self.dt)
+        assert ends is not None
+        self._phase_ends = ends
         return "compiled", kernel.path
 
     # -- state ---------------------------------------------------------------------------

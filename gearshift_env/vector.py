@@ -38,10 +38,9 @@ from .model.phases import PHASES, Phase
 from .model.scenario import Scenario, scenario_numbers, scenario_of
 from .observation import N_OBS, observation
 from .ops import FLOAT, NUMPY
-from .simulator import Simulator
+from .simulator import Simulator, whole_step_phase_ends
 
 _LABELS = np.array([spec.label for spec in PHASES], dtype=object)
-_EPS_T = 1e-9
 # failure reasons by code (0: none): blow-up, the state checks, then the gross misses per phase
 _REASONS = (
     "",
@@ -102,8 +101,7 @@ class GearshiftVectorEnv(VectorEnv):
         self.observation_space = batch_space(t.observation_space, num_envs)
         self.action_space = batch_space(t.action_space, num_envs)
         self.kernel = step_kernel(t.params, t.dt, t.h_max, t.h_lash, t.base_scenario.backlash_side)
-        steps = [d / t.dt for d in self.schedule.durations]
-        self._phase_end = np.array([round(k) * t.dt - _EPS_T for k in steps])
+        self._phase_end = np.array(whole_step_phase_ends(self.schedule, t.dt))
         if t.randomize and not (isinstance(scenario_pool, int) and scenario_pool >= 1):
             raise ValueError(f"invalid scenario_pool = {scenario_pool!r}: an int >= 1")
         self._pool = self._build_pool(scenario_pool if t.randomize else 1, pool_seed)
