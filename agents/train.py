@@ -127,11 +127,14 @@ def _latest_checkpoint(folder: Path) -> tuple[int, Path] | None:
 
 
 def _prune(folder: Path, keep: int) -> None:
-    """Delete all but the ``keep`` newest complete checkpoints."""
+    """Delete all but the ``keep`` newest complete checkpoints, and the replay buffers (230 MB
+    each for SAC's default size) of all but the two newest."""
     steps = sorted(int(p.stem.split("_")[1]) for p in folder.glob("vecnormalize_*.pkl"))
     for old in steps[:-keep]:
-        for name in (f"model_{old}.zip", f"vecnormalize_{old}.pkl", f"replay_buffer_{old}.pkl"):
+        for name in (f"model_{old}.zip", f"vecnormalize_{old}.pkl"):
             (folder / name).unlink(missing_ok=True)
+    for old in steps[:-2]:
+        (folder / f"replay_buffer_{old}.pkl").unlink(missing_ok=True)
 
 
 def _write_json(path: Path, data: dict[str, Any]) -> None:
@@ -189,7 +192,9 @@ def train(config: TrainConfig, out: str | Path, command: list[str] | None = None
         env = VecNormalize.load(str(out / "checkpoints" / f"vecnormalize_{steps}.pkl"), env.venv)
         model = algo_cls.load(str(path), env=env, device="cpu")
         buffer = out / "checkpoints" / f"replay_buffer_{steps}.pkl"
-        if config.algo == "sac" and buffer.exists():
+        if config.algo == "sac":
+            if not buffer.exists():
+                raise ValueError(f"{buffer} is missing: resuming would lose the stored steps")
             model.load_replay_buffer(str(buffer))
     else:
         model = algo_cls(
