@@ -32,6 +32,14 @@ RANDOM_RANGES: dict[str, tuple[float, float]] = {
 T = TypeVar("T")
 
 
+def observe(sim: Simulator, t_end: float) -> list[float]:
+    """The observation of a simulator's current state (``t_end``: the schedule's end)."""
+    st = sim.state
+    return observation(
+        st.z, st.u, st.phase, st.t_phase, t_end - st.t, sim.scenario, sim.params, FLOAT
+    )
+
+
 def draw_feasible(
     rng: np.random.Generator,
     ranges: dict[str, tuple[float, float]],
@@ -242,18 +250,7 @@ class GearshiftEnv(gym.Env[np.ndarray, np.ndarray]):
         self._history.append((st.t, int(st.phase), list(st.z), list(st.u)))
 
     def _obs(self) -> np.ndarray:
-        st = self.sim.state
-        values = observation(
-            st.z,
-            st.u,
-            st.phase,
-            st.t_phase,
-            self._t_end - st.t,
-            self.sim.scenario,
-            self.params,
-            FLOAT,
-        )
-        return np.array(values, np.float32)
+        return np.array(observe(self.sim, self._t_end), np.float32)
 
     def _info(self, report: Any) -> dict[str, Any]:
         st = self.sim.state

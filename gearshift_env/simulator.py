@@ -204,9 +204,10 @@ class Simulator:
         if backend == "reference":
             return "reference", "requested"
         why = None
+        ends = whole_step_phase_ends(self.schedule, self.dt)
         if self.schedule.mode != "fixed":
             why = "the event schedule ends phases inside a step"
-        elif whole_step_phase_ends(self.schedule, self.dt) is None:
+        elif ends is None:
             why = f"the phase durations are not whole numbers of dt = {self.dt} s"
         elif compiler() is None:
             why = "no C compiler found"
@@ -223,7 +224,6 @@ class Simulator:
         self._row_in[IN["t_end"]] = self.schedule.total
         self._kernel_step = kernel.bind(self._row_in, self._row_out)
         self._obs_views = (self._row_out[OUT["obs"]], self._row_out[OUT["obs_next"]])
-        ends = whole_step_phase_ends(self.schedule, self.dt)
         assert ends is not None
         self._phase_ends = ends
         return "compiled", kernel.path

@@ -29,7 +29,7 @@ import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from .env import GearshiftEnv, draw_feasible
+from .env import GearshiftEnv, draw_feasible, observe
 from .kernel import IN, N_DYNAMIC, N_IN, N_OUT, OUT, WEIGHT_FIELDS, step_kernel
 from .model import state as S
 from .model.constraints import STATE_CHECKS
@@ -134,7 +134,7 @@ class GearshiftVectorEnv(VectorEnv):
             "scenario": np.array([scenario_numbers(s.scenario) for s in sims]),
             "z": np.array([s.state.z for s in sims]),
             "u": np.array([s.state.u for s in sims]),
-            "obs": np.array([_first_obs(s, self.schedule.total) for s in sims]),
+            "obs": np.array([observe(s, self.schedule.total) for s in sims]),
         }
 
     def _sim(self, sc: Scenario) -> Simulator:
@@ -350,8 +350,3 @@ def _rows(mask: np.ndarray, like: np.ndarray) -> np.ndarray:
 
 def _gross_index(phase: int, j: int) -> int:
     return sum(len(spec.end_conditions) for spec in PHASES[:phase]) + j
-
-
-def _first_obs(sim: Simulator, t_end: float) -> list[float]:
-    st = sim.state
-    return observation(st.z, st.u, 0, 0.0, t_end, sim.scenario, sim.params, FLOAT)
