@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from baselines.reproduce import _series, pyplot, save_figure, series
+from baselines.reproduce import pyplot, save_figure, series, solution_series
 from gearshift_env.model.phases import PHASES
 
 PANELS = (
@@ -26,7 +26,7 @@ def overlay(episode: Any, jstar: Any | None, path: Path, title: str) -> None:
     optimum dotted; one panel per quantity of ``PANELS``."""
     plt = pyplot()
     agent = series(episode.t, episode.phase, episode.z, episode.u, episode.params, episode.scenario)
-    opt = _series(jstar) if jstar is not None else None
+    opt = solution_series(jstar) if jstar is not None else None
     fig, axes = plt.subplots(3, 3, figsize=(12, 8), sharex=True)
     for ax, (name, label) in zip(axes.flat, PANELS, strict=True):
         ax.plot(agent["t"], agent[name], lw=1.1, label="policy")

@@ -156,7 +156,7 @@ def series(
     return out
 
 
-def _series(sol: Solution) -> dict[str, np.ndarray]:
+def solution_series(sol: Solution) -> dict[str, np.ndarray]:
     """Node-wise trajectories of a solution with derived torques (physical units)."""
     t = np.concatenate([ph.t for ph in sol.phases])
     phase = np.concatenate([np.full(len(ph.t), int(ph.phase)) for ph in sol.phases])
@@ -168,7 +168,7 @@ def _series(sol: Solution) -> dict[str, np.ndarray]:
 def _trajectory_csv(path: Path, named: dict[str, Solution], columns: Sequence[str]) -> None:
     rows = []
     for label, sol in named.items():
-        s = _series(sol)
+        s = solution_series(sol)
         for k in range(len(s["t"])):
             rows.append(
                 [label, PHASES[int(s["phase"][k])].label, *[float(s[c][k]) for c in columns]]
@@ -315,7 +315,7 @@ def fig8_energy(out: Path, r: Results) -> None:
     named = {"min-jerk": r.min_jerk, "min-jerk-fuel": r.fuel[TABLE3_DELTA]}
     fig, axes = plt.subplots(2, 1, figsize=(6.5, 5), sharex=True)
     for label, sol in named.items():
-        s = _series(sol)
+        s = solution_series(sol)
         axes[0].plot(s["t"], s["m_fuel"] * 1e3, label=label)
         axes[1].plot(s["t"], s["E_gen"] / 1e3, label=label)
     _mark_phases(axes[0], r.min_jerk)
@@ -334,7 +334,7 @@ def fig9_transients(out: Path, r: Results) -> None:
     panels = ["w_e", "w_tr", "p_im", "theta_tw", "theta_bl", "w_w", "u_mf", "u_wg", "P_gen"]
     fig, axes = plt.subplots(3, 3, figsize=(11, 7.5), sharex=True)
     for label, sol in named.items():
-        s = _series(sol)
+        s = solution_series(sol)
         for ax, name in zip(axes.flat, panels, strict=True):
             ax.plot(s["t"], s[name], label=label, lw=1.0)
     for ax, name in zip(axes.flat, panels, strict=True):
@@ -354,7 +354,7 @@ def fig10_torques(out: Path, r: Results) -> None:
     named = {"min-time": r.min_time, "min-jerk": r.min_jerk}
     fig, axes = plt.subplots(2, 1, figsize=(6.5, 5), sharex=True)
     for (label, sol), color in zip(named.items(), ("C3", "C0"), strict=True):
-        s = _series(sol)
+        s = solution_series(sol)
         axes[0].plot(s["t"], s["M_ds"], label=label, color=color)
         axes[1].plot(s["t"], s["M_gs"], label=label, color=color)
         _mark_phases(axes[0], sol, color)
