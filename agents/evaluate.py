@@ -12,7 +12,8 @@ violation and the worst boundary miss). J* is ``baselines.expert.optimal_cost`` 
 scenario whose J* did not solve is flagged and left out of the mean gap, never scored.
 
 Policies (``load_policy``): a stable-baselines3 model (a run folder or its ``model.zip``, with
-``vecnormalize.pkl`` beside it), ``heuristic``, ``ocp-replay`` (J*'s controls open loop),
+``vecnormalize.pkl`` beside it; a residual one, ``agents.residual``, acts on the heuristic as its
+run card says), ``heuristic``, ``ocp-replay`` (J*'s controls open loop),
 ``shrinking-horizon`` (J* re-solved from the env's state), ``random``.
 """
 
@@ -22,6 +23,7 @@ import csv
 import json
 import math
 import os
+import pickle
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -90,7 +92,6 @@ def _info_policy(policy: Callable[[dict[str, Any]], np.ndarray]) -> Policy:
 def _sb3_policy(path: Path) -> PolicySpec:
     """A saved SB3 model with its observation normalisation (from ``gearshift train``)."""
     from stable_baselines3 import PPO, SAC
-    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
     folder = path if path.is_dir() else path.parent
     model_file = path / "model.zip" if path.is_dir() else path
@@ -99,12 +100,14 @@ def _sb3_policy(path: Path) -> PolicySpec:
         norm_file = folder / f"vecnormalize_{model_file.stem.split('_')[1]}.pkl"
         folder = folder.parent
     card = folder / "run_card.json"
-    algo = json.loads(card.read_text())["config"]["algo"] if card.exists() else None
+    config = json.loads(card.read_text())["config"] if card.exists() else {}
+    algo = config.get("algo")
     cls: Any = {"ppo": PPO, "sac": SAC}.get(algo or "", PPO)
     model = cls.load(str(model_file), device="cpu")
     norm = None
     if norm_file.exists():
-        norm = VecNormalize.load(str(norm_file), DummyVecEnv([lambda: gym.make("Gearshift-v0")]))
+        with norm_file.open("rb") as f:
+            norm = pickle.load(f)  # only its statistics are used (no env to wrap)
         norm.training = False
 
     def make(env: gym.Env, jstar: Any) -> Policy:
@@ -115,6 +118,12 @@ def _sb3_policy(path: Path) -> PolicySpec:
                 x = batch[0]
             action, _ = model.predict(x, deterministic=True)
             return np.asarray(action, np.float32)
+
+        if config.get("residual") is not None:
+            from .residual import ResidualPolicy
+
+            every = config.get("residual_every", 1)
+            return ResidualPolicy(env, lambda obs: act(obs, {}), config["residual_scale"], every)
 
         return act
 

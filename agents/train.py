@@ -43,6 +43,8 @@ DEFAULTS: dict[str, dict[str, Any]] = {
         "learning_rate": 3e-4,
         "clip_range": 0.2,
         "ent_coef": 0.0,
+        "use_sde": False,
+        "sde_sample_freq": -1,
         "policy_kwargs": {"net_arch": [128, 128]},
     },
     "sac": {
@@ -53,6 +55,7 @@ DEFAULTS: dict[str, dict[str, Any]] = {
         "learning_starts": 10_000,
         "train_freq": 1,
         "gradient_steps": 1,
+        "use_sde": False,
         "policy_kwargs": {"net_arch": [256, 256]},
     },
 }
@@ -76,6 +79,9 @@ class TrainConfig:
     bc_dataset: str | None = None  # folder of an expert_data.export_minari dataset: BC first
     bc_epochs: int = 1000
     bc_log_std: float = -1.6  # PPO's exploration after BC: std 0.2 of the action range
+    residual: str | None = None  # "heuristic": learn a correction of it (agents.residual)
+    residual_scale: float = 0.5  # the residual's reach, in units of the action range
+    residual_every: int = 10  # env steps per residual decision (ramped in between)
     progress_bar: bool = True
 
     def __post_init__(self) -> None:
@@ -84,6 +90,13 @@ class TrainConfig:
         for name in ("timesteps", "checkpoint_every", "keep_checkpoints"):
             if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
                 raise ValueError(f"invalid {name} = {getattr(self, name)!r}: an int >= 1")
+        if self.residual is not None:
+            from .residual import BASES, Ramp, check_scale
+
+            if self.residual not in BASES:
+                raise ValueError(f"invalid residual = {self.residual!r}: one of {BASES}")
+            check_scale(self.residual_scale)
+            Ramp(1, self.residual_every)  # checks the interval
         unknown = set(self.hyperparameters) - set(DEFAULTS[self.algo])
         if unknown:
             raise ValueError(f"unknown {self.algo} hyperparameters {sorted(unknown)}")
@@ -153,14 +166,14 @@ def make_env(config: TrainConfig, seed: int) -> Any:
 
     from .vec_env import GearshiftSb3VecEnv
 
-    venv = VecMonitor(
-        GearshiftSb3VecEnv(
-            config.env_id,
-            config.envs,
-            reward_transform=config.reward_transform,
-            **config.env_kwargs,
-        )
+    inner: Any = GearshiftSb3VecEnv(
+        config.env_id, config.envs, reward_transform=config.reward_transform, **config.env_kwargs
     )
+    if config.residual is not None:
+        from .residual import ResidualVecEnv
+
+        inner = ResidualVecEnv(inner, config.residual_scale, config.residual_every)
+    venv = VecMonitor(inner)
     venv.seed(seed)
     gamma = config.merged()["gamma"]
     return VecNormalize(venv, norm_obs=True, norm_reward=False, gamma=gamma)
@@ -324,4 +337,7 @@ def _config_dict(config: TrainConfig) -> dict[str, Any]:
     d = asdict(config)
     for key in ("timesteps", "progress_bar", "checkpoint_every", "keep_checkpoints"):
         d.pop(key)  # a run may be extended, and its checkpoints do not change what it learns
+    if d["residual"] is None:
+        # as in the run cards written before residual policies
+        del d["residual"], d["residual_scale"], d["residual_every"]
     return json.loads(json.dumps(d, default=str))

@@ -64,13 +64,14 @@ class GearshiftSb3VecEnv(VecEnv):
         ).unwrapped
         self.render_mode = None
         self._actions: np.ndarray | None = None
+        self.info: dict[str, Any] = {}  # the batched env's info of the current observations
         super().__init__(
             num_envs, self.venv.single_observation_space, self.venv.single_action_space
         )
 
     def reset(self) -> np.ndarray:
         seed = self._seeds[0]
-        obs, _ = self.venv.reset(seed=seed)
+        obs, self.info = self.venv.reset(seed=seed)
         self._reset_seeds()
         self._reset_options()
         self.reset_infos = [{} for _ in range(self.num_envs)]
@@ -85,6 +86,7 @@ class GearshiftSb3VecEnv(VecEnv):
         actions = self._actions.reshape(self.num_envs, -1)
         self._actions = None
         obs, rewards, terminated, truncated, info = self.venv.step(actions)
+        self.info = info
         dones = terminated | truncated
         infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
         if dones.any():

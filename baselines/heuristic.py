@@ -227,6 +227,28 @@ def physical_to_action(u: Any, p: Params) -> np.ndarray:
     return np.clip(action_of(u, control_box(p)), -1.0, 1.0).astype(np.float32)
 
 
+def action_from(
+    controller: HeuristicController, info: dict[str, Any], dt: float, i: int | None = None
+) -> np.ndarray:
+    """The controller's action for the state an env reports in ``info``.
+
+    ``info`` is a single env's (``i=None``) or a batched env's (arrays; ``i`` picks the env).
+    """
+
+    def at(value: Any) -> Any:
+        return value if i is None else value[i]
+
+    z = [float(at(info["state"][name])) for name in S.STATE_NAMES] + [0.0]
+    u_prev = [float(at(info["controls"][name])) for name in S.CONTROL_NAMES]
+    phase = Phase(_PHASE_LABELS.index(at(info["phase"])))
+    t, t_phase = float(at(info["time"])), float(at(info["time_in_phase"]))
+    u = controller.command(phase, t, t_phase, z, u_prev, dt)
+    return physical_to_action(u, controller.p)
+
+
+_PHASE_LABELS = [spec.label for spec in PHASES]
+
+
 class HeuristicPolicy:
     """The heuristic controller as a policy of a ``GearshiftEnv``: ``action = policy(info)``.
 
@@ -247,11 +269,7 @@ class HeuristicPolicy:
             self._controller = HeuristicController(
                 env.params, sim.scenario, env.schedule, self.gains
             )
-        z = [info["state"][name] for name in S.STATE_NAMES] + [0.0]
-        u_prev = [info["controls"][name] for name in S.CONTROL_NAMES]
-        phase = Phase([spec.label for spec in PHASES].index(info["phase"]))
-        u = self._controller.command(phase, info["time"], info["time_in_phase"], z, u_prev, env.dt)
-        return physical_to_action(u, env.params)
+        return action_from(self._controller, info, env.dt)
 
 
 def record_actions(

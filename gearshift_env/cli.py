@@ -145,6 +145,9 @@ def cmd_train(args: argparse.Namespace) -> int:
         reward_transform=None if args.reward_transform == "none" else args.reward_transform,
         bc_dataset=args.bc,
         bc_epochs=args.bc_epochs,
+        residual=args.residual,
+        residual_scale=args.residual_scale,
+        residual_every=args.residual_every,
         progress_bar=not args.no_progress,
     )
     out = args.out or f"runs/{args.algo}-seed{args.seed}"
@@ -242,6 +245,11 @@ def main(argv: list[str] | None = None) -> int:
     tr.add_argument("--hyperparameters", default=None, help="JSON overrides of the defaults")
     tr.add_argument("--bc", default=None, help="behaviour-clone from this dataset folder first")
     tr.add_argument("--bc-epochs", type=int, default=1000)
+    tr.add_argument(
+        "--residual", choices=["heuristic"], default=None, help="learn a correction of this base"
+    )
+    tr.add_argument("--residual-scale", type=float, default=0.5, help="residual reach (actions)")
+    tr.add_argument("--residual-every", type=int, default=10, help="env steps per decision")
     tr.add_argument("--no-progress", action="store_true", help="no progress bar")
     tr.set_defaults(func=cmd_train)
     demo = sub.add_parser("demonstrations", help="OCP demonstrations as a Minari dataset")

@@ -149,3 +149,84 @@ def test_demonstrations_go_through_minari_and_warm_start_training(tmp_path):
         card["bc"]["steps"] == len(actions)
         and card["bc"]["loss_last"] < card["bc"]["loss_first"] / 10
     )
+
+
+def test_residual_ramp_reaches_each_target_linearly():
+    from agents.residual import Ramp
+
+    ramp = Ramp(2, every=4)
+    ramp.decide(np.array([[1.0, -1.0, 0.5], [2.0, 0.0, 0.0]]))  # clipped to [-1, 1]
+    steps = [ramp.step() for _ in range(5)]
+    assert np.allclose(steps[0][0], [0.25, -0.25, 0.125]) and np.allclose(steps[3][1], [1, 0, 0])
+    assert np.allclose(steps[4], steps[3])  # held at the target until the next decision
+    ramp.decide(np.zeros((2, 3)))
+    assert np.allclose(ramp.step()[0], [0.75, -0.75, 0.375])
+    ramp.clear(np.array([True, False]))
+    assert np.allclose(ramp.now()[0], 0.0) and not np.allclose(ramp.now()[1], 0.0)
+    with pytest.raises(ValueError, match="interval"):
+        Ramp(1, every=0)
+
+
+@pytest.mark.parametrize(
+    "scenario", [None, {"m_veh": 32_000.0, "grade": 0.008, "backlash_deg": 35.0}]
+)
+def test_residual_agent_acts_alike_batched_and_in_the_single_env(scenario):
+    """A residual of the observation, decided every 10 steps: the batched training env and the
+    single-env policy of the evaluation give the same shift; residual zero is the heuristic."""
+    import gymnasium as gym
+
+    from agents.residual import ResidualPolicy, ResidualVecEnv
+    from agents.vec_env import GearshiftSb3VecEnv
+    from baselines.heuristic import HeuristicPolicy, run_episode
+
+    kwargs = {} if scenario is None else {"scenario": scenario}
+    weights = np.random.default_rng(1).normal(0.0, 0.05, (29, 3))
+
+    def residual(obs):
+        return np.tanh(obs @ weights)
+
+    venv = ResidualVecEnv(GearshiftSb3VecEnv("Gearshift-v0", 2, **kwargs), 0.3, every=10)
+    venv.seed(0)
+    obs, ends, returns = venv.reset(), [], np.zeros(2)
+    assert obs.shape == (2, 29) and venv.observation_space.shape == (29,)
+    for _ in range(41):  # 400 steps: one shift per env, then the next ones start
+        obs, rewards, dones, infos = venv.step(residual(obs))
+        returns += rewards
+        for i in np.flatnonzero(dones):
+            ends.append((infos[i]["shift"]["J"], infos[i]["terminal_observation"], returns[i]))
+            returns[i] = 0.0
+    assert len(ends) == 2 and ends[0][1].shape == (29,)
+    env = gym.make("Gearshift-v0", **kwargs)
+    policy, (obs1, info) = ResidualPolicy(env, residual, 0.3, every=10), env.reset(seed=0)
+    total, done = 0.0, False
+    while not done:
+        obs1, reward, terminated, truncated, info = env.step(policy(obs1, info))
+        total -= reward
+        done = terminated or truncated
+    assert ends[0][0] == pytest.approx(info["shift"]["J"], rel=1e-12)
+    assert -ends[0][2] == pytest.approx(total, rel=1e-5)  # the decisions' rewards (float32)
+    heuristic = run_episode(gym.make("Gearshift-v0", **kwargs), HeuristicPolicy(env), seed=0)
+    assert info["shift"]["J"] != pytest.approx(heuristic["J"], rel=1e-3)  # the residual acts
+    zero = ResidualPolicy(env, lambda obs: np.zeros(3), 0.3, every=10)
+    obs1, info = env.reset(seed=0)
+    done = False
+    while not done:
+        obs1, _, terminated, truncated, info = env.step(zero(obs1, info))
+        done = terminated or truncated
+    assert info["shift"]["J"] == pytest.approx(heuristic["J"], rel=1e-12)
+
+
+def test_a_residual_run_trains_and_is_evaluated_on_the_heuristic(tmp_path):
+    config = dataclasses.replace(
+        _config("ppo", 128), residual="heuristic", residual_scale=0.2, residual_every=8
+    )
+    train(config, tmp_path / "run")
+    card = json.loads((tmp_path / "run" / "run_card.json").read_text())
+    assert card["config"]["residual"] == "heuristic" and card["config"]["residual_every"] == 8
+    result = evaluate(load_policy(str(tmp_path / "run")), "default", out=tmp_path / "ev")
+    (row,) = result["rows"]
+    assert row["success"] and math.isfinite(row["J"])  # the heuristic base completes the shift
+    with pytest.raises(ValueError, match="residual"):
+        TrainConfig(residual="pid")
+    with pytest.raises(ValueError, match="scale"):
+        TrainConfig(residual="heuristic", residual_scale=0.0)
