@@ -2,8 +2,12 @@
 
 ``gearshift train --algo {ppo,sac} [--timesteps N] [--seed S] [--out DIR]`` trains on
 ``GearshiftSb3VecEnv`` (the natively batched env) behind ``VecMonitor`` and ``VecNormalize``
-(observations normalised), on symlog-compressed rewards by default (an episode's cost spans
-1e1 for an optimal shift to 1e6 for a wild one; ``agents.vec_env``). The run folder holds:
+(observations normalised), on the ``scaled`` rewards of ``agents.vec_env`` by default (an
+episode's cost spans 1e1 for an optimal shift to 1e6 for a wild one, and a failure must stay
+the worst outcome). ``--residual heuristic`` learns a correction of the heuristic controller
+instead of the whole action (``agents.residual``; its own defaults, ``RESIDUAL_DEFAULTS``);
+there ``timesteps`` counts the learner's decisions, each ``residual_every`` env steps. The run
+folder holds:
 
 * ``run_card.json``: command, versions, hyperparameters, seed, env kwargs, timesteps done,
   wall time (summed over resumed sessions), status;
@@ -59,6 +63,14 @@ DEFAULTS: dict[str, dict[str, Any]] = {
         "policy_kwargs": {"net_arch": [256, 256]},
     },
 }
+# A residual learner (agents.residual) starts from shifts that complete, and decides every 10
+# steps, so a shift is 40 decisions: PPO looks 100 decisions ahead and explores with std 0.37
+# of the residual's reach (a sweep of reach, decision interval, exploration and gSDE at 0.6 to
+# 1.5 M decisions; README, "Agents").
+RESIDUAL_DEFAULTS: dict[str, dict[str, Any]] = {
+    "ppo": {"gamma": 0.99, "policy_kwargs": {"net_arch": [128, 128], "log_std_init": -1.0}},
+    "sac": {"gamma": 0.99},
+}
 NUM_ENVS = {"ppo": 16, "sac": 4}
 
 
@@ -75,12 +87,12 @@ class TrainConfig:
     hyperparameters: dict[str, Any] = field(default_factory=dict)  # overrides of DEFAULTS
     checkpoint_every: int = 100_000
     keep_checkpoints: int = 3  # the newest ones; older checkpoints are deleted
-    reward_transform: str | None = "symlog"  # see agents.vec_env
+    reward_transform: str | None = "scaled"  # see agents.vec_env
     bc_dataset: str | None = None  # folder of an expert_data.export_minari dataset: BC first
     bc_epochs: int = 1000
     bc_log_std: float = -1.6  # PPO's exploration after BC: std 0.2 of the action range
     residual: str | None = None  # "heuristic": learn a correction of it (agents.residual)
-    residual_scale: float = 0.5  # the residual's reach, in units of the action range
+    residual_scale: float = 0.3  # the residual's reach, in units of the action range
     residual_every: int = 10  # env steps per residual decision (ramped in between)
     progress_bar: bool = True
 
@@ -106,8 +118,9 @@ class TrainConfig:
         return self.num_envs or NUM_ENVS[self.algo]
 
     def merged(self) -> dict[str, Any]:
-        """The hyperparameters used: the defaults with the overrides."""
-        return {**DEFAULTS[self.algo], **self.hyperparameters}
+        """The hyperparameters used: the defaults (a residual learner's) with the overrides."""
+        residual = RESIDUAL_DEFAULTS[self.algo] if self.residual is not None else {}
+        return {**DEFAULTS[self.algo], **residual, **self.hyperparameters}
 
 
 def _versions() -> dict[str, str]:
@@ -156,8 +169,9 @@ def _write_json(path: Path, data: dict[str, Any]) -> None:
     os.replace(tmp, path)
 
 
-class _Interrupted(Exception):
-    pass
+class _Interrupted(BaseException):
+    """SIGTERM, raised like KeyboardInterrupt so that no ``except Exception`` on the way can
+    swallow it (a run once went on after a SIGTERM; the cause was not traced)."""
 
 
 def make_env(config: TrainConfig, seed: int) -> Any:

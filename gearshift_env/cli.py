@@ -241,14 +241,14 @@ def main(argv: list[str] | None = None) -> int:
     tr.add_argument("--env", default="GearshiftRandom-v0", help="env id")
     tr.add_argument("--num-envs", type=int, default=None, help="batched envs (per-algo default)")
     tr.add_argument("--checkpoint-every", type=int, default=100_000)
-    tr.add_argument("--reward-transform", choices=["symlog", "scaled", "none"], default="symlog")
+    tr.add_argument("--reward-transform", choices=["symlog", "scaled", "none"], default="scaled")
     tr.add_argument("--hyperparameters", default=None, help="JSON overrides of the defaults")
     tr.add_argument("--bc", default=None, help="behaviour-clone from this dataset folder first")
     tr.add_argument("--bc-epochs", type=int, default=1000)
     tr.add_argument(
         "--residual", choices=["heuristic"], default=None, help="learn a correction of this base"
     )
-    tr.add_argument("--residual-scale", type=float, default=0.5, help="residual reach (actions)")
+    tr.add_argument("--residual-scale", type=float, default=0.3, help="residual reach (actions)")
     tr.add_argument("--residual-every", type=int, default=10, help="env steps per decision")
     tr.add_argument("--no-progress", action="store_true", help="no progress bar")
     tr.set_defaults(func=cmd_train)
