@@ -381,26 +381,59 @@ def _write_text(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
-def overview(root: str | Path) -> str:
-    """One Markdown row per evaluated policy under ``root`` (its ``summary.json`` and rows)."""
+def _pct(x: float | None) -> str:
+    return "–" if x is None or not math.isfinite(x) else f"{100 * x:+.1f} %"
+
+
+def overview(root: str | Path, agents: str | Path = "results/agents") -> str:
+    """Markdown tables of the policies evaluated under ``root``: one row per policy (its
+    ``summary.json`` and rows), then one per agent trained over several seeds (folders
+    ``NAME-sK``): the mean gap and its spread (sample standard deviation) over the seeds, the
+    success rate, and the training wall time and steps from the run cards under ``agents``."""
     lines = [
         "| policy | default: success | default: J | default: gap | held-out: success "
         "| held-out: scored | held-out: mean gap |",
         "|---|---:|---:|---:|---:|---:|---:|",
     ]
+    seeds: dict[str, list[dict[str, Any]]] = {}
     for folder in sorted(p for p in Path(root).iterdir() if (p / "summary.json").exists()):
         s = json.loads((folder / "summary.json").read_text())
         with (folder / "results.csv").open() as f:
             default = next(r for r in csv.DictReader(f) if r["scenario"] == "default")
         d, h = s["default"], s["held_out"]
-
-        def pct(x: float) -> str:
-            return "–" if x is None or not math.isfinite(x) else f"{100 * x:+.1f} %"
-
         rate = "–" if not math.isfinite(h["success_rate"]) else f"{100 * h['success_rate']:.0f} %"
         lines.append(
             f"| {s['policy']} | {100 * d['success_rate']:.0f} % | {float(default['J']):.4g} | "
-            f"{pct(d['mean_gap'])} | {rate} | {h['scored']}/{h['scenarios']} | "
-            f"{pct(h['mean_gap'])} |"
+            f"{_pct(d['mean_gap'])} | {rate} | {h['scored']}/{h['scenarios']} | "
+            f"{_pct(h['mean_gap'])} |"
+        )
+        name, _, seed = folder.name.rpartition("-s")
+        if name and seed.isdigit():
+            card = Path(agents) / folder.name / "run_card.json"
+            run = json.loads(card.read_text()) if card.exists() else {}
+            seeds.setdefault(name, []).append({"summary": s, "run": run})
+    groups = {k: v for k, v in seeds.items() if len(v) > 1}
+    if groups:
+        lines += [
+            "",
+            "| agent (seeds) | default: gap, mean ± sd | held-out: mean gap, mean ± sd "
+            "| success (all) | training per seed |",
+            "|---|---:|---:|---:|---:|",
+        ]
+    for name, runs in groups.items():
+
+        def spread(key: str, runs: list[dict[str, Any]] = runs) -> str:
+            x = np.array([r["summary"][key]["mean_gap"] for r in runs], dtype=float)
+            if not np.all(np.isfinite(x)):
+                return "–"
+            return f"{100 * x.mean():+.1f} ± {100 * x.std(ddof=1):.1f} %"
+
+        ok = [r["summary"][k]["success_rate"] for r in runs for k in ("default", "held_out")]
+        minutes = [r["run"].get("wall_time_s", math.nan) / 60 for r in runs]
+        steps = [r["run"].get("timesteps_done", 0) for r in runs]
+        lines.append(
+            f"| {name} ({len(runs)}) | {spread('default')} | {spread('held_out')} | "
+            f"{100 * min(ok):.0f} % (lowest) | {min(minutes):.0f}-{max(minutes):.0f} min, "
+            f"{max(steps) / 1e6:.1f} M steps |"
         )
     return "\n".join(lines)

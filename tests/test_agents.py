@@ -230,3 +230,26 @@ def test_a_residual_run_trains_and_is_evaluated_on_the_heuristic(tmp_path):
         TrainConfig(residual="pid")
     with pytest.raises(ValueError, match="scale"):
         TrainConfig(residual="heuristic", residual_scale=0.0)
+
+
+def test_overview_gives_the_spread_of_an_agent_over_its_seeds(tmp_path):
+    from agents.evaluate import _summarise, _write_csv, overview
+
+    for seed, (gap_default, gap_held) in enumerate([(0.5, 1.0), (1.5, 3.0)]):
+        name = f"ppo-x-s{seed}"
+        rows = [
+            {"scenario": "default", "jstar": 10.0, "success": True, "J": 10 * (1 + gap_default)},
+            {"scenario": "held-out-0", "jstar": 10.0, "success": True, "J": 0.0},
+            {"scenario": "held-out-1", "jstar": math.nan, "success": True, "J": 0.0},
+        ]
+        for r, gap in zip(rows, (gap_default, gap_held, math.nan), strict=True):
+            r["gap"] = gap
+        (tmp_path / "ev" / name).mkdir(parents=True)
+        (tmp_path / "ev" / name / "summary.json").write_text(json.dumps(_summarise(name, rows)))
+        _write_csv(tmp_path / "ev" / name / "results.csv", rows)
+        (tmp_path / "agents" / name).mkdir(parents=True)
+        card = {"wall_time_s": 600.0 * (seed + 1), "timesteps_done": 2_000_000}
+        (tmp_path / "agents" / name / "run_card.json").write_text(json.dumps(card))
+    text = overview(tmp_path / "ev", tmp_path / "agents")
+    assert "| ppo-x-s1 | 100 % | 25 | +150.0 % | 100 % | 1/2 | +300.0 % |" in text
+    assert "| ppo-x (2) | +100.0 ± 70.7 % | +200.0 ± 141.4 % | 100 % (lowest) | 10-20 min" in text
