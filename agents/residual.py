@@ -33,6 +33,8 @@ from gearshift_env.model.scenario import scenario_of
 from .vec_env import GearshiftSb3VecEnv
 
 BASES = ("heuristic",)
+SCALE = 0.3  # default reach of the residual, in units of the action range
+EVERY = 10  # default env steps per decision
 N_EXTRA = 3  # the observation's extra entries: the residual now
 
 
@@ -111,7 +113,7 @@ class ResidualVecEnv(VecEnvWrapper):
     One step of this env is ``every`` steps of the shifts; its reward is their sum.
     """
 
-    def __init__(self, venv: GearshiftSb3VecEnv, scale: float = 0.5, every: int = 1) -> None:
+    def __init__(self, venv: GearshiftSb3VecEnv, scale: float = SCALE, every: int = EVERY) -> None:
         space = venv.observation_space
         assert isinstance(space, gym.spaces.Box)
         extra = np.ones(N_EXTRA, np.float32)
@@ -123,13 +125,12 @@ class ResidualVecEnv(VecEnvWrapper):
         self.inner = venv
         self.base = BatchedHeuristic(venv.venv)
         self.ramp = Ramp(venv.num_envs, every)
-        self._obs = np.zeros((venv.num_envs, space.shape[0]), np.float32)
         self._targets: np.ndarray | None = None
 
     def reset(self) -> np.ndarray:
-        self._obs = np.asarray(self.venv.reset())
+        obs = np.asarray(self.venv.reset())
         self.ramp = Ramp(self.num_envs, self.ramp.every)
-        return observe(self._obs, self.ramp)
+        return observe(obs, self.ramp)
 
     def step_async(self, actions: np.ndarray) -> None:
         self._targets = np.asarray(actions)
@@ -161,7 +162,7 @@ class ResidualPolicy:
     """The residual agent in one ``GearshiftEnv``: ``residual(learner_obs) -> [-1, 1]^3`` every
     ``every`` steps, ramped onto the heuristic's action (``action = policy(obs, info)``)."""
 
-    def __init__(self, env: Any, residual: Any, scale: float, every: int = 1) -> None:
+    def __init__(self, env: Any, residual: Any, scale: float = SCALE, every: int = EVERY) -> None:
         self.base = HeuristicPolicy(env)
         self.residual, self.scale = residual, check_scale(scale)
         self.ramp = Ramp(1, every)

@@ -34,6 +34,8 @@ from typing import Any
 
 import numpy as np
 
+from . import residual as residual_agents
+
 # Defaults for this task. PPO: rollouts of 16 envs x 256 steps (ten shifts per env update
 # round), large batches, gamma close to 1 because the shift's costs come at its phase ends,
 # up to 400 steps away. SAC: SB3's defaults with a larger buffer warm-up.
@@ -92,8 +94,8 @@ class TrainConfig:
     bc_epochs: int = 1000
     bc_log_std: float = -1.6  # PPO's exploration after BC: std 0.2 of the action range
     residual: str | None = None  # "heuristic": learn a correction of it (agents.residual)
-    residual_scale: float = 0.3  # the residual's reach, in units of the action range
-    residual_every: int = 10  # env steps per residual decision (ramped in between)
+    residual_scale: float = residual_agents.SCALE  # the residual's reach, in action-range units
+    residual_every: int = residual_agents.EVERY  # env steps per residual decision (ramped between)
     progress_bar: bool = True
 
     def __post_init__(self) -> None:
@@ -103,12 +105,12 @@ class TrainConfig:
             if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
                 raise ValueError(f"invalid {name} = {getattr(self, name)!r}: an int >= 1")
         if self.residual is not None:
-            from .residual import BASES, Ramp, check_scale
-
-            if self.residual not in BASES:
-                raise ValueError(f"invalid residual = {self.residual!r}: one of {BASES}")
-            check_scale(self.residual_scale)
-            Ramp(1, self.residual_every)  # checks the interval
+            if self.residual not in residual_agents.BASES:
+                raise ValueError(
+                    f"invalid residual = {self.residual!r}: one of {residual_agents.BASES}"
+                )
+            residual_agents.check_scale(self.residual_scale)
+            residual_agents.Ramp(1, self.residual_every)  # checks the interval
         unknown = set(self.hyperparameters) - set(DEFAULTS[self.algo])
         if unknown:
             raise ValueError(f"unknown {self.algo} hyperparameters {sorted(unknown)}")

@@ -146,9 +146,15 @@ def cmd_train(args: argparse.Namespace) -> int:
         bc_dataset=args.bc,
         bc_epochs=args.bc_epochs,
         residual=args.residual,
-        residual_scale=args.residual_scale,
-        residual_every=args.residual_every,
         progress_bar=not args.no_progress,
+        **{  # the residual's reach and interval default to TrainConfig's
+            k: v
+            for k, v in (
+                ("residual_scale", args.residual_scale),
+                ("residual_every", args.residual_every),
+            )
+            if v is not None
+        },
     )
     out = args.out or f"runs/{args.algo}-seed{args.seed}"
     path = train(config, out, command=["gearshift", *sys.argv[1:]])
@@ -248,8 +254,8 @@ def main(argv: list[str] | None = None) -> int:
     tr.add_argument(
         "--residual", choices=["heuristic"], default=None, help="learn a correction of this base"
     )
-    tr.add_argument("--residual-scale", type=float, default=0.3, help="residual reach (actions)")
-    tr.add_argument("--residual-every", type=int, default=10, help="env steps per decision")
+    tr.add_argument("--residual-scale", type=float, default=None, help="residual reach")
+    tr.add_argument("--residual-every", type=int, default=None, help="env steps per decision")
     tr.add_argument("--no-progress", action="store_true", help="no progress bar")
     tr.set_defaults(func=cmd_train)
     demo = sub.add_parser("demonstrations", help="OCP demonstrations as a Minari dataset")
