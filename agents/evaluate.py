@@ -122,8 +122,8 @@ def _sb3_policy(path: Path) -> PolicySpec:
         if config.get("residual") is not None:
             from .residual import ResidualPolicy
 
-            every = config.get("residual_every", 1)
-            return ResidualPolicy(env, lambda obs: act(obs, {}), config["residual_scale"], every)
+            scale, every = config["residual_scale"], config["residual_every"]
+            return ResidualPolicy(env, lambda obs: act(obs, {}), scale, every)
 
         return act
 
