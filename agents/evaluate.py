@@ -429,11 +429,11 @@ def overview(root: str | Path, agents: str | Path = "results/agents") -> str:
             return f"{100 * x.mean():+.1f} ± {100 * x.std(ddof=1):.1f} %"
 
         ok = [r["summary"][k]["success_rate"] for r in runs for k in ("default", "held_out")]
-        minutes = [r["run"].get("wall_time_s", math.nan) / 60 for r in runs]
-        steps = [r["run"].get("timesteps_done", 0) for r in runs]
+        lo, hi = (f(r["run"].get("wall_time_s", math.nan) / 60 for r in runs) for f in (min, max))
+        minutes = f"{lo:.0f}" if round(lo) == round(hi) else f"{lo:.0f}-{hi:.0f}"
+        steps = max(r["run"].get("timesteps_done", 0) for r in runs)
         lines.append(
             f"| {name} ({len(runs)}) | {spread('default')} | {spread('held_out')} | "
-            f"{100 * min(ok):.0f} % (lowest) | {min(minutes):.0f}-{max(minutes):.0f} min, "
-            f"{max(steps) / 1e6:.1f} M steps |"
+            f"{100 * min(ok):.0f} % (lowest) | {minutes} min, {steps / 1e6:.1f} M learner steps |"
         )
     return "\n".join(lines)

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Train the shipped residual PPO agents (results/agents/ppo-residual-s*): three seeds, one after
-# the other, each resumable (run the script again after an interruption). About 35 minutes per
-# seed on one core of these machines. Extra arguments go to every `gearshift train`.
+# the other, each resumable (run the script again after an interruption). About 33 minutes per
+# seed on these machines (measured with a second run beside it). Extra arguments go to every
+# `gearshift train`.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export OMP_NUM_THREADS=1

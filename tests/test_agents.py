@@ -252,4 +252,7 @@ def test_overview_gives_the_spread_of_an_agent_over_its_seeds(tmp_path):
         (tmp_path / "agents" / name / "run_card.json").write_text(json.dumps(card))
     text = overview(tmp_path / "ev", tmp_path / "agents")
     assert "| ppo-x-s1 | 100 % | 25 | +150.0 % | 100 % | 1/2 | +300.0 % |" in text
-    assert "| ppo-x (2) | +100.0 ± 70.7 % | +200.0 ± 141.4 % | 100 % (lowest) | 10-20 min" in text
+    assert (
+        "| ppo-x (2) | +100.0 ± 70.7 % | +200.0 ± 141.4 % | 100 % (lowest) "
+        "| 10-20 min, 2.0 M learner steps |" in text
+    )
