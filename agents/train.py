@@ -70,7 +70,10 @@ DEFAULTS: dict[str, dict[str, Any]] = {
 # of the residual's reach (a sweep of reach, decision interval, exploration and gSDE at 0.6 to
 # 1.5 M decisions; README, "Agents").
 RESIDUAL_DEFAULTS: dict[str, dict[str, Any]] = {
-    "ppo": {"gamma": 0.99, "policy_kwargs": {"net_arch": [128, 128], "log_std_init": -1.0}},
+    "ppo": {
+        "gamma": 0.99,
+        "policy_kwargs": {**DEFAULTS["ppo"]["policy_kwargs"], "log_std_init": -1.0},
+    },
     "sac": {"gamma": 0.99},
 }
 NUM_ENVS = {"ppo": 16, "sac": 4}

@@ -251,9 +251,7 @@ def main(argv: list[str] | None = None) -> int:
     tr.add_argument("--hyperparameters", default=None, help="JSON overrides of the defaults")
     tr.add_argument("--bc", default=None, help="behaviour-clone from this dataset folder first")
     tr.add_argument("--bc-epochs", type=int, default=1000)
-    tr.add_argument(
-        "--residual", choices=["heuristic"], default=None, help="learn a correction of this base"
-    )
+    tr.add_argument("--residual", default=None, help="learn a correction of this base (heuristic)")
     tr.add_argument("--residual-scale", type=float, default=None, help="residual reach")
     tr.add_argument("--residual-every", type=int, default=None, help="env steps per decision")
     tr.add_argument("--no-progress", action="store_true", help="no progress bar")
