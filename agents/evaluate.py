@@ -251,14 +251,12 @@ def evaluate(
     """Run the protocol for one policy; write ``results.csv``, ``results.md``, ``summary.json``
     and, with ``plots``, an overlay of each shift on its optimum into ``out``. Without
     ``solve`` a J* not cached yet is not solved: its scenario is flagged like an unsolved one."""
-    from baselines.expert import cached_optimal_cost, optimal_cost
+    from baselines.expert import jstar as optimum
 
     rows: list[dict[str, Any]] = []
     episodes: dict[str, tuple[Episode, Any]] = {}
     for name, sc in scenarios(which):
-        jstar = optimal_cost(sc, folder=jstar_folder) if solve else None
-        if jstar is None:
-            jstar = cached_optimal_cost(sc, folder=jstar_folder) or _NOT_SOLVED
+        jstar = optimum(sc, jstar_folder, solve) or _NOT_SOLVED
         solved = bool(jstar.stats.success)
         if spec.needs_jstar and not solved:
             rows.append(_row(name, sc, None, jstar, solved))

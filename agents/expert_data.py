@@ -62,15 +62,11 @@ def record_demonstrations(
 ) -> tuple[list[Demonstration], list[tuple[Scenario, str]]]:
     """Demonstrations of the scenarios whose J* solved, and (scenario, status) of the others
     (without ``solve``, a J* not cached yet counts as not solved)."""
-    from baselines.expert import OcpReplayPolicy, cached_optimal_cost, optimal_cost
+    from baselines.expert import OcpReplayPolicy, jstar
 
     demos, failed = [], []
     for sc in scenarios:
-        sol = (
-            optimal_cost(sc, folder=jstar_folder)
-            if solve
-            else cached_optimal_cost(sc, folder=jstar_folder)
-        )
+        sol = jstar(sc, jstar_folder, solve)
         if sol is None:
             failed.append((sc, "not solved yet"))
             continue

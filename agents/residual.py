@@ -97,11 +97,10 @@ class BatchedHeuristic:
         """The base actions, shape (N, 3), for the states in the batched env's ``info``."""
         v = self.venv
         out = np.empty((v.num_envs, 3), np.float32)
-        scenarios = v.scenarios
         for i in range(v.num_envs):
             c = self.controllers[i]
-            if info["time"][i] == 0.0 or c is None:
-                sc = scenario_of(scenarios[i].tolist(), self.side)
+            if info["time"][i] == 0.0 or c is None:  # a new shift: its scenario's controller
+                sc = scenario_of(v.scenarios[i].tolist(), self.side)
                 c = self.controllers[i] = HeuristicController(v.params, sc, v.schedule)
             out[i] = action_from(c, info, v.dt, i)
         return out

@@ -117,6 +117,15 @@ def cached_optimal_cost(
     return cached_solve(ocp, folder, name="jstar") if path.exists() else None
 
 
+def jstar(
+    scenario: Scenario | None = None, folder: str | Path | None = None, solve: bool = True
+) -> Solution | None:
+    """``optimal_cost``; without ``solve`` only a cached one (None if it is not cached)."""
+    if solve:
+        return optimal_cost(scenario, folder=folder)
+    return cached_optimal_cost(scenario, folder=folder)
+
+
 def _jstar_ocp(scenario: Scenario | None, params: Params | None) -> ShiftOcp:
     return ShiftOcp(params, scenario, OcpOptions(problem="min-jerk-fuel", delta=Weights().fuel))
 
