@@ -7,6 +7,7 @@ constraints, their derivatives and the Lagrangian Hessian) and returns the cache
 
 from __future__ import annotations
 
+import ctypes
 import os
 import tempfile
 from pathlib import Path
@@ -18,10 +19,29 @@ from gearshift_env.codegen import cache_root, compile_cached, compiler
 # Measured on the default gearshift NLP (51 MB of C, gcc 12, one core): -O0 compiles in 49 s and
 # solves the min-jerk problem in 25 s, -O1 compiles in 226 s and solves it in 14.5 s (the
 # Lagrangian Hessian 2.7x faster). A library is compiled once per model change and then cached,
-# so the solve time decides.
-CFLAGS = ("-O1", "-fPIC", "-shared")
+# so the solve time decides. -fopenmp: the mapped shooting intervals run on all cores (default
+# min-jerk solve 38 s -> 30 s on 2 cores, the function evaluations 18.5 s -> 10.9 s).
+CFLAGS = ("-O1", "-fopenmp", "-fPIC", "-shared")
 
 __all__ = ["CFLAGS", "cache_dir", "cache_root", "compiled_library"]
+
+_OPENMP_RUNTIMES = ("libgomp.so.1", "libomp.so", "libomp.so.5")  # GCC's, LLVM's
+_pinned: list[ctypes.CDLL] = []
+
+
+def _pin_openmp_runtime() -> None:
+    """Load the OpenMP runtime for the life of the process. CasADi unloads a library when its
+    last Function goes; if that took the runtime with it, the runtime's idle worker threads
+    would crash the process (measured: a segmentation fault in 9 of 12 runs of load, call,
+    delete, without the pin; none in 12 with it)."""
+    if _pinned:
+        return
+    for name in _OPENMP_RUNTIMES:
+        try:
+            _pinned.append(ctypes.CDLL(name))
+            return
+        except OSError:
+            continue
 
 
 def cache_dir() -> Path:
@@ -43,4 +63,6 @@ def compiled_library(solver: ca.Function, name: str) -> str:
             solver.generate_dependencies(f"{name}.c")
         finally:
             os.chdir(cwd)
-        return compile_cached(Path(tmp) / f"{name}.c", name, CFLAGS, "nlp")
+        library = compile_cached(Path(tmp) / f"{name}.c", name, CFLAGS, "nlp")
+    _pin_openmp_runtime()
+    return library

@@ -15,13 +15,19 @@ compiled library, serves every value of it. The start ``(z, u)`` of the first ph
 is the sum of the interval costs. Variables are scaled to O(1) by the given scales.
 
 The NLP can be evaluated by CasADi's virtual machine or, after ``generate_dependencies``, as C
-compiled once and cached by the hash of its source (``codegen.compiled_library``).
+compiled once and cached by the hash of its source (``codegen.compiled_library``). In the C, a
+phase's shooting intervals and node rows, and their derivatives, are OpenMP loops (CasADi's
+``map(n, "openmp")``; threads: ``OMP_NUM_THREADS``, default one per core); CasADi's own build
+evaluates them serially.
 """
 
 from __future__ import annotations
 
+import contextlib
+import io
+import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -29,6 +35,19 @@ import casadi as ca
 import numpy as np
 
 from .codegen import compiled_library
+
+
+@contextlib.contextmanager
+def _without_openmp_fallback_warnings() -> Iterator[None]:
+    """Drop CasADi's warning that its own build evaluates OpenMP maps serially (true, and
+    irrelevant for maps that only go into generated C); pass every other message on."""
+    buf = io.StringIO()
+    try:
+        with contextlib.redirect_stdout(buf), contextlib.redirect_stderr(buf):
+            yield
+    finally:
+        kept = [line for line in buf.getvalue().splitlines(True) if "WITH_OPENMP" not in line]
+        sys.stderr.write("".join(kept))
 
 
 @dataclass(frozen=True)
@@ -90,18 +109,24 @@ class MultiPhaseNlp:
         self.name, self.blocks = name, list(blocks)
         self.n_z, self.n_u, self.n_p = len(z_scale), len(u_scale), n_p
         self.z_scale, self.u_scale = np.asarray(z_scale, float), np.asarray(u_scale, float)
-        self._build(start, u_bounds, final)
         self.options = dict(solver_options or {})
         self.library: str | None = None
-        if compiled:
-            vm = ca.nlpsol(name, "ipopt", self.nlp, self.options)
-            self.library = compiled_library(vm, name)
+        if compiled:  # the C evaluates the shooting intervals of a phase on OpenMP threads
+            with _without_openmp_fallback_warnings():
+                self._build(start, u_bounds, final, "openmp")
+                vm = ca.nlpsol(name, "ipopt", self.nlp, self.options)
+                self.library = compiled_library(vm, name)
+        self._build(start, u_bounds, final, "serial")  # CasADi's own build runs maps serially
         self._solvers: dict[str, ca.Function] = {}
         self.build_time = time.perf_counter() - t0
 
     # -- construction --------------------------------------------------------------------
     def _build(
-        self, start: ca.Function, u_bounds: tuple[np.ndarray, np.ndarray], final: ca.Function | None
+        self,
+        start: ca.Function,
+        u_bounds: tuple[np.ndarray, np.ndarray],
+        final: ca.Function | None,
+        parallel: str,
     ) -> None:
         nz, nu = self.n_z, self.n_u
         zs, us = ca.DM(self.z_scale), ca.DM(self.u_scale)
@@ -145,11 +170,11 @@ class MultiPhaseNlp:
             Z, U = ca.repmat(zs, 1, n + 1) * Zs, ca.repmat(us, 1, n + 1) * Us
             hs = ca.repmat(self.T[k] / n, 1, n)
             ps = ca.repmat(self.p, 1, n)
-            res = b.interval.map(n)(Z[:, :n], U[:, :n], U[:, 1:], hs, ps)
+            res = b.interval.map(n, parallel)(Z[:, :n], U[:, :n], U[:, 1:], hs, ps)
             add((res[0] - Z[:, 1:]) / ca.repmat(zs, 1, n), 0.0, 0.0, f"{b.name}: shooting")
             if b.node is not None:
                 add(
-                    b.node.map(n)(Z[:, :n], U[:, :n], U[:, 1:], hs, ps),
+                    b.node.map(n, parallel)(Z[:, :n], U[:, :n], U[:, 1:], hs, ps),
                     -np.inf,
                     0.0,
                     f"{b.name}: path",

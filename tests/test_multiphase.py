@@ -104,3 +104,24 @@ def test_compiled_library_is_cached_and_solves_like_the_vm(tmp_path, monkeypatch
     b = vm.solve(_guess(vm, 1.5), p, [0.1, 0.1], [5.0, 5.0])
     assert a.status == b.status == "Solve_Succeeded"
     np.testing.assert_allclose(a.x, b.x, atol=1e-9)
+
+
+def test_unloading_a_compiled_library_keeps_the_process_alive(tmp_path):
+    """The C's OpenMP loops start runtime threads; when CasADi unloads the library (its last
+    Function deleted) the runtime must stay, or its idle threads crash the process at exit.
+    Without the pin this crashed in most runs, so three fresh processes must all exit cleanly."""
+    import subprocess
+    import sys
+
+    script = (
+        "import gc, numpy as np, tests.test_multiphase as t\n"
+        "nlp = t._double_integrator(4, 'di_unload', compiled=True)\n"
+        "r = nlp.solve(t._guess(nlp, 1.5), np.array([1.0, 1.0]), [0.1, 0.1], [5.0, 5.0])\n"
+        "assert r.status == 'Solve_Succeeded', r.status\n"
+        "del nlp, r\n"
+        "gc.collect()\n"
+    )
+    env = {**os.environ, "GEARSHIFT_CACHE": str(tmp_path)}
+    for _ in range(3):
+        proc = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True)
+        assert proc.returncode == 0, proc.stderr.decode()[-2000:]
