@@ -61,6 +61,36 @@ def test_env_rollout_is_a_feasible_point_of_the_transcription(min_jerk_ocp):
     assert f == pytest.approx(running, rel=1e-9)
 
 
+def test_refined_grid_embeds_the_coarse_one(min_jerk_ocp):
+    """The mesh check's refined grid halves the intervals but keeps the RK4 substeps and the
+    first-order-hold controls, so two refined intervals are one coarse interval: a coarse point
+    with its midpoints integrated is a point of the refined NLP with the same objective (and
+    the same path rows at the old nodes). A lower refined optimum is what the finer control
+    grid is worth (with the path rows also imposed at the midpoints)."""
+    coarse = min_jerk_ocp
+    grid = coarse.options.grid.refined()
+    fine = ShiftOcp(options=OcpOptions(problem="min-jerk", compiled=False, grid=grid))
+    t, z, u, phase = simulate_heuristic(coarse.params, coarse.scenario, coarse.schedule, ENV_DT)
+    x = coarse.guess_from_trajectory(t, z, u, phase)
+    zs, us, durations = [], [], []
+    for ph, block in zip(coarse.nlp.unpack(x, coarse.p), fine.nlp.blocks, strict=True):
+        n, zk, uk = len(ph["z"]) - 1, ph["z"], ph["u"]
+        step = block.interval.map(n)
+        h, p = np.full((1, n), ph["duration"] / n / 2), np.tile(fine.p[:, None], n)
+        u_mid = (uk[:-1] + uk[1:]) / 2
+        z_mid = np.asarray(step(zk[:-1].T, uk[:-1].T, u_mid.T, h, p)[0]).T
+        z_end = np.asarray(step(z_mid.T, u_mid.T, uk[1:].T, h, p)[0]).T
+        np.testing.assert_allclose(z_end / Z_SCALE, zk[1:] / Z_SCALE, rtol=0, atol=1e-10)
+        zs.append(np.insert(zk, np.arange(1, n + 1), z_mid, axis=0))
+        us.append(np.insert(uk, np.arange(1, n + 1), u_mid, axis=0))
+        durations.append(ph["duration"])
+    f_fine, rows = fine.evaluate(fine.nlp.pack(zs, us, durations))
+    for kind, viol in rows.items():
+        if "shooting" in kind or "linkage" in kind or kind.startswith("start"):
+            assert viol.max(initial=0.0) < 1e-8, kind
+    assert f_fine == pytest.approx(coarse.evaluate(x)[0], rel=1e-9)
+
+
 def test_solution_file_round_trip(min_jerk_ocp, tmp_path):
     ocp = min_jerk_ocp
     t, z, u, phase = simulate_heuristic(ocp.params, ocp.scenario, ocp.schedule, ENV_DT)
