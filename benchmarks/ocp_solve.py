@@ -1,10 +1,11 @@
 """Benchmark of the OCPs: build and solve time and iterations per problem, against the naive
 formulation of the same NLP (CasADi's virtual machine instead of compiled C) in the same run; a
-mesh check (twice the shooting intervals, started from the coarse optimum); and the wall time
-of a whole ``gearshift reproduce``.
+mesh check (twice the shooting intervals, started from the coarse optimum); the spread of the
+solve over starts a round-off away (the heuristic guess times 1 + 1e-9 N(0, 1), ``--spread K``
+seeds); and the wall time of a whole ``gearshift reproduce``.
 
-    python benchmarks/ocp_solve.py [--skip-naive] [--skip-mesh] [--skip-reproduce]
-        [--out results/benchmarks/ocp_solve.json]
+    python benchmarks/ocp_solve.py [--problems min-jerk ...] [--skip-naive] [--skip-mesh]
+        [--spread K] [--skip-reproduce] [--out results/benchmarks/ocp_solve.json]
 
 Solves go through the retry ladder (``solve_robust``); times and iterations are the ladder's
 totals. The compiled library is built (or loaded from the cache) before the timing starts; its
@@ -21,21 +22,30 @@ import time
 from typing import Any
 
 import casadi as ca
+import numpy as np
 
-from baselines.ocp import Grid, OcpOptions, ShiftOcp, Solution, solve_robust
+from baselines.ocp import Grid, OcpOptions, ShiftOcp, Solution, heuristic_guess, solve_robust
 
 PROBLEMS = ("min-time", "min-jerk", "min-jerk-fuel")
 
 
 def _run(
-    problem: str, compiled: bool, grid: Grid | None = None, start: Solution | None = None
+    problem: str,
+    compiled: bool,
+    grid: Grid | None = None,
+    start: Solution | None = None,
+    noise_seed: int | None = None,
 ) -> tuple[Solution, float]:
-    """Solve from the heuristic guess, or from ``start`` interpolated onto the grid."""
+    """Solve from the heuristic guess (times 1 + 1e-9 N(0, 1) with a noise seed), or from
+    ``start`` interpolated onto the grid."""
     t0 = time.perf_counter()
     options = OcpOptions(problem=problem, compiled=compiled, grid=grid or Grid())
     ocp = ShiftOcp(options=options)
     build = time.perf_counter() - t0
     guess = ocp.guess_from_solution(start) if start is not None else None
+    if noise_seed is not None:
+        x0 = heuristic_guess(ocp)
+        guess = x0 * (1 + 1e-9 * np.random.default_rng(noise_seed).standard_normal(x0.shape))
     return solve_robust(ocp, guess=guess), build
 
 
@@ -57,6 +67,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--skip-naive", action="store_true")
     ap.add_argument("--skip-mesh", action="store_true")
+    ap.add_argument("--problems", nargs="+", choices=PROBLEMS, default=list(PROBLEMS))
+    ap.add_argument("--spread", type=int, default=0, help="solves from perturbed guesses")
     ap.add_argument("--skip-reproduce", action="store_true")
     ap.add_argument("--out", default="results/benchmarks/ocp_solve.json")
     args = ap.parse_args()
@@ -68,10 +80,14 @@ def main() -> None:
         },
         "problems": {},
     }
-    for problem in PROBLEMS:
+    for problem in args.problems:
         entry: dict[str, Any] = {}
         sol, build = _run(problem, compiled=True)
         entry["compiled"] = _row(sol, build)
+        if args.spread:
+            entry["spread"] = [
+                _row(*_run(problem, compiled=True, noise_seed=k)) for k in range(args.spread)
+            ]
         if not args.skip_naive:
             naive, build = _run(problem, compiled=False)
             entry["naive"] = _row(naive, build)
@@ -107,6 +123,18 @@ def main() -> None:
             f"{naive.get('solve_time', float('nan')):.1f} | {e.get('speedup', float('nan')):.1f}x"
             f" | {100 * e.get('mesh_rel_change', float('nan')):+.3f} % |"
         )
+    for problem, e in result["problems"].items():
+        if e.get("spread"):
+            its = [r["iterations"] for r in e["spread"]]
+            times = [r["solve_time"] for r in e["spread"]]
+            objs = [r["objective"] for r in e["spread"]]
+            ok = sum(r["success"] for r in e["spread"])
+            print(
+                f"{problem}, {len(its)} starts 1e-9 apart: {ok} solved, iterations "
+                f"{min(its)}-{max(its)} (median {np.median(its):.0f}), solve "
+                f"{min(times):.1f}-{max(times):.1f} s (median {np.median(times):.1f} s), "
+                f"objective {min(objs):.5g}-{max(objs):.5g}"
+            )
     if "reproduce" in result:
         print(f"gearshift reproduce: {result['reproduce']['wall_time']:.0f} s")
     from pathlib import Path
