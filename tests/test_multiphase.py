@@ -121,7 +121,8 @@ def test_unloading_a_compiled_library_keeps_the_process_alive(tmp_path):
         "del nlp, r\n"
         "gc.collect()\n"
     )
-    env = {**os.environ, "GEARSHIFT_CACHE": str(tmp_path)}
+    # worker threads are what crashes; scripts/test.sh runs the suite with OMP_NUM_THREADS=1
+    env = {**os.environ, "GEARSHIFT_CACHE": str(tmp_path), "OMP_NUM_THREADS": "2"}
     for _ in range(3):
         proc = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True)
         assert proc.returncode == 0, proc.stderr.decode()[-2000:]
