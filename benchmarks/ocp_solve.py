@@ -36,14 +36,16 @@ def _run(
     start: Solution | None = None,
     noise_seed: int | None = None,
 ) -> tuple[Solution, float]:
-    """Solve from the heuristic guess (times 1 + 1e-9 N(0, 1) with a noise seed), or from
-    ``start`` interpolated onto the grid."""
+    """Solve from ``start`` interpolated onto the grid, or else from the heuristic guess (times
+    1 + 1e-9 N(0, 1) with a noise seed)."""
     t0 = time.perf_counter()
     options = OcpOptions(problem=problem, compiled=compiled, grid=grid or Grid())
     ocp = ShiftOcp(options=options)
     build = time.perf_counter() - t0
-    guess = ocp.guess_from_solution(start) if start is not None else None
-    if noise_seed is not None:
+    guess = None
+    if start is not None:
+        guess = ocp.guess_from_solution(start)
+    elif noise_seed is not None:
         x0 = heuristic_guess(ocp)
         guess = x0 * (1 + 1e-9 * np.random.default_rng(noise_seed).standard_normal(x0.shape))
     return solve_robust(ocp, guess=guess), build
