@@ -1,11 +1,13 @@
 """Benchmark of the OCPs: build and solve time and iterations per problem, against the naive
 formulation of the same NLP (CasADi's virtual machine instead of compiled C) in the same run; a
-mesh check (twice the shooting intervals, started from the coarse optimum); the spread of the
-solve over starts a round-off away (the heuristic guess times 1 + 1e-9 N(0, 1), ``--spread K``
-seeds); and the wall time of a whole ``gearshift reproduce``.
+mesh check (twice the shooting intervals, started from the coarse optimum; with
+``--mesh-substeps`` also the same grid on half the RK4 step, warm-started from it); the spread
+of the solve over starts a round-off away (the heuristic guess times 1 + 1e-9 N(0, 1),
+``--spread K`` seeds); and the wall time of a whole ``gearshift reproduce``.
 
     python benchmarks/ocp_solve.py [--problems min-jerk ...] [--skip-naive] [--skip-mesh]
-        [--spread K] [--skip-reproduce] [--out results/benchmarks/ocp_solve.json]
+        [--mesh-substeps] [--spread K] [--skip-reproduce]
+        [--out results/benchmarks/ocp_solve.json]
 
 Solves go through the retry ladder (``solve_robust``); times and iterations are the ladder's
 totals. The compiled library is built (or loaded from the cache) before the timing starts; its
@@ -15,6 +17,7 @@ build time is reported separately.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import platform
 import tempfile
@@ -35,9 +38,11 @@ def _run(
     grid: Grid | None = None,
     start: Solution | None = None,
     noise_seed: int | None = None,
+    warm: Solution | None = None,
 ) -> tuple[Solution, float]:
-    """Solve from ``start`` interpolated onto the grid, or else from the heuristic guess (times
-    1 + 1e-9 N(0, 1) with a noise seed)."""
+    """Solve from ``start`` interpolated onto the grid, from ``warm`` (primal-dual, a solution
+    of an NLP of the same shape), or else from the heuristic guess (times 1 + 1e-9 N(0, 1) with
+    a noise seed)."""
     t0 = time.perf_counter()
     options = OcpOptions(problem=problem, compiled=compiled, grid=grid or Grid())
     ocp = ShiftOcp(options=options)
@@ -48,7 +53,7 @@ def _run(
     elif noise_seed is not None:
         x0 = heuristic_guess(ocp)
         guess = x0 * (1 + 1e-9 * np.random.default_rng(noise_seed).standard_normal(x0.shape))
-    return solve_robust(ocp, guess=guess), build
+    return solve_robust(ocp, guess=guess, warm=warm), build
 
 
 def _row(sol: Solution, build: float) -> dict[str, Any]:
@@ -69,6 +74,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--skip-naive", action="store_true")
     ap.add_argument("--skip-mesh", action="store_true")
+    ap.add_argument("--mesh-substeps", action="store_true", help="also halve the RK4 steps")
     ap.add_argument("--problems", nargs="+", choices=PROBLEMS, default=list(PROBLEMS))
     ap.add_argument("--spread", type=int, default=0, help="solves from perturbed guesses")
     ap.add_argument("--skip-reproduce", action="store_true")
@@ -102,6 +108,13 @@ def main() -> None:
             fine, build = _run(problem, compiled=True, grid=Grid().refined(2), start=sol)
             entry["mesh_x2"] = _row(fine, build)
             entry["mesh_rel_change"] = fine.objective / sol.objective - 1.0
+        if args.mesh_substeps:
+            # the same control grid integrated with half the RK4 step (VM: no new library)
+            g = Grid()
+            half = dataclasses.replace(g, h_max=g.h_max / 2, h_lash=g.h_lash / 2)
+            fine, build = _run(problem, compiled=False, grid=half, warm=sol)
+            entry["substeps_x2"] = _row(fine, build)
+            entry["substeps_rel_change"] = fine.objective / sol.objective - 1.0
         result["problems"][problem] = entry
         print(problem, json.dumps(entry, indent=1, default=float), flush=True)
     if not args.skip_reproduce:
