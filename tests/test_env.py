@@ -182,6 +182,29 @@ def test_step_halving_keeps_the_shift(params):
     assert s["J"] == pytest.approx(f["J"], rel=0.02)
 
 
+@pytest.mark.xfail(
+    strict=True,
+    reason="known: the node quadrature of the jerk misses a third of the optimum's jerk at the "
+    "lash contact at h_lash = 0.5 ms (README, Numerics); passes once the env's steps resolve it",
+)
+def test_step_refinement_keeps_the_optimum_jerk():
+    """The optimum (J* of the default shift, as shipped in results/jstar) replayed with a
+    quarter of the RK4 substeps keeps its jerk to 2 %, as the heuristic's shift does."""
+    from pathlib import Path
+
+    from baselines.expert import OcpReplayPolicy, cached_optimal_cost
+
+    optimum = cached_optimal_cost(folder=Path(__file__).parent.parent / "results" / "jstar")
+    if optimum is None:
+        pytest.skip("results/jstar has no J* for this source: re-solve it (scripts/evaluate.sh)")
+    env_steps, quarter = (
+        run_episode(gym.make("Gearshift-v0", h_max=h, h_lash=h / 4), OcpReplayPolicy(optimum))
+        for h in (0.002, 0.0005)
+    )
+    assert env_steps["success"] and quarter["success"]
+    assert env_steps["jerk"] == pytest.approx(quarter["jerk"], rel=0.02)
+
+
 ACTION = st.lists(st.floats(-3.0, 3.0, allow_nan=False), min_size=3, max_size=3)
 
 
