@@ -29,31 +29,18 @@ FACTORS = (1, 2, 4, 8, 16)
 
 def _drive(spec: Any, optimum: Any, factor: int) -> dict[str, Any]:
     env = gym.make("Gearshift-v0", h_max=H_MAX / factor, h_lash=H_LASH / factor)
-    s = run_episode(env, spec.make(env, optimum)).summary
-    misses = {}
-    for phase in PHASES:
-        for c in phase.end_conditions:
-            key = f"{_SHORT[phase.label]}.{c.name}"
-            if key in s["residuals"]:
-                misses[key] = float(c.violation(s["residuals"][key]) / c.tol)
+    ep = run_episode(env, spec.make(env, optimum))
+    s = ep.summary
     return {
         "factor": factor,
         "h_max": H_MAX / factor,
         "h_lash": H_LASH / factor,
         "J": s["J"],
         "jerk": s["jerk"],
-        "fuel_g": 1e3 * s["fuel"],
+        "fuel_g": ep.kpis["fuel_g"],
         "jerk_by_phase": {k: v["jerk"] for k, v in s["phases"].items()},
-        "worst_miss_tol": max(misses.values()),
+        "worst_miss_tol": ep.kpis["worst_boundary_miss"],
     }
-
-
-_SHORT = {
-    "torque": "torque",
-    "synchronisation": "sync",
-    "backlash traverse": "backlash",
-    "acceleration": "accel",
-}
 
 
 def main() -> None:
@@ -70,7 +57,7 @@ def main() -> None:
         result[spec.name] = [_drive(spec, optimum, f) for f in FACTORS]
     with open(args.out, "w") as f:
         json.dump(result, f, indent=1)
-    labels = list(_SHORT)
+    labels = [spec.label for spec in PHASES]
     print("| policy | substeps / | J | jerk | " + " | ".join(labels) + " | fuel g | worst miss |")
     print("|---|---:|---:|---:|" + "---:|" * len(labels) + "---:|---:|")
     for name, rows in result.items():
