@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 
 import gearshift_env  # noqa: F401
 from baselines.heuristic import HeuristicPolicy, record_actions, run_episode
+from gearshift_env.model.integrate import H_LASH, H_MAX
 from gearshift_env.model.phases import PHASES
 
 ENV_IDS = ["Gearshift-v0", "GearshiftMinTime-v0", "GearshiftRandom-v0"]
@@ -165,10 +166,10 @@ def test_min_time_mode_truncates_at_the_time_limit():
 
 def test_step_halving_keeps_the_shift(params):
     """Replaying the same actions with half the RK4 substeps changes the end state by < 1e-3
-    (scaled) and the totals by < 2 % (jerk, a first-order quadrature), < 1e-4 (fuel)."""
+    (scaled) and the totals by < 0.5 % (jerk), < 1e-4 (fuel)."""
     env = gym.make("Gearshift-v0")
     actions, info = record_actions(env, HeuristicPolicy(env), seed=0)
-    fine = gym.make("Gearshift-v0", h_max=0.001, h_lash=0.00025)
+    fine = gym.make("Gearshift-v0", h_max=H_MAX / 2, h_lash=H_LASH / 2)
     fine.reset(seed=0)
     for a in actions:
         _, _, _, _, info_fine = fine.step(a)
@@ -177,19 +178,15 @@ def test_step_halving_keeps_the_shift(params):
     z_fine = np.array(list(info_fine["state"].values()))
     assert np.max(np.abs(z - z_fine) / np.maximum(np.abs(z), scale)) < 1e-3
     s, f = info["shift"], info_fine["shift"]
-    assert s["jerk"] == pytest.approx(f["jerk"], rel=0.02)
+    assert s["jerk"] == pytest.approx(f["jerk"], rel=0.005)
     assert s["fuel"] == pytest.approx(f["fuel"], rel=1e-4)
-    assert s["J"] == pytest.approx(f["J"], rel=0.02)
+    assert s["J"] == pytest.approx(f["J"], rel=0.005)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="known: the node quadrature of the jerk misses a third of the optimum's jerk at the "
-    "lash contact at h_lash = 0.5 ms (README, Numerics); passes once the env's steps resolve it",
-)
 def test_step_refinement_keeps_the_optimum_jerk():
     """The optimum (J* of the default shift, as shipped in results/jstar) replayed with a
-    quarter of the RK4 substeps keeps its jerk to 2 %, as the heuristic's shift does."""
+    quarter of the RK4 substeps keeps its jerk to 1 %: the OCP does not exploit a quadrature
+    error at the lash contact (the env's h_lash resolves it)."""
     from pathlib import Path
 
     from baselines.expert import OcpReplayPolicy, cached_optimal_cost
@@ -198,11 +195,13 @@ def test_step_refinement_keeps_the_optimum_jerk():
     if optimum is None:
         pytest.skip("results/jstar has no J* for this source: re-solve it (scripts/evaluate.sh)")
     env_steps, quarter = (
-        run_episode(gym.make("Gearshift-v0", h_max=h, h_lash=h / 4), OcpReplayPolicy(optimum))
-        for h in (0.002, 0.0005)
+        run_episode(
+            gym.make("Gearshift-v0", h_max=H_MAX / k, h_lash=H_LASH / k), OcpReplayPolicy(optimum)
+        )
+        for k in (1, 4)
     )
     assert env_steps["success"] and quarter["success"]
-    assert env_steps["jerk"] == pytest.approx(quarter["jerk"], rel=0.02)
+    assert env_steps["jerk"] == pytest.approx(quarter["jerk"], rel=0.01)
 
 
 ACTION = st.lists(st.floats(-3.0, 3.0, allow_nan=False), min_size=3, max_size=3)

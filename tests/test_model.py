@@ -190,19 +190,22 @@ def test_numpy_float_and_casadi_backends_agree(params, scenario):
 
 
 def test_rk4_fourth_order_on_smooth_segment(params, scenario):
-    """Halving h on a smooth stretch (torque phase, lash deep in contact) divides the error by
-    about 16."""
+    """Halving h on a smooth stretch (torque phase, lash deep in contact) divides the error of
+    the state by about 16, and so does the jerk quadrature: from h = 2 ms to 0.5 ms its error
+    falls by more than 100 (a second-order quadrature: 16)."""
     z0 = shift_boundary(params, scenario).start.z.tolist()
     u0, u1 = [53.433, 0.0, 0.0], [80.0, 0.2, 20e3]
     spec = PHASES[Phase.TORQUE]
-    ref, _ = rk4_interval(spec, z0, u0, u1, 0.2, 6400, params, scenario, FLOAT)
+    ref, jerk_ref = rk4_interval(spec, z0, u0, u1, 0.2, 6400, params, scenario, FLOAT)
     scale = np.array([1, 1e5, 1e5, 1e4, 1, 1e-2, 1e-2, 1, 1e4, 1e-3])
-    errors = []
+    errors, jerk_errors = [], []
     for n in (100, 200, 400):  # h = 2, 1, 0.5 ms: in the asymptotic range
-        z, _ = rk4_interval(spec, z0, u0, u1, 0.2, n, params, scenario, FLOAT)
+        z, jerk = rk4_interval(spec, z0, u0, u1, 0.2, n, params, scenario, FLOAT)
         errors.append(np.max(np.abs((np.array(z) - np.array(ref)) / scale)))
+        jerk_errors.append(abs(jerk / jerk_ref - 1.0))
     ratios = [errors[0] / errors[1], errors[1] / errors[2]]
     assert all(10 < r < 25 for r in ratios), (errors, ratios)
+    assert jerk_errors[0] / jerk_errors[2] > 100 and jerk_errors[2] < 1e-7, jerk_errors
 
 
 def test_invalid_parameters_name_the_field():

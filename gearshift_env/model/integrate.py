@@ -1,9 +1,11 @@
 """Fixed-step RK4 over one control interval, with the jerk of eq. (24) accumulated.
 
 Controls are first-order-hold: linear from ``u_a`` to ``u_b`` over the interval, so that the
-applied controls are continuous and the jerk d(alpha_tr)/dt is finite. The jerk integral is the
-squared slope of alpha_tr = d omega_tr/dt between RK4 nodes, summed: sum (d alpha)^2 / h, a
-first-order quadrature of eq. (24) that the env and the OCP share exactly.
+applied controls are continuous and the jerk d(alpha_tr)/dt is finite. The jerk integral is
+taken substep by substep: alpha_tr = d omega_tr/dt at the substep's two ends and at its
+midpoint (the state there by cubic Hermite interpolation of the step) define a quadratic, whose
+squared slope is integrated exactly, ((a1 - a0)^2 + 4/3 (a0 - 2 a_m + a1)^2) / h. The quadrature
+is of fourth order; the env and the OCP share it exactly.
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ from .phases import PhaseSpec, rhs
 from .scenario import Scenario
 
 H_MAX = 0.002  # s, RK4 substep of the smooth phases
-H_LASH = 0.0005  # s, RK4 substep of the backlash traverse
+H_LASH = 0.00025  # s, RK4 substep of the backlash traverse
 
 
 def substeps(spec: PhaseSpec, length: float, h_max: float = H_MAX, h_lash: float = H_LASH) -> int:
@@ -26,7 +28,9 @@ def substeps(spec: PhaseSpec, length: float, h_max: float = H_MAX, h_lash: float
     4.3: |lambda| <= 275 1/s). Crossing the lash, theta_bl hits the contact edge at up to
     ~5 rad/s, where kappa falls from 1 to 0 within ~1e-3 rad: the local eigenvalue
     (dkappa/dtheta) * drive reaches ~3e3 1/s, and at h = 2 ms RK4 lands on a false, deeply
-    penetrated contact (numerics-and-benchmarks.md 4.4). h_lash = 0.5 ms is converged there.
+    penetrated contact (numerics-and-benchmarks.md 4.4). At h_lash = 0.5 ms a given shift is
+    converged, but an optimum solved at that step is not (its J* is 4.8 % below the same controls
+    replayed at finer steps: the OCP finds the step's error); h_lash = 0.25 ms.
     """
     h = min(h_max, h_lash) if spec.crosses_lash else h_max
     return max(1, -int(-(length / h - 1e-9) // 1))  # ceil without math
@@ -38,6 +42,17 @@ def _axpy(ops: Any, z: Any, h: Any, k: Any) -> Any:
 
 def _lerp(ops: Any, u_a: Any, u_b: Any, s: float) -> Any:
     return ops.stack([u_a[i] + s * (u_b[i] - u_a[i]) for i in range(S.N_U)])
+
+
+def _hermite_midpoint(ops: Any, z0: Any, f0: Any, z1: Any, f1: Any, h: Any) -> Any:
+    """The state halfway through a step from its end values and slopes (cubic Hermite)."""
+    return ops.stack([(z0[i] + z1[i]) / 2 + h / 8 * (f0[i] - f1[i]) for i in range(S.N_Z)])
+
+
+def _squared_slope(a0: Any, a_mid: Any, a1: Any, h: Any) -> Any:
+    """Integral of (dp/dt)^2 over [0, h] for the quadratic p through (0, a0), (h/2, a_mid),
+    (h, a1): the jerk of eq. (24) over one substep."""
+    return ((a1 - a0) ** 2 + 4.0 / 3.0 * (a0 - 2.0 * a_mid + a1) ** 2) / h
 
 
 def rk4_interval(
@@ -53,27 +68,24 @@ def rk4_interval(
 ) -> tuple[Any, Any]:
     """Integrate one phase over ``duration`` with ``n`` RK4 substeps; return (z_end, jerk).
 
-    4 n + 1 evaluations of the phase dynamics: the first stage of each substep gives alpha_tr at
-    that node, one extra evaluation gives it at the end.
+    5 n + 1 evaluations of the phase dynamics: four stages per substep, one at each substep's
+    Hermite midpoint for the jerk, and one at the end (the first stage of the next substep
+    gives alpha_tr and the slope at each inner node).
     """
     h = duration / n
     jerk = 0.0
-    alpha_prev = None
-    u1 = u_a
+    k1 = rhs(spec, z, u_a, p, sc, ops)
     for j in range(n):
-        u0 = u1
         um = _lerp(ops, u_a, u_b, (j + 0.5) / n)
         u1 = _lerp(ops, u_a, u_b, (j + 1) / n) if j + 1 < n else u_b
-        k1 = rhs(spec, z, u0, p, sc, ops)
-        if alpha_prev is not None:
-            jerk = jerk + (k1[S.W_TR] - alpha_prev) ** 2 / h
-        alpha_prev = k1[S.W_TR]
         k2 = rhs(spec, _axpy(ops, z, h / 2, k1), um, p, sc, ops)
         k3 = rhs(spec, _axpy(ops, z, h / 2, k2), um, p, sc, ops)
         k4 = rhs(spec, _axpy(ops, z, h, k3), u1, p, sc, ops)
-        z = ops.stack(
+        z1 = ops.stack(
             [z[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]) for i in range(S.N_Z)]
         )
-    alpha_end = rhs(spec, z, u_b, p, sc, ops)[S.W_TR]
-    jerk = jerk + (alpha_end - alpha_prev) ** 2 / h
+        f1 = rhs(spec, z1, u1, p, sc, ops)
+        a_mid = rhs(spec, _hermite_midpoint(ops, z, k1, z1, f1, h), um, p, sc, ops)[S.W_TR]
+        jerk = jerk + _squared_slope(k1[S.W_TR], a_mid, f1[S.W_TR], h)
+        z, k1 = z1, f1
     return z, jerk
