@@ -40,14 +40,16 @@ from .codegen import compiled_library
 @contextlib.contextmanager
 def _without_openmp_fallback_warnings() -> Iterator[None]:
     """Drop CasADi's warning that its own build evaluates OpenMP maps serially (true, and
-    irrelevant for maps that only go into generated C); pass every other message on."""
-    buf = io.StringIO()
+    irrelevant for maps that only go into generated C); pass every other message on, to the
+    stream it was written to."""
+    out, err = io.StringIO(), io.StringIO()
     try:
-        with contextlib.redirect_stdout(buf), contextlib.redirect_stderr(buf):
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
             yield
     finally:
-        kept = [line for line in buf.getvalue().splitlines(True) if "WITH_OPENMP" not in line]
-        sys.stderr.write("".join(kept))
+        for buf, stream in ((out, sys.stdout), (err, sys.stderr)):
+            lines = buf.getvalue().splitlines(True)
+            stream.write("".join(line for line in lines if "WITH_OPENMP" not in line))
 
 
 @dataclass(frozen=True)
@@ -111,12 +113,14 @@ class MultiPhaseNlp:
         self.z_scale, self.u_scale = np.asarray(z_scale, float), np.asarray(u_scale, float)
         self.options = dict(solver_options or {})
         self.library: str | None = None
-        if compiled:  # the C evaluates the shooting intervals of a phase on OpenMP threads
+        if compiled:  # the C evaluates the shooting intervals of a phase on OpenMP threads;
+            # CasADi's own build evaluates the same maps serially (``violations``, ``unpack``)
             with _without_openmp_fallback_warnings():
                 self._build(start, u_bounds, final, "openmp")
                 vm = ca.nlpsol(name, "ipopt", self.nlp, self.options)
                 self.library = compiled_library(vm, name)
-        self._build(start, u_bounds, final, "serial")  # CasADi's own build runs maps serially
+        else:
+            self._build(start, u_bounds, final, "serial")
         self._solvers: dict[str, ca.Function] = {}
         self.build_time = time.perf_counter() - t0
 

@@ -102,6 +102,10 @@ class Grid:
         """The same grid with ``factor`` times the intervals (a mesh check)."""
         return dataclasses.replace(self, intervals=tuple(factor * k for k in self.intervals))
 
+    def finer_substeps(self, factor: int = 2) -> Grid:
+        """The same grid with the RK4 substeps ``factor`` times shorter (an integration check)."""
+        return dataclasses.replace(self, h_max=self.h_max / factor, h_lash=self.h_lash / factor)
+
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class OcpOptions:

@@ -17,7 +17,6 @@ build time is reported separately.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import platform
 import tempfile
@@ -111,7 +110,7 @@ def main() -> None:
         if args.mesh_substeps:
             # the same control grid integrated with half the RK4 step (VM: no new library)
             g = Grid()
-            half = dataclasses.replace(g, h_max=g.h_max / 2, h_lash=g.h_lash / 2)
+            half = g.finer_substeps(2)
             fine, build = _run(problem, compiled=False, grid=half, warm=sol)
             entry["substeps_x2"] = _row(fine, build)
             entry["substeps_rel_change"] = fine.objective / sol.objective - 1.0
