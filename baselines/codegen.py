@@ -21,9 +21,12 @@ from gearshift_env.codegen import cache_root, compile_cached, compiler
 # Lagrangian Hessian 2.7x faster). A library is compiled once per model change and then cached,
 # so the solve time decides. -fopenmp: the mapped shooting intervals run on all cores (default
 # min-jerk solve 38 s -> 30 s on 2 cores, the function evaluations 18.5 s -> 10.9 s).
+# With the backlash traverse at 0.25 ms substeps (97 MB of C) -O1 takes about 15 min of one
+# core, -O0 under 2 min: ``GEARSHIFT_NLP_OPT=-O0`` (the test suite sets it) trades solve speed
+# for that compile, in a library of its own.
 CFLAGS = ("-O1", "-fopenmp", "-fPIC", "-shared")
 
-__all__ = ["CFLAGS", "cache_dir", "cache_root", "compiled_library"]
+__all__ = ["CFLAGS", "cache_dir", "cache_root", "cflags", "compiled_library"]
 
 _OPENMP_RUNTIMES = ("libgomp.so.1", "libomp.so", "libomp.so.5")  # GCC's, LLVM's
 _pinned: list[ctypes.CDLL] = []
@@ -42,6 +45,16 @@ def _pin_openmp_runtime() -> None:
             return
         except OSError:
             continue
+
+
+def cflags() -> tuple[str, ...]:
+    """``CFLAGS`` with the optimisation level of ``GEARSHIFT_NLP_OPT`` if that is set."""
+    level = os.environ.get("GEARSHIFT_NLP_OPT")
+    if level is None:
+        return CFLAGS
+    if level not in ("-O0", "-O1", "-O2", "-O3", "-Og", "-Os"):
+        raise ValueError(f"GEARSHIFT_NLP_OPT = {level!r}: one of -O0, -O1, -O2, -O3, -Og, -Os")
+    return (level, *CFLAGS[1:])
 
 
 def cache_dir() -> Path:
@@ -63,6 +76,6 @@ def compiled_library(solver: ca.Function, name: str) -> str:
             solver.generate_dependencies(f"{name}.c")
         finally:
             os.chdir(cwd)
-        library = compile_cached(Path(tmp) / f"{name}.c", name, CFLAGS, "nlp")
+        library = compile_cached(Path(tmp) / f"{name}.c", name, cflags(), "nlp")
     _pin_openmp_runtime()
     return library

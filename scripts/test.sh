@@ -3,6 +3,8 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export MPLBACKEND=Agg OMP_NUM_THREADS=1
+# the suite's NLP library at -O0: compiled in under 2 min of a fresh machine's time, not 15
+export GEARSHIFT_NLP_OPT="${GEARSHIFT_NLP_OPT:--O0}"
 .venv/bin/ruff check .
 .venv/bin/ruff format --check .
 .venv/bin/mypy

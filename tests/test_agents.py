@@ -94,14 +94,18 @@ def test_held_out_scenarios_are_fixed_feasible_and_outside_the_training_pool():
         assert (sc.i_g1, sc.i_g2, sc.w_e0, sc.m_veh, sc.grade, sc.backlash_deg) not in pool
 
 
-def test_evaluation_scores_the_optimum_at_zero_and_orders_the_baselines(tmp_path):
+def test_evaluation_scores_the_optimum_at_zero_and_orders_the_baselines(tmp_path, jstar_folder):
     """The scorer on the default scenario: the OCP replay's gap is within 1 % of zero; the
     random policy scores worse than the heuristic, which scores worse than the optimum; a
     trained model file is scored through the same protocol."""
     gaps = {}
     for name in ("ocp-replay", "heuristic", "random"):
         result = evaluate(
-            load_policy(name), "default", out=tmp_path / name, plots=name == "ocp-replay"
+            load_policy(name),
+            "default",
+            jstar_folder=jstar_folder,
+            out=tmp_path / name,
+            plots=name == "ocp-replay",
         )
         (row,) = result["rows"]
         assert row["jstar_status"] == "Solve_Succeeded"
@@ -113,7 +117,9 @@ def test_evaluation_scores_the_optimum_at_zero_and_orders_the_baselines(tmp_path
     summary = json.loads((tmp_path / "ocp-replay" / "summary.json").read_text())
     assert summary["protocol"] == "1" and summary["default"]["success_rate"] == 1.0
     train(_config("ppo", 128), tmp_path / "run")
-    result = evaluate(load_policy(str(tmp_path / "run")), "default", out=tmp_path / "model")
+    result = evaluate(
+        load_policy(str(tmp_path / "run")), "default", jstar_folder, out=tmp_path / "model"
+    )
     (row,) = result["rows"]
     assert row["success"] in (True, False) and math.isfinite(row["J"])
     split = sum(row[f"gap_{p}"] for p in ("torque", "sync", "backlash", "accel"))
@@ -121,13 +127,13 @@ def test_evaluation_scores_the_optimum_at_zero_and_orders_the_baselines(tmp_path
     assert np.isfinite(row["torque_oscillation"]) or not row["success"]
 
 
-def test_demonstrations_go_through_minari_and_warm_start_training(tmp_path):
+def test_demonstrations_go_through_minari_and_warm_start_training(tmp_path, jstar_folder):
     """The default optimum replayed as a demonstration (it lands on J*), written and read
     back as a Minari dataset with J* per step, then behaviour cloning before PPO."""
     from agents.expert_data import dataset_arrays, export_minari, load_minari, record_demonstrations
     from gearshift_env.model.scenario import Scenario
 
-    demos, failed = record_demonstrations([Scenario()])
+    demos, failed = record_demonstrations([Scenario()], jstar_folder)
     assert not failed and len(demos) == 1
     (demo,) = demos
     assert demo.summary["success"] and demo.summary["J"] == pytest.approx(demo.jstar, rel=0.01)

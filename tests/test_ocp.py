@@ -118,6 +118,18 @@ def test_bad_options_raise():
         OcpOptions(durations=(0.7, 0.0, 0.2, 0.4))
 
 
+def test_nlp_optimisation_level_comes_from_the_environment(monkeypatch):
+    from baselines.codegen import CFLAGS, cflags
+
+    monkeypatch.delenv("GEARSHIFT_NLP_OPT", raising=False)
+    assert cflags() == CFLAGS
+    monkeypatch.setenv("GEARSHIFT_NLP_OPT", "-O0")
+    assert cflags() == ("-O0", *CFLAGS[1:])
+    monkeypatch.setenv("GEARSHIFT_NLP_OPT", "-O9")
+    with pytest.raises(ValueError, match="GEARSHIFT_NLP_OPT"):
+        cflags()
+
+
 def test_min_jerk_solve_and_replay_in_env(tmp_path):
     """Solve the default min-jerk problem with the compiled NLP; the OCP replay policy in
     Gearshift-v0 lands on the OCP states and the env's episode cost equals the objective
