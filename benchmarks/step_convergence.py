@@ -3,7 +3,7 @@
 Each policy drives the default scenario in ``Gearshift-v0`` with the RK4 substeps of
 ``model.integrate`` (h_max, h_lash) divided by 1, 2, 4, 8 and 16; the controls stay on the 4 ms
 env grid (first-order hold), so what changes is only the integration of the states and the
-node quadrature of the jerk (eq. 24). Printed per phase: the jerk; per run: J, fuel and the
+quadrature of the jerk (eq. 24). Printed per phase: the jerk; per run: J, fuel and the
 largest end-condition miss (in tolerances). The policies: the optimum (J* replayed open loop),
 the heuristic controller and a shipped agent.
 
@@ -28,7 +28,10 @@ FACTORS = (1, 2, 4, 8, 16)
 
 
 def _drive(spec: Any, optimum: Any, factor: int) -> dict[str, Any]:
-    env = gym.make("Gearshift-v0", h_max=H_MAX / factor, h_lash=H_LASH / factor)
+    # the reference simulator: the compiled kernel unrolls the substeps of a step into C
+    env = gym.make(
+        "Gearshift-v0", h_max=H_MAX / factor, h_lash=H_LASH / factor, backend="reference"
+    )
     ep = run_episode(env, spec.make(env, optimum))
     s = ep.summary
     return {
