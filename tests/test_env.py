@@ -169,7 +169,8 @@ def test_step_halving_keeps_the_shift(params):
     (scaled) and the totals by < 0.5 % (jerk), < 1e-4 (fuel)."""
     env = gym.make("Gearshift-v0")
     actions, info = record_actions(env, HeuristicPolicy(env), seed=0)
-    fine = gym.make("Gearshift-v0", h_max=H_MAX / 2, h_lash=H_LASH / 2)
+    # the reference simulator: a compiled kernel of other substeps would be compiled first
+    fine = gym.make("Gearshift-v0", h_max=H_MAX / 2, h_lash=H_LASH / 2, backend="reference")
     fine.reset(seed=0)
     for a in actions:
         _, _, _, _, info_fine = fine.step(a)
@@ -196,9 +197,10 @@ def test_step_refinement_keeps_the_optimum_jerk():
         pytest.skip("results/jstar has no J* for this source: re-solve it (scripts/evaluate.sh)")
     env_steps, quarter = (
         run_episode(
-            gym.make("Gearshift-v0", h_max=H_MAX / k, h_lash=H_LASH / k), OcpReplayPolicy(optimum)
+            gym.make("Gearshift-v0", h_max=H_MAX / k, h_lash=H_LASH / k, backend=backend),
+            OcpReplayPolicy(optimum),
         )
-        for k in (1, 4)
+        for k, backend in ((1, "auto"), (4, "reference"))
     )
     assert env_steps["success"] and quarter["success"]
     assert env_steps["jerk"] == pytest.approx(quarter["jerk"], rel=0.01)
