@@ -222,14 +222,16 @@ def test_residual_agent_acts_alike_batched_and_in_the_single_env(scenario):
     assert info["shift"]["J"] == pytest.approx(heuristic["J"], rel=1e-12)
 
 
-def test_a_residual_run_trains_and_is_evaluated_on_the_heuristic(tmp_path):
+def test_a_residual_run_trains_and_is_evaluated_on_the_heuristic(tmp_path, jstar_folder):
     config = dataclasses.replace(
         _config("ppo", 128), residual="heuristic", residual_scale=0.2, residual_every=8
     )
     train(config, tmp_path / "run")
     card = json.loads((tmp_path / "run" / "run_card.json").read_text())
     assert card["config"]["residual"] == "heuristic" and card["config"]["residual_every"] == 8
-    result = evaluate(load_policy(str(tmp_path / "run")), "default", out=tmp_path / "ev")
+    result = evaluate(
+        load_policy(str(tmp_path / "run")), "default", jstar_folder, out=tmp_path / "ev"
+    )
     (row,) = result["rows"]
     assert row["success"] and math.isfinite(row["J"])  # the heuristic base completes the shift
     with pytest.raises(ValueError, match="residual"):
