@@ -109,8 +109,7 @@ def main() -> None:
             entry["mesh_rel_change"] = fine.objective / sol.objective - 1.0
         if args.mesh_substeps:
             # the same control grid integrated with half the RK4 step (VM: no new library)
-            g = Grid()
-            half = g.finer_substeps(2)
+            half = Grid().finer_substeps(2)
             fine, build = _run(problem, compiled=False, grid=half, warm=sol)
             entry["substeps_x2"] = _row(fine, build)
             entry["substeps_rel_change"] = fine.objective / sol.objective - 1.0

@@ -53,7 +53,9 @@ def main() -> None:
     ap.add_argument("--out", default="results/benchmarks/step_convergence.json")
     args = ap.parse_args()
     optimum = jstar(folder=args.jstar_cache)
-    assert optimum is not None and optimum.stats.success, "J* of the default scenario"
+    if optimum is None or not optimum.stats.success:
+        status = "not solved" if optimum is None else optimum.stats.status
+        raise SystemExit(f"J* of the default scenario in {args.jstar_cache}: {status}")
     result: dict[str, Any] = {}
     for name in ("ocp-replay", "heuristic", args.agent):
         spec = load_policy(name)
