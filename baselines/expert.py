@@ -102,8 +102,16 @@ def optimal_cost(
     """J*(scenario): the jerk + fuel optimum under the env's default cost (``Weights()``), on
     the env's fixed schedule. Its ``objective`` is the best episode cost ``J`` an agent can
     reach in ``Gearshift-v0`` for the scenario; check ``stats.success`` before scoring with it.
+
+    The procedure: ``solve_robust`` at the default iteration budget per rung; where that fails,
+    the ladder once more at ``RESCUE_MAX_ITER`` per rung (near its optimum IPOPT creeps along a
+    flat valley of the jerk + fuel problem, and a rung stopped at the default budget restarts
+    the creep). Both solves are cached; the rescue's is returned where it ran.
     """
-    return cached_solve(_jstar_ocp(scenario, params), folder, name="jstar")
+    sol = cached_solve(_jstar_ocp(scenario, params), folder, name="jstar")
+    if sol.stats.success:
+        return sol
+    return cached_solve(_jstar_ocp(scenario, params, RESCUE_MAX_ITER), folder, name="jstar")
 
 
 def cached_optimal_cost(
@@ -111,10 +119,15 @@ def cached_optimal_cost(
     params: Params | None = None,
     folder: str | Path | None = None,
 ) -> Solution | None:
-    """``optimal_cost`` if it has been solved before, else None (nothing is solved)."""
-    ocp = _jstar_ocp(scenario, params)
-    path = solution_path(ocp, folder, "jstar")
-    return cached_solve(ocp, folder, name="jstar") if path.exists() else None
+    """``optimal_cost`` as far as it has been solved before, else None (nothing is solved)."""
+    found = None
+    for ocp in (_jstar_ocp(scenario, params), _jstar_ocp(scenario, params, RESCUE_MAX_ITER)):
+        if not solution_path(ocp, folder, "jstar").exists():
+            break
+        found = cached_solve(ocp, folder, name="jstar")
+        if found.stats.success:
+            break
+    return found
 
 
 def jstar(
@@ -126,8 +139,16 @@ def jstar(
     return cached_optimal_cost(scenario, folder=folder)
 
 
-def _jstar_ocp(scenario: Scenario | None, params: Params | None) -> ShiftOcp:
-    return ShiftOcp(params, scenario, OcpOptions(problem="min-jerk-fuel", delta=Weights().fuel))
+RESCUE_MAX_ITER = 2000  # IPOPT iterations per rung of the J* rescue
+
+
+def _jstar_ocp(
+    scenario: Scenario | None, params: Params | None, max_iter: int | None = None
+) -> ShiftOcp:
+    options = OcpOptions(problem="min-jerk-fuel", delta=Weights().fuel)
+    if max_iter is not None:
+        options = dataclasses.replace(options, max_iter=max_iter)
+    return ShiftOcp(params, scenario, options)
 
 
 class OcpReplayPolicy:

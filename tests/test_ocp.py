@@ -235,8 +235,40 @@ def test_optimal_cost_poses_the_env_default_cost(tmp_path, monkeypatch):
         lambda **kw: OcpOptions(**kw, compiled=False),  # no compile in this unit test
     )
     expert.optimal_cost(folder=tmp_path)
-    (ocp,) = seen
     w = Weights()
-    assert ocp.options.problem == "min-jerk-fuel"
-    assert (ocp.weights.jerk, ocp.weights.fuel, ocp.weights.time) == (w.jerk, w.fuel, w.time)
-    assert ocp.schedule.mode == "fixed" and list(tmp_path.glob("jstar-*.npz"))
+    assert seen  # the zero point is infeasible, so the rescue ran too: it poses the same cost
+    for ocp in seen:
+        assert ocp.options.problem == "min-jerk-fuel"
+        assert (ocp.weights.jerk, ocp.weights.fuel, ocp.weights.time) == (w.jerk, w.fuel, w.time)
+        assert ocp.schedule.mode == "fixed"
+    assert len(list(tmp_path.glob("jstar-*.npz"))) == len(seen)
+
+
+def test_a_failed_optimal_cost_is_rescued_at_a_larger_budget(tmp_path, monkeypatch):
+    """Where J* fails at the default budget, the ladder runs once more at RESCUE_MAX_ITER; the
+    cache then serves the rescue, and before the rescue ran, the flagged failure."""
+    import baselines.expert as expert
+
+    budgets = []
+
+    def fake_solve(ocp, guess=None, warm=None):
+        budgets.append(ocp.options.max_iter)
+        t, z, u, phase = simulate_heuristic(ocp.params, ocp.scenario, ocp.schedule, ENV_DT)
+        x = ocp.guess_from_trajectory(t, z, u, phase)
+        rescued = ocp.options.max_iter == expert.RESCUE_MAX_ITER
+        status = "Solve_Succeeded" if rescued else "Maximum_Iterations_Exceeded"
+        sol = ocp._solution(_result_at(ocp, x, status))
+        sol.stats.success = rescued  # as if the heuristic point were the optimum
+        return sol
+
+    monkeypatch.setattr(expert, "_solve_robust", fake_solve)
+    monkeypatch.setattr(expert, "OcpOptions", lambda **kw: OcpOptions(**kw, compiled=False))
+    assert expert.cached_optimal_cost(folder=tmp_path) is None
+    expert.cached_solve(expert._jstar_ocp(None, None), tmp_path, name="jstar")
+    flagged = expert.cached_optimal_cost(folder=tmp_path)
+    assert flagged is not None and not flagged.stats.success
+    sol = expert.optimal_cost(folder=tmp_path)
+    assert sol.stats.success and budgets == [OcpOptions().max_iter, expert.RESCUE_MAX_ITER]
+    again = expert.cached_optimal_cost(folder=tmp_path)
+    assert again is not None and again.stats.success and "cached" in again.meta
+    assert len(budgets) == 2 and len(list(tmp_path.glob("jstar-*.npz"))) == 2
