@@ -80,13 +80,15 @@ def solve_all(out: Path, log: Callable[[str], None] = print) -> Results:
         sol = solve(f"fuel-{delta:g}", OcpOptions(problem="min-jerk-fuel", delta=delta), prev)
         fuel[delta] = sol
         prev = sol if sol.stats.success else prev
-    # back to delta = 0 from the smallest penalty: the sweep can reach a lower jerk-only local
-    # optimum than the solve from the heuristic guess; the lower one is the reference
-    lowest = fuel[min(fuel)]
-    if lowest.stats.success:
-        again = solve("min-jerk-from-fuel", OcpOptions(problem="min-jerk"), lowest)
+    # back to delta = 0 from the penalised optimum of least jerk: the sweep can reach a lower
+    # jerk-only local optimum than the solve from the heuristic guess; the lower one is the
+    # reference
+    solved = [d for d in fuel if fuel[d].stats.success]
+    if solved:
+        d = min(solved, key=lambda d: fuel[d].jerk)
+        again = solve(f"min-jerk-from-fuel-{d:g}", OcpOptions(problem="min-jerk"), fuel[d])
         if again.stats.success and again.objective < min_jerk.objective:
-            log(f"{'':>22}  the jerk-only reference is the solve back from delta = {min(fuel):g}")
+            log(f"{'':>22}  the jerk-only reference is the solve back from delta = {d:g}")
             min_jerk = again
     trade: list[tuple[float, Solution]] = []
     t_min, t_def = np.array(min_time.durations), np.array(Schedule().durations)

@@ -85,3 +85,33 @@ def test_fig4_kappa_is_one_in_the_gap_and_small_past_the_contacts(results, tmp_p
     assert sharp[np.abs(theta) > 1.05 * half].max() < 1e-6
     assert soft[np.abs(theta) > 1.05 * half].max() > sharp[np.abs(theta) > 1.05 * half].max()
     assert dataclasses.replace(results.min_jerk.params.backlash).psi1 == 1000.0
+
+
+def test_the_jerk_only_reference_is_the_lowest_found(monkeypatch, tmp_path):
+    """The sweep solves min-jerk again from the penalised optimum of least jerk, and takes it
+    as Table 3's reference where it beats the solve from the heuristic guess."""
+    base = _stand_in("min-jerk")
+    jerk_of = {"min-jerk": 3.0, "fuel-0.3": 1.0, "min-jerk-from-fuel-0.3": 0.5}
+    calls: list[tuple[str, str | None]] = []
+
+    class FakeOcp:
+        def __init__(self, options):
+            self.options = options
+
+        def guess_from_solution(self, warm):
+            return None
+
+    def fake_solve(ocp, folder, warm=None, guess=None, name=None):
+        calls.append((name, warm.meta.get("name") if warm is not None else None))
+        sol = dataclasses.replace(base, meta={"name": name}, options=ocp.options)
+        scale = jerk_of.get(name, 2.0)
+        sol.phases = [dataclasses.replace(p, jerk=scale * p.jerk) for p in base.phases]
+        sol.objective = sol.jerk
+        return sol
+
+    monkeypatch.setattr(R, "ShiftOcp", FakeOcp)
+    monkeypatch.setattr(R, "cached_solve", fake_solve)
+    res = R.solve_all(tmp_path, log=lambda s: None)
+    assert ("min-jerk-from-fuel-0.3", "fuel-0.3") in calls
+    assert res.min_jerk.meta["name"] == "min-jerk-from-fuel-0.3"
+    assert res.first_min_jerk.meta["name"] == "min-jerk"
