@@ -1,6 +1,7 @@
 """Benchmark of the OCPs: build and solve time and iterations per problem, against the naive
 formulation of the same NLP (CasADi's virtual machine instead of compiled C) in the same run; a
-mesh check (twice the shooting intervals, started from the coarse optimum; with
+mesh check (twice the shooting intervals, started from the coarse optimum, and the coarse grid
+again from the fine optimum, which compares the grids at one local optimum; with
 ``--mesh-substeps`` also the same grid on half the RK4 step, warm-started from it); the spread
 of the solve over starts a round-off away (the heuristic guess times 1 + 1e-9 N(0, 1),
 ``--spread K`` seeds); and the wall time of a whole ``gearshift reproduce``.
@@ -107,6 +108,11 @@ def main() -> None:
             fine, build = _run(problem, compiled=True, grid=Grid().refined(2), start=sol)
             entry["mesh_x2"] = _row(fine, build)
             entry["mesh_rel_change"] = fine.objective / sol.objective - 1.0
+            # and back onto the coarse grid from the fine optimum: where the fine solve found
+            # another local optimum, this compares the two grids at the same one
+            back, build = _run(problem, compiled=True, start=fine)
+            entry["mesh_back"] = _row(back, build)
+            entry["mesh_rel_change_same_optimum"] = fine.objective / back.objective - 1.0
         if args.mesh_substeps:
             # the same control grid integrated with half the RK4 step (VM: no new library)
             half = Grid().finer_substeps(2)
@@ -126,15 +132,19 @@ def main() -> None:
                 "all_succeeded": all(s["success"] for s in summary["solves"].values()),
                 "solves": len(summary["solves"]),
             }
-    print("| problem | status | iterations | solve [s] | naive solve [s] | speed-up | mesh x2 |")
-    print("|---|---|---|---|---|---|---|")
+    print(
+        "| problem | status | iterations | solve [s] | naive solve [s] | speed-up | mesh x2 "
+        "| mesh x2, same optimum |"
+    )
+    print("|---|---|---|---|---|---|---|---|")
     for problem, e in result["problems"].items():
         c = e["compiled"]
         naive = e.get("naive", {})
         print(
             f"| {problem} | {c['status']} | {c['iterations']} | {c['solve_time']:.1f} | "
             f"{naive.get('solve_time', float('nan')):.1f} | {e.get('speedup', float('nan')):.1f}x"
-            f" | {100 * e.get('mesh_rel_change', float('nan')):+.3f} % |"
+            f" | {100 * e.get('mesh_rel_change', float('nan')):+.3f} % "
+            f"| {100 * e.get('mesh_rel_change_same_optimum', float('nan')):+.3f} % |"
         )
     for problem, e in result["problems"].items():
         if e.get("spread"):
