@@ -56,6 +56,13 @@ def _run(
     return solve_robust(ocp, guess=guess, warm=warm), build
 
 
+def _rel_change(new: Solution, ref: Solution) -> float | None:
+    """Relative change of the objective, or None unless both solves succeeded."""
+    if not (new.stats.success and ref.stats.success):
+        return None
+    return new.objective / ref.objective - 1.0
+
+
 def _row(sol: Solution, build: float) -> dict[str, Any]:
     return {
         "status": sol.stats.status,
@@ -68,6 +75,10 @@ def _row(sol: Solution, build: float) -> dict[str, Any]:
         "durations": sol.durations,
         "rungs": [a["rung"] for a in sol.meta.get("attempts", [])],
     }
+
+
+def _pct(x: float | None) -> str:
+    return "-" if x is None else f"{100 * x:+.3f} %"
 
 
 def main() -> None:
@@ -107,18 +118,19 @@ def main() -> None:
             # from the coarse optimum: the fine grid nests it (same substeps, FOH nodes kept)
             fine, build = _run(problem, compiled=True, grid=Grid().refined(2), start=sol)
             entry["mesh_x2"] = _row(fine, build)
-            entry["mesh_rel_change"] = fine.objective / sol.objective - 1.0
-            # and back onto the coarse grid from the fine optimum: where the fine solve found
-            # another local optimum, this compares the two grids at the same one
-            back, build = _run(problem, compiled=True, start=fine)
-            entry["mesh_back"] = _row(back, build)
-            entry["mesh_rel_change_same_optimum"] = fine.objective / back.objective - 1.0
+            entry["mesh_rel_change"] = _rel_change(fine, sol)
+            if fine.stats.success:
+                # and back onto the coarse grid from the fine optimum: where the fine solve
+                # found another local optimum, this compares the two grids at the same one
+                back, build = _run(problem, compiled=True, start=fine)
+                entry["mesh_back"] = _row(back, build)
+                entry["mesh_rel_change_same_optimum"] = _rel_change(fine, back)
         if args.mesh_substeps:
             # the same control grid integrated with half the RK4 step (VM: no new library)
             half = Grid().finer_substeps(2)
             fine, build = _run(problem, compiled=False, grid=half, warm=sol)
             entry["substeps_x2"] = _row(fine, build)
-            entry["substeps_rel_change"] = fine.objective / sol.objective - 1.0
+            entry["substeps_rel_change"] = _rel_change(fine, sol)
         result["problems"][problem] = entry
         print(problem, json.dumps(entry, indent=1, default=float), flush=True)
     if not args.skip_reproduce:
@@ -143,8 +155,7 @@ def main() -> None:
         print(
             f"| {problem} | {c['status']} | {c['iterations']} | {c['solve_time']:.1f} | "
             f"{naive.get('solve_time', float('nan')):.1f} | {e.get('speedup', float('nan')):.1f}x"
-            f" | {100 * e.get('mesh_rel_change', float('nan')):+.3f} % "
-            f"| {100 * e.get('mesh_rel_change_same_optimum', float('nan')):+.3f} % |"
+            f" | {_pct(e.get('mesh_rel_change'))} | {_pct(e.get('mesh_rel_change_same_optimum'))} |"
         )
     for problem, e in result["problems"].items():
         if e.get("spread"):
