@@ -32,6 +32,7 @@ from .ocp import ENV_DT, Grid, OcpOptions, ShiftOcp, Solution, load_solution, sa
 from .ocp import solve_robust as _solve_robust
 
 _SOURCES = ("gearshift_env/model", "baselines/ocp.py", "baselines/multiphase.py")
+RESCUE_MAX_ITER = 2000  # IPOPT iterations per rung of the J* rescue
 _PHASE_OF_LABEL = {s.label: int(s.phase) for s in PHASES}
 
 
@@ -108,10 +109,9 @@ def optimal_cost(
     flat valley of the jerk + fuel problem, and a rung stopped at the default budget restarts
     the creep). Both solves are cached; the rescue's is returned where it ran.
     """
-    sol = cached_solve(_jstar_ocp(scenario, params), folder, name="jstar")
-    if sol.stats.success:
-        return sol
-    return cached_solve(_jstar_ocp(scenario, params, RESCUE_MAX_ITER), folder, name="jstar")
+    sol = _jstar_stages(scenario, params, folder, solve=True)
+    assert sol is not None
+    return sol
 
 
 def cached_optimal_cost(
@@ -120,26 +120,30 @@ def cached_optimal_cost(
     folder: str | Path | None = None,
 ) -> Solution | None:
     """``optimal_cost`` as far as it has been solved before, else None (nothing is solved)."""
-    found = None
-    for ocp in (_jstar_ocp(scenario, params), _jstar_ocp(scenario, params, RESCUE_MAX_ITER)):
-        if not solution_path(ocp, folder, "jstar").exists():
-            break
-        found = cached_solve(ocp, folder, name="jstar")
-        if found.stats.success:
-            break
-    return found
+    return _jstar_stages(scenario, params, folder, solve=False)
 
 
 def jstar(
     scenario: Scenario | None = None, folder: str | Path | None = None, solve: bool = True
 ) -> Solution | None:
     """``optimal_cost``; without ``solve`` only a cached one (None if it is not cached)."""
-    if solve:
-        return optimal_cost(scenario, folder=folder)
-    return cached_optimal_cost(scenario, folder=folder)
+    return _jstar_stages(scenario, None, folder, solve)
 
 
-RESCUE_MAX_ITER = 2000  # IPOPT iterations per rung of the J* rescue
+def _jstar_stages(
+    scenario: Scenario | None, params: Params | None, folder: str | Path | None, solve: bool
+) -> Solution | None:
+    """The J* procedure: the ladder at the default budget, then at ``RESCUE_MAX_ITER``; the
+    first success, else the last stage reached (without ``solve``: the last one cached)."""
+    found = None
+    for max_iter in (None, RESCUE_MAX_ITER):
+        ocp = _jstar_ocp(scenario, params, max_iter)
+        if not solve and not solution_path(ocp, folder, "jstar").exists():
+            break
+        found = cached_solve(ocp, folder, name="jstar")
+        if found.stats.success:
+            break
+    return found
 
 
 def _jstar_ocp(
