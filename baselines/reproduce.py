@@ -85,7 +85,7 @@ def solve_all(out: Path, log: Callable[[str], None] = print) -> Results:
     # reference
     solved = [d for d in fuel if fuel[d].stats.success]
     if solved:
-        d = min(solved, key=lambda d: fuel[d].jerk)
+        d = min(solved, key=lambda k: fuel[k].jerk)
         again = solve(f"min-jerk-from-fuel-{d:g}", OcpOptions(problem="min-jerk"), fuel[d])
         if again.stats.success and again.objective < min_jerk.objective:
             log(f"{'':>22}  the jerk-only reference is the solve back from delta = {d:g}")
