@@ -10,6 +10,7 @@ is of fourth order; the env and the OCP share it exactly.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 from . import state as S
@@ -55,6 +56,63 @@ def _squared_slope(a0: Any, a_mid: Any, a1: Any, h: Any) -> Any:
     return ((a1 - a0) ** 2 + 4.0 / 3.0 * (a0 - 2.0 * a_mid + a1) ** 2) / h
 
 
+def rk4_substep(
+    spec: PhaseSpec,
+    z: Any,
+    k1: Any,
+    u_mid: Any,
+    u_end: Any,
+    h: Any,
+    p: Params,
+    sc: Scenario,
+    ops: Any,
+) -> tuple[Any, Any, Any]:
+    """One RK4 substep of length h from z, whose slope k1 = rhs(z) is given; return
+    (z_end, slope at z_end, jerk over the substep).
+
+    Five evaluations of the phase dynamics: three RK4 stages, the slope at the end (the next
+    substep's k1 and alpha_tr there) and one at the Hermite midpoint for the jerk.
+    """
+    k2 = rhs(spec, _axpy(ops, z, h / 2, k1), u_mid, p, sc, ops)
+    k3 = rhs(spec, _axpy(ops, z, h / 2, k2), u_mid, p, sc, ops)
+    k4 = rhs(spec, _axpy(ops, z, h, k3), u_end, p, sc, ops)
+    z1 = ops.stack(
+        [z[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]) for i in range(S.N_Z)]
+    )
+    f1 = rhs(spec, z1, u_end, p, sc, ops)
+    a_mid = rhs(spec, _hermite_midpoint(ops, z, k1, z1, f1, h), u_mid, p, sc, ops)[S.W_TR]
+    return z1, f1, _squared_slope(k1[S.W_TR], a_mid, f1[S.W_TR], h)
+
+
+def substep_controls(ops: Any, u_a: Any, u_b: Any, n: int, j: int) -> tuple[Any, Any]:
+    """The first-order-hold controls at the midpoint and the end of substep j of n."""
+    u_end = _lerp(ops, u_a, u_b, (j + 1) / n) if j + 1 < n else u_b
+    return _lerp(ops, u_a, u_b, (j + 0.5) / n), u_end
+
+
+def rk4_chain(
+    z: Any,
+    u_a: Any,
+    u_b: Any,
+    duration: Any,
+    n: int,
+    slope: Callable[[Any, Any], Any],
+    step: Callable[[Any, Any, Any, Any, Any], tuple[Any, Any, Any]],
+    ops: Any,
+) -> tuple[Any, Any]:
+    """``n`` substeps ``step(z, k1, u_mid, u_end, h)`` from z with k1 = ``slope(z, u_a)``;
+    return (z_end, jerk). ``rk4_interval`` with the substep given as a callable (the OCP passes
+    one compiled function for all substeps)."""
+    h = duration / n
+    jerk = 0.0
+    k1 = slope(z, u_a)
+    for j in range(n):
+        u_mid, u_end = substep_controls(ops, u_a, u_b, n, j)
+        z, k1, dj = step(z, k1, u_mid, u_end, h)
+        jerk = jerk + dj
+    return z, jerk
+
+
 def rk4_interval(
     spec: PhaseSpec,
     z: Any,
@@ -68,24 +126,16 @@ def rk4_interval(
 ) -> tuple[Any, Any]:
     """Integrate one phase over ``duration`` with ``n`` RK4 substeps; return (z_end, jerk).
 
-    5 n + 1 evaluations of the phase dynamics: four stages per substep, one at each substep's
-    Hermite midpoint for the jerk, and one at the end (the first stage of the next substep
-    gives alpha_tr and the slope at each inner node).
+    5 n + 1 evaluations of the phase dynamics: ``rk4_substep`` n times after the slope at the
+    start (the first stage of the next substep gives alpha_tr and the slope at each inner node).
     """
-    h = duration / n
-    jerk = 0.0
-    k1 = rhs(spec, z, u_a, p, sc, ops)
-    for j in range(n):
-        um = _lerp(ops, u_a, u_b, (j + 0.5) / n)
-        u1 = _lerp(ops, u_a, u_b, (j + 1) / n) if j + 1 < n else u_b
-        k2 = rhs(spec, _axpy(ops, z, h / 2, k1), um, p, sc, ops)
-        k3 = rhs(spec, _axpy(ops, z, h / 2, k2), um, p, sc, ops)
-        k4 = rhs(spec, _axpy(ops, z, h, k3), u1, p, sc, ops)
-        z1 = ops.stack(
-            [z[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]) for i in range(S.N_Z)]
-        )
-        f1 = rhs(spec, z1, u1, p, sc, ops)
-        a_mid = rhs(spec, _hermite_midpoint(ops, z, k1, z1, f1, h), um, p, sc, ops)[S.W_TR]
-        jerk = jerk + _squared_slope(k1[S.W_TR], a_mid, f1[S.W_TR], h)
-        z, k1 = z1, f1
-    return z, jerk
+    return rk4_chain(
+        z,
+        u_a,
+        u_b,
+        duration,
+        n,
+        lambda z, u: rhs(spec, z, u, p, sc, ops),
+        lambda z, k1, u_mid, u_end, h: rk4_substep(spec, z, k1, u_mid, u_end, h, p, sc, ops),
+        ops,
+    )
