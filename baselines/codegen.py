@@ -21,9 +21,11 @@ from gearshift_env.codegen import cache_root, compile_cached, compiler
 # Lagrangian Hessian 2.7x faster). A library is compiled once per model change and then cached,
 # so the solve time decides. -fopenmp: the mapped shooting intervals run on all cores (default
 # min-jerk solve 38 s -> 30 s on 2 cores, the function evaluations 18.5 s -> 10.9 s).
-# With the backlash traverse at 0.25 ms substeps (97 MB of C) -O1 takes about 15 min of one
-# core, -O0 under 2 min: ``GEARSHIFT_NLP_OPT=-O0`` (the test suite sets it) trades solve speed
-# for that compile, in a library of its own.
+# With the backlash traverse at 0.25 ms substeps unrolled (16 per interval, 97 MB of C) -O1
+# took 18.5 min of one core and min-jerk 0.31 s per iteration; with every interval a chain of
+# calls of one substep (``baselines.ocp._interval``, 52 MB) -O1 takes 4.6 min and 0.21 s per
+# iteration (serial; -O2: 4.4 min, no faster). ``GEARSHIFT_NLP_OPT=-O0`` (the test suite sets
+# it) trades solve speed for a shorter compile, in a library of its own.
 CFLAGS = ("-O1", "-fopenmp", "-fPIC", "-shared")
 
 __all__ = ["CFLAGS", "cache_dir", "cache_root", "cflags", "compiled_library"]

@@ -5,8 +5,9 @@ step-size rule, actuator limits, path constraints, boundary conditions and cost 
 and the env:
 
 * every shooting interval is ``model.integrate.rk4_interval`` with first-order-hold controls and
-  the env's RK4 substeps; on the default grid at the default durations each interval is one env
-  step (4 ms), so a replay of the controls is the env's own rollout;
+  the env's RK4 substeps (each substep a call of one compiled ``rk4_substep``); on the default
+  grid at the default durations each interval is one env step (4 ms), so a replay of the
+  controls is the env's own rollout;
 * the applied control at the end of an interval obeys what ``model.actuators.limit_controls``
   enforces in the env (smoke and power caps and the two rate limits, from the interval's start
   state), so the env's limiter leaves an OCP control unchanged;
@@ -35,7 +36,13 @@ from gearshift_env.model import state as S
 from gearshift_env.model.actuators import fuel_limit_residuals, rate_room
 from gearshift_env.model.constraints import path_constraints
 from gearshift_env.model.cost import MIN_JERK, MIN_TIME, Weights, running_cost
-from gearshift_env.model.integrate import H_LASH, H_MAX, rk4_interval, substeps
+from gearshift_env.model.integrate import (
+    H_LASH,
+    H_MAX,
+    rk4_chain,
+    rk4_substep,
+    substeps,
+)
 from gearshift_env.model.params import Params, validate
 from gearshift_env.model.phases import PHASES, Phase, PhaseSpec, enter, rhs
 from gearshift_env.model.scenario import (
@@ -223,7 +230,7 @@ class _SymbolicWeights(NamedTuple):
     time: Any
 
 
-def _symbolic(p: ca.SX, side: str) -> tuple[_SymbolicWeights, Scenario]:
+def _symbolic(p: Any, side: str) -> tuple[_SymbolicWeights, Scenario]:
     """Cost weights and scenario whose numbers are entries of the parameter vector."""
     nw = len(WEIGHT_PARAMS)
     w = _SymbolicWeights(*(p[i] for i in range(nw)))
@@ -247,19 +254,43 @@ def parameter_vector(w: Weights, sc: Scenario, z0: Any, u0: Any) -> np.ndarray:
 _FUEL_SCALES = (10.0, 10.0, 1e4, 1e4, 1e4)
 
 
+def _interval(spec: PhaseSpec, n_sub: int, prm: Params, side: str) -> ca.Function:
+    """One shooting interval, ``rk4_interval`` with each substep a call of one SX function
+    (``rk4_substep``): the C of the interval and of its derivatives holds one substep, not
+    ``n_sub`` unrolled (the values are the same to the bit)."""
+    name = spec.phase.name.lower()
+    z, k1 = ca.SX.sym("z", S.N_Z), ca.SX.sym("k1", S.N_Z)
+    ua, um, ue = (ca.SX.sym(s, S.N_U) for s in ("u_a", "u_m", "u_e"))
+    h, p = ca.SX.sym("h"), ca.SX.sym("p", N_PARAMS)
+    _, sc = _symbolic(p, side)
+    step = ca.Function(
+        f"substep_{name}",
+        [z, k1, um, ue, h, p],
+        list(rk4_substep(spec, z, k1, um, ue, h, prm, sc, CASADI)),
+    )
+    slope = ca.Function(f"slope_{name}", [z, ua, p], [rhs(spec, z, ua, prm, sc, CASADI)])
+    Z, Ua, Ub = (ca.MX.sym(s, k) for s, k in (("z", S.N_Z), ("u_a", S.N_U), ("u_b", S.N_U)))
+    H, P = ca.MX.sym("h"), ca.MX.sym("p", N_PARAMS)
+
+    def substep(z: Any, k1: Any, u_mid: Any, u_end: Any, h: Any) -> tuple[Any, Any, Any]:
+        z_end, f_end, jerk = step(z, k1, u_mid, u_end, h, P)
+        return z_end, f_end, jerk
+
+    z_end, jerk = rk4_chain(Z, Ua, Ub, H, n_sub, lambda z, u: slope(z, u, P), substep, CASADI)
+    w, _ = _symbolic(P, side)
+    fuel = z_end[S.M_FUEL] - Z[S.M_FUEL]
+    return ca.Function(
+        f"interval_{name}", [Z, Ua, Ub, H, P], [z_end, running_cost(jerk, fuel, H, w), jerk]
+    )
+
+
 def _phase_block(spec: PhaseSpec, n: int, n_sub: int, prm: Params, side: str) -> PhaseBlock:
     """The multiple-shooting block of one phase, from the shared model functions."""
-    z, ua, ub, un = (
-        ca.SX.sym(s, k) for s, k in (("z", S.N_Z), ("u_a", S.N_U), ("u_b", S.N_U), ("u_n", S.N_U))
-    )
+    z, ua, un = ca.SX.sym("z", S.N_Z), ca.SX.sym("u_a", S.N_U), ca.SX.sym("u_n", S.N_U)
     h, p = ca.SX.sym("h"), ca.SX.sym("p", N_PARAMS)
-    w, sc = _symbolic(p, side)
+    _, sc = _symbolic(p, side)
     name = spec.phase.name.lower()
-    z_end, jerk = rk4_interval(spec, z, ua, ub, h, n_sub, prm, sc, CASADI)
-    fuel = z_end[S.M_FUEL] - z[S.M_FUEL]
-    interval = ca.Function(
-        f"interval_{name}", [z, ua, ub, h, p], [z_end, running_cost(jerk, fuel, h, w), jerk]
-    )
+    interval = _interval(spec, n_sub, prm, side)
     lim = prm.limits
     g_fuel = [
         r / k
@@ -660,7 +691,9 @@ def load_solution(path: str) -> Solution:
         options=OcpOptions(**opts),
         objective=meta["objective"],
         meta={
-            k: meta[k] for k in ("attempts", "total_iterations", "total_solve_time") if k in meta
+            k: meta[k]
+            for k in ("attempts", "total_iterations", "total_solve_time", "refreshed_from")
+            if k in meta
         },
         raw=raw,
     )
