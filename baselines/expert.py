@@ -78,11 +78,13 @@ def cached_solve(
     warm: Solution | None = None,
     guess: np.ndarray | None = None,
     name: str | None = None,
+    refreshed_from: str | None = None,
 ) -> Solution:
     """``solve_robust`` unless this exact problem was solved before (then it is loaded).
 
     Failed solves are stored too, with their status, so a resumed sweep does not repeat them;
-    delete the file to retry. ``name`` adds a readable prefix to the file name.
+    delete the file to retry. ``name`` adds a readable prefix to the file name;
+    ``refreshed_from`` names the stale file that ``warm`` was loaded from (``refresh``).
     """
     path = solution_path(ocp, folder, name)
     if path.exists():
@@ -90,9 +92,46 @@ def cached_solve(
         sol.meta["cached"] = str(path)
         return sol
     sol = _solve_robust(ocp, guess=guess, warm=warm)
+    if refreshed_from is not None:
+        sol.meta["refreshed_from"] = refreshed_from
     path.parent.mkdir(parents=True, exist_ok=True)
     save_solution(sol, str(path))
     return sol
+
+
+def refresh(folder: str | Path) -> list[dict[str, Any]]:
+    """Re-solve the stale solution files of ``folder`` (solved under other sources of the model
+    or the transcription) on the current ones, each from its own point and multipliers.
+
+    The current file replaces the stale one; its attempts say that it was warm-started and from
+    which file. A refactor that leaves the problem as it was so costs a few iterations per
+    optimum instead of the hours of the J* procedure afresh; where the problem did change, the
+    warm start fails over to the rest of the retry ladder. Returns one row per stale file.
+    """
+    folder = Path(folder)
+    rows = []
+    for path in sorted(folder.glob("*.npz")):
+        old = load_solution(str(path))
+        ocp = ShiftOcp(old.params, old.scenario, old.options)
+        name = path.stem.rpartition("-")[0] or None  # the key is hex: no "-" in it
+        current = solution_path(ocp, folder, name)
+        if current == path:
+            continue
+        if not old.raw:
+            raise ValueError(f"{path}: no NLP point to re-solve from; delete it to solve afresh")
+        sol = cached_solve(ocp, folder, warm=old, name=name, refreshed_from=path.name)
+        path.unlink()
+        rows.append(
+            {
+                "stale": path.name,
+                "current": current.name,
+                "status": sol.stats.status,
+                "iterations": sol.meta.get("total_iterations", sol.stats.iterations),
+                "objective_before": old.objective,
+                "objective": sol.objective,
+            }
+        )
+    return rows
 
 
 def optimal_cost(

@@ -115,6 +115,20 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     return 0 if all(s["success"] for s in summary["solves"].values()) else 1
 
 
+def cmd_refresh(args: argparse.Namespace) -> int:
+    """Re-solve the stale optima of a solution folder from their own points."""
+    from baselines.expert import refresh
+
+    rows = refresh(args.folder)
+    for r in rows:
+        print(
+            f"{r['stale']} -> {r['current']}: {r['status']}, {r['iterations']} it, "
+            f"objective {r['objective_before']:.6g} -> {r['objective']:.6g}"
+        )
+    print(f"{len(rows)} stale solution(s) re-solved in {args.folder}")
+    return 0 if all(r["status"] == "Solve_Succeeded" for r in rows) else 1
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     """Env throughput against peers measured in the same run; table + JSON."""
     from .bench import run, table
@@ -232,6 +246,11 @@ def main(argv: list[str] | None = None) -> int:
     rep = sub.add_parser("reproduce", help="the paper's Figs. 4, 6-10 and Table 3 (PNG + CSV)")
     rep.add_argument("--out", default="out/reproduce", help="output folder (resumable)")
     rep.set_defaults(func=cmd_reproduce)
+    fresh = sub.add_parser(
+        "refresh", help="re-solve the stale optima of a solution folder from their own points"
+    )
+    fresh.add_argument("folder", help="a solution folder, e.g. results/jstar")
+    fresh.set_defaults(func=cmd_refresh)
     bench = sub.add_parser("bench", help="env throughput against Pendulum, CartPole, SyncVectorEnv")
     bench.add_argument("--sizes", default="64,256,1024,4096", help="batch sizes N")
     bench.add_argument("--shifts", type=int, default=10, help="shifts per single-env run")

@@ -61,6 +61,44 @@ def test_env_rollout_is_a_feasible_point_of_the_transcription(min_jerk_ocp):
     assert f == pytest.approx(running, rel=1e-9)
 
 
+def test_a_shooting_interval_is_the_env_interval_to_the_bit():
+    """The OCP's interval (a chain of calls of one compiled substep) computes what
+    ``rk4_interval`` computes, the env's step, to the last bit, in every phase."""
+    import casadi as ca
+
+    from baselines.ocp import N_PARAMS, _interval, _symbolic, parameter_vector
+    from gearshift_env.casadi_ops import CASADI
+    from gearshift_env.model import state as S
+    from gearshift_env.model.cost import Weights, running_cost
+    from gearshift_env.model.integrate import rk4_interval
+    from gearshift_env.model.params import Params
+    from gearshift_env.model.phases import PHASES
+    from gearshift_env.model.scenario import Scenario
+    from gearshift_env.steady import shift_boundary
+
+    prm, sc = Params(), Scenario()
+    start = shift_boundary(prm, sc).start
+    p = parameter_vector(Weights(), sc, start.z, start.u)
+    z, ua, ub = ca.SX.sym("z", S.N_Z), ca.SX.sym("u_a", S.N_U), ca.SX.sym("u_b", S.N_U)
+    h, ps = ca.SX.sym("h"), ca.SX.sym("p", N_PARAMS)
+    w, scs = _symbolic(ps, sc.backlash_side)
+    rng = np.random.default_rng(0)
+    for spec, n in zip(PHASES, (2, 3, 16, 2), strict=True):
+        z_end, jerk = rk4_interval(spec, z, ua, ub, h, n, prm, scs, CASADI)
+        cost = running_cost(jerk, z_end[S.M_FUEL] - z[S.M_FUEL], h, w)
+        ref = ca.Function("ref", [z, ua, ub, h, ps], [z_end, cost, jerk])
+        args = (
+            np.asarray(start.z) * (1 + 0.01 * rng.standard_normal(S.N_Z)),
+            np.asarray(start.u) * (1 + 0.01 * rng.standard_normal(S.N_U)),
+            np.asarray(start.u) * (1 + 0.01 * rng.standard_normal(S.N_U)),
+            0.004,
+            p,
+        )
+        got = _interval(spec, n, prm, sc.backlash_side)(*args)
+        for a, b in zip(got, ref(*args), strict=True):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
 def test_refined_grid_embeds_the_coarse_one(min_jerk_ocp):
     """The mesh check's refined grid halves the intervals but keeps the RK4 substeps and the
     first-order-hold controls, so two refined intervals are one coarse interval: a coarse point
@@ -130,7 +168,18 @@ def test_nlp_optimisation_level_comes_from_the_environment(monkeypatch):
         cflags()
 
 
-def test_min_jerk_solve_and_replay_in_env(tmp_path):
+@pytest.fixture(scope="module")
+def min_jerk_solution(tmp_path_factory):
+    """The default min-jerk problem solved with the compiled NLP, in a solution folder."""
+    from baselines.expert import cached_solve
+
+    folder = tmp_path_factory.mktemp("solutions")
+    ocp = ShiftOcp(options=OcpOptions(problem="min-jerk"))
+    assert ocp.nlp.library is not None
+    return cached_solve(ocp, folder), folder
+
+
+def test_min_jerk_solve_and_replay_in_env(min_jerk_solution):
     """Solve the default min-jerk problem with the compiled NLP; the OCP replay policy in
     Gearshift-v0 lands on the OCP states and the env's episode cost equals the objective
     within 1 %. Solved twice through the solution cache: the second call loads the file."""
@@ -139,13 +188,11 @@ def test_min_jerk_solve_and_replay_in_env(tmp_path):
     import gearshift_env  # noqa: F401
     from baselines.expert import OcpReplayPolicy, cached_solve
 
-    ocp = ShiftOcp(options=OcpOptions(problem="min-jerk"))
-    assert ocp.nlp.library is not None
-    sol = cached_solve(ocp, tmp_path)
+    sol, folder = min_jerk_solution
     print(sol.stats, sol.meta)
     assert sol.stats.status == "Solve_Succeeded" and sol.stats.success, sol.meta
     assert sol.stats.max_violation <= 1e-6
-    again = cached_solve(ShiftOcp(options=OcpOptions(problem="min-jerk")), tmp_path)
+    again = cached_solve(ShiftOcp(options=OcpOptions(problem="min-jerk")), folder)
     assert "cached" in again.meta and again.objective == sol.objective
     env = gym.make("Gearshift-v0", weights={"fuel": 0.0})
     _, info = env.reset(seed=0)
@@ -165,6 +212,26 @@ def test_min_jerk_solve_and_replay_in_env(tmp_path):
     assert worst < 1e-5
     assert term and info["shift"]["success"] and info["shift"]["within_tolerance"]
     assert info["shift"]["J"] == pytest.approx(sol.objective, rel=0.01)
+
+
+def test_refresh_resolves_a_stale_optimum_from_its_own_point(min_jerk_solution, tmp_path):
+    """A solution file under another key (as after a change of the sources) is re-solved on the
+    current NLP from its own point and multipliers, to an optimum no worse than it, and replaced
+    by the file under the current key; a second refresh finds nothing stale."""
+    from baselines.expert import refresh, solution_path
+
+    sol, _ = min_jerk_solution
+    stale = tmp_path / f"old-{'0' * 24}.npz"
+    save_solution(sol, str(stale))
+    rows = refresh(tmp_path)
+    print(rows)
+    current = solution_path(ShiftOcp(options=OcpOptions(problem="min-jerk")), tmp_path, "old")
+    assert [r["current"] for r in rows] == [current.name] and not stale.exists()
+    assert rows[0]["status"] == "Solve_Succeeded" and rows[0]["objective_before"] == sol.objective
+    assert rows[0]["objective"] <= sol.objective * (1 + 1e-6)
+    fresh = load_solution(str(current))
+    assert fresh.stats.success and fresh.meta["refreshed_from"] == stale.name
+    assert refresh(tmp_path) == []
 
 
 def test_cached_solve_resumes_without_solving_again(min_jerk_ocp, tmp_path, monkeypatch):
