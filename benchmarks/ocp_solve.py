@@ -7,7 +7,7 @@ of the solve over starts a round-off away (the heuristic guess times 1 + 1e-9 N(
 ``--spread K`` seeds); and the wall time of a whole ``gearshift reproduce``.
 
     python benchmarks/ocp_solve.py [--problems min-jerk ...] [--skip-naive] [--skip-mesh]
-        [--mesh-substeps] [--spread K] [--skip-reproduce]
+        [--naive-problems P ...] [--mesh-substeps] [--spread K] [--skip-reproduce]
         [--out results/benchmarks/ocp_solve.json]
 
 Solves go through the retry ladder (``solve_robust``); times and iterations are the ladder's
@@ -22,6 +22,7 @@ import json
 import platform
 import tempfile
 import time
+from pathlib import Path
 from typing import Any
 
 import casadi as ca
@@ -84,6 +85,9 @@ def _pct(x: float | None) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--skip-naive", action="store_true")
+    ap.add_argument(
+        "--naive-problems", nargs="+", choices=PROBLEMS, default=None, help="naive only for these"
+    )
     ap.add_argument("--skip-mesh", action="store_true")
     ap.add_argument("--mesh-substeps", action="store_true", help="also halve the RK4 steps")
     ap.add_argument("--problems", nargs="+", choices=PROBLEMS, default=list(PROBLEMS))
@@ -103,11 +107,12 @@ def main() -> None:
         entry: dict[str, Any] = {}
         sol, build = _run(problem, compiled=True)
         entry["compiled"] = _row(sol, build)
+        print(problem, "compiled:", json.dumps(entry["compiled"], default=float), flush=True)
         if args.spread:
             entry["spread"] = [
                 _row(*_run(problem, compiled=True, noise_seed=k)) for k in range(args.spread)
             ]
-        if not args.skip_naive:
+        if not args.skip_naive and (args.naive_problems is None or problem in args.naive_problems):
             naive, build = _run(problem, compiled=False)
             entry["naive"] = _row(naive, build)
             entry["speedup"] = entry["naive"]["solve_time"] / entry["compiled"]["solve_time"]
@@ -133,6 +138,7 @@ def main() -> None:
             entry["substeps_rel_change"] = _rel_change(fine, sol)
         result["problems"][problem] = entry
         print(problem, json.dumps(entry, indent=1, default=float), flush=True)
+        _write(args.out, result)  # after every problem: an interrupted run keeps what it measured
     if not args.skip_reproduce:
         from baselines.reproduce import reproduce
 
@@ -171,10 +177,16 @@ def main() -> None:
             )
     if "reproduce" in result:
         print(f"gearshift reproduce: {result['reproduce']['wall_time']:.0f} s")
-    from pathlib import Path
+    _write(args.out, result)
 
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(result, indent=2, default=float))
+
+def _write(out: str, result: dict[str, Any]) -> None:
+    """Write the JSON atomically."""
+    path = Path(out)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(result, indent=2, default=float))
+    tmp.replace(path)
 
 
 if __name__ == "__main__":
