@@ -103,10 +103,12 @@ def refresh(folder: str | Path) -> list[dict[str, Any]]:
     """Re-solve the stale solution files of ``folder`` (solved under other sources of the model
     or the transcription) on the current ones, each from its own point and multipliers.
 
-    The current file replaces the stale one; its attempts say that it was warm-started and from
-    which file. A refactor that leaves the problem as it was so costs a few iterations per
-    optimum instead of the hours of the J* procedure afresh; where the problem did change, the
-    warm start fails over to the rest of the retry ladder. Returns one row per stale file.
+    The current file replaces the stale one; its attempts say that it was warm-started, its
+    ``refreshed_from`` from which file. A refactor that leaves the problem as it was so costs
+    the re-convergence from a point near an optimum (74 to 1967 iterations for the shipped J*,
+    which creep on from their tolerance) instead of the J* procedure afresh, and keeps each
+    optimum's basin; where the problem did change, the warm start fails over to the rest of the
+    retry ladder. Returns one row per stale file.
     """
     folder = Path(folder)
     rows = []
