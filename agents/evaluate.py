@@ -13,7 +13,8 @@ scenario whose J* did not solve is flagged and left out of the mean gap, never s
 
 Policies (``load_policy``): a stable-baselines3 model (a run folder or its ``model.zip``, with
 ``vecnormalize.pkl`` beside it; a residual one, ``agents.residual``, acts on the heuristic as its
-run card says), ``heuristic``, ``ocp-replay`` (J*'s controls open loop),
+run card says), ``heuristic``, a gains file of ``gearshift tune`` (the heuristic with those
+gains, named by the file), ``ocp-replay`` (J*'s controls open loop),
 ``shrinking-horizon`` (J* re-solved from the env's state), ``random``.
 """
 
@@ -93,6 +94,8 @@ def _sb3_policy(path: Path) -> PolicySpec:
     """A saved SB3 model with its observation normalisation (from ``gearshift train``)."""
     from stable_baselines3 import PPO, SAC
 
+    from baselines.heuristic import Gains
+
     folder = path if path.is_dir() else path.parent
     model_file = path / "model.zip" if path.is_dir() else path
     norm_file = folder / "vecnormalize.pkl"
@@ -123,7 +126,8 @@ def _sb3_policy(path: Path) -> PolicySpec:
             from .residual import ResidualPolicy
 
             scale, every = config["residual_scale"], config["residual_every"]
-            return ResidualPolicy(env, lambda obs: act(obs, {}), scale, every)
+            gains = Gains(**config["residual_gains"]) if config.get("residual_gains") else None
+            return ResidualPolicy(env, lambda obs: act(obs, {}), scale, every, gains)
 
         return act
 
@@ -151,10 +155,16 @@ def load_policy(spec: str, seed: int = 0) -> PolicySpec:
             "shrinking-horizon", lambda env, j: _info_policy(ShrinkingHorizonPolicy(j)), True
         )
     path = Path(spec)
+    if path.suffix == ".json" and path.is_file():
+        from baselines.tune import load_gains
+
+        gains = load_gains(path)
+        return PolicySpec(path.stem, lambda env, j: _info_policy(HeuristicPolicy(env, gains)))
     if path.exists():
         return _sb3_policy(path)
     raise ValueError(
-        f"unknown policy {spec!r}: a model path, heuristic, ocp-replay, shrinking-horizon, random"
+        f"unknown policy {spec!r}: a model path, a gains file, heuristic, ocp-replay, "
+        "shrinking-horizon, random"
     )
 
 

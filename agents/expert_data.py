@@ -26,6 +26,7 @@ import numpy as np
 
 import gearshift_env  # noqa: F401  (registers the envs)
 from gearshift_env.model.scenario import NUMERIC_FIELDS, Scenario, scenario_numbers
+from gearshift_env.vector import training_pool
 
 DATASET_ID = "gearshift/optimal-v0"
 
@@ -47,14 +48,7 @@ class Demonstration:
 
 def demonstration_scenarios(n: int, pool_seed: int = 0) -> list[Scenario]:
     """The first ``n`` scenarios of the training pool of ``GearshiftRandom-v0``."""
-    venv: Any = gym.make_vec(
-        "GearshiftRandom-v0",
-        1,
-        vectorization_mode="vector_entry_point",
-        scenario_pool=n,
-        pool_seed=pool_seed,
-    ).unwrapped
-    return venv.pool_scenarios()
+    return training_pool(n, pool_seed)
 
 
 def record_demonstrations(

@@ -13,6 +13,9 @@ punishes a control that jumps from one 4 ms step to the next (the heuristic with
 between decisions explores without paying for that, and a shift is 400 / ``every`` decisions.
 The learner observes the env's observation and the residual now (3 more entries).
 
+The base may be the heuristic with other gains (``gains``, for example the tuned ones of
+``baselines.tune``); the run card keeps their values.
+
 ``ResidualVecEnv`` wraps the SB3 adapter for training (all envs decide together; an env whose
 shift ends between two decisions starts the next one on the heuristic alone until the next
 decision); ``ResidualPolicy`` is the same sum in one ``GearshiftEnv`` (``agents.evaluate``
@@ -27,7 +30,7 @@ import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvStepReturn, VecEnvWrapper
 
-from baselines.heuristic import HeuristicController, HeuristicPolicy, action_from
+from baselines.heuristic import Gains, HeuristicController, HeuristicPolicy, action_from
 from gearshift_env.model.scenario import scenario_of
 
 from .vec_env import GearshiftSb3VecEnv
@@ -88,8 +91,8 @@ def check_scale(scale: float) -> float:
 class BatchedHeuristic:
     """One heuristic controller per env of a ``GearshiftVectorEnv``, rebuilt at each shift."""
 
-    def __init__(self, venv: Any) -> None:
-        self.venv = venv
+    def __init__(self, venv: Any, gains: Gains | None = None) -> None:
+        self.venv, self.gains = venv, gains
         self.side = venv.template.base_scenario.backlash_side
         self.controllers: list[HeuristicController | None] = [None] * venv.num_envs
 
@@ -101,7 +104,7 @@ class BatchedHeuristic:
             c = self.controllers[i]
             if info["time"][i] == 0.0 or c is None:  # a new shift: its scenario's controller
                 sc = scenario_of(v.scenarios[i].tolist(), self.side)
-                c = self.controllers[i] = HeuristicController(v.params, sc, v.schedule)
+                c = self.controllers[i] = HeuristicController(v.params, sc, v.schedule, self.gains)
             out[i] = action_from(c, info, v.dt, i)
         return out
 
@@ -112,7 +115,13 @@ class ResidualVecEnv(VecEnvWrapper):
     One step of this env is ``every`` steps of the shifts; its reward is their sum.
     """
 
-    def __init__(self, venv: GearshiftSb3VecEnv, scale: float = SCALE, every: int = EVERY) -> None:
+    def __init__(
+        self,
+        venv: GearshiftSb3VecEnv,
+        scale: float = SCALE,
+        every: int = EVERY,
+        gains: Gains | None = None,
+    ) -> None:
         space = venv.observation_space
         assert isinstance(space, gym.spaces.Box)
         extra = np.ones(N_EXTRA, np.float32)
@@ -122,7 +131,7 @@ class ResidualVecEnv(VecEnvWrapper):
         super().__init__(venv, observation_space=obs_space)
         self.scale = check_scale(scale)
         self.inner = venv
-        self.base = BatchedHeuristic(venv.venv)
+        self.base = BatchedHeuristic(venv.venv, gains)
         self.ramp = Ramp(venv.num_envs, every)
         self._targets: np.ndarray | None = None
 
@@ -161,8 +170,15 @@ class ResidualPolicy:
     """The residual agent in one ``GearshiftEnv``: ``residual(learner_obs) -> [-1, 1]^3`` every
     ``every`` steps, ramped onto the heuristic's action (``action = policy(obs, info)``)."""
 
-    def __init__(self, env: Any, residual: Any, scale: float = SCALE, every: int = EVERY) -> None:
-        self.base = HeuristicPolicy(env)
+    def __init__(
+        self,
+        env: Any,
+        residual: Any,
+        scale: float = SCALE,
+        every: int = EVERY,
+        gains: Gains | None = None,
+    ) -> None:
+        self.base = HeuristicPolicy(env, gains)
         self.residual, self.scale = residual, check_scale(scale)
         self.ramp = Ramp(1, every)
 

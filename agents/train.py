@@ -34,6 +34,8 @@ from typing import Any
 
 import numpy as np
 
+from baselines.heuristic import Gains
+
 from . import residual as residual_agents
 
 # Defaults for this task. PPO: rollouts of 16 envs x 256 steps (ten shifts per env update
@@ -97,6 +99,7 @@ class TrainConfig:
     bc_epochs: int = 1000
     bc_log_std: float = -1.6  # PPO's exploration after BC: std 0.2 of the action range
     residual: str | None = None  # "heuristic": learn a correction of it (agents.residual)
+    residual_gains: dict[str, Any] | None = None  # the heuristic base's gains (default: its own)
     residual_scale: float = residual_agents.SCALE  # the residual's reach, in action-range units
     residual_every: int = residual_agents.EVERY  # env steps per residual decision (ramped between)
     progress_bar: bool = True
@@ -112,6 +115,10 @@ class TrainConfig:
                 raise ValueError(
                     f"invalid residual = {self.residual!r}: one of {residual_agents.BASES}"
                 )
+            if self.residual_gains is not None:
+                unknown = set(self.residual_gains) - set(Gains.__dataclass_fields__)
+                if unknown:
+                    raise ValueError(f"unknown residual_gains {sorted(unknown)}")
             residual_agents.check_scale(self.residual_scale)
             residual_agents.Ramp(1, self.residual_every)  # checks the interval
         unknown = set(self.hyperparameters) - set(DEFAULTS[self.algo])
@@ -191,7 +198,8 @@ def make_env(config: TrainConfig, seed: int) -> Any:
     if config.residual is not None:
         from .residual import ResidualVecEnv
 
-        inner = ResidualVecEnv(inner, config.residual_scale, config.residual_every)
+        gains = Gains(**config.residual_gains) if config.residual_gains else None
+        inner = ResidualVecEnv(inner, config.residual_scale, config.residual_every, gains)
     venv = VecMonitor(inner)
     venv.seed(seed)
     gamma = config.merged()["gamma"]
@@ -359,4 +367,6 @@ def _config_dict(config: TrainConfig) -> dict[str, Any]:
     if d["residual"] is None:
         # as in the run cards written before residual policies
         del d["residual"], d["residual_scale"], d["residual_every"]
+    if d.get("residual_gains") is None:
+        d.pop("residual_gains", None)  # as in the run cards written before tuned bases
     return json.loads(json.dumps(d, default=str))

@@ -11,7 +11,14 @@
 
 Torque is allocated to fuel and generator by inverting the model's own engine-torque and
 generator-loss functions. The controller is the first baseline of the project and the initial
-guess generator of the OCP.
+guess generator of the OCP (with the default ``Gains``, set by hand).
+
+Options of ``Gains`` that the defaults leave off, for the tuned controller of ``baselines.tune``:
+``unwind`` (phase 1 plans the shaft twist instead of the torque ramp, so that the gear comes out
+with the shaft at the free transmission's drag torque and nothing rings in neutral, and pushes
+the vehicle ahead by ``precompensate`` times the speed it will lose until the lash closes),
+``sync_fuel`` (phase 2 keeps fuel on, the generator braking the difference, so the turbo keeps
+spinning) and ``tau_fuel`` (phase 3b low-passes the fuel command).
 """
 
 from __future__ import annotations
@@ -40,6 +47,31 @@ def _cosine_step(s: float) -> float:
     return 0.5 * (1.0 - math.cos(math.pi * s))
 
 
+def _to_rest(s: float) -> tuple[float, float, float]:
+    """0.5 s^3 (1 - s)^2 and its first two derivatives: zero value, slope and curvature at 0,
+    zero value and slope at 1, curvature 1 at 1 (with ``_quintic``, a quintic to any end
+    curvature)."""
+    s = min(max(s, 0.0), 1.0)
+    return (
+        0.5 * s**3 * (1 - s) ** 2,
+        0.5 * s * s * (1 - s) * (3 - 5 * s),
+        s * (3 - 12 * s + 10 * s * s),
+    )
+
+
+def _bump(s: float) -> tuple[float, float, float]:
+    """64 s^3 (1 - s)^3 (peak 1 at s = 1/2) and its first two derivatives; flat at both ends."""
+    s = min(max(s, 0.0), 1.0)
+    return (
+        64 * s**3 * (1 - s) ** 3,
+        192 * s * s * (1 - s) ** 2 * (1 - 2 * s),
+        384 * s * (1 - s) * (1 - 5 * s + 5 * s * s),
+    )
+
+
+_BUMP_AREA = 64 / 140  # integral of _bump over [0, 1]: 64 B(4, 4)
+
+
 def _quintic(s: float) -> tuple[float, float, float]:
     """Smoothstep of order 5 and its first two derivatives (zero slope/curvature at ends)."""
     s = min(max(s, 0.0), 1.0)
@@ -66,6 +98,12 @@ class Gains:
     k_twist: float = 60_000.0  # N m/rad, crank torque per rad of net twist error
     d_twist: float = 2_800.0  # N m s/rad, crank torque per rad/s of twist-rate error
     k_wheel: float = 5.0  # 1/s, wheel-speed correction of the shaft torque reference
+    sync_fuel: float = 0.0  # mg/cycle kept on while the generator brakes in synchronisation
+    precompensate: float = 1.0  # share of the predicted speed loss gained ahead (``unwind``)
+    tau_fuel: float = 0.0  # s, low-pass of the fuel command after the lash closed (0: none)
+    unwind: bool = False  # torque phase: plan the shaft twist (True) instead of the torque ramp
+    k_twist1: float = 60_000.0  # N m/rad, as k_twist, in the torque phase (``unwind``)
+    d_twist1: float = 2_800.0  # N m s/rad, as d_twist, in the torque phase (``unwind``)
 
 
 class HeuristicController:
@@ -139,6 +177,8 @@ class HeuristicController:
         spec = PHASES[phase]
         zdot = rhs(spec, z, u_prev, p, sc, FLOAT)  # the model's own rates at this state
         m_ds, dw_w = shaft_torque_at(spec, z, zdot, p), zdot[S.W_W]
+        if phase == Phase.TORQUE and self.gains.unwind:
+            return self._fuel_and_gen(self._unwind(z, zdot, tau, durations), 0.0, z)
         if phase == Phase.TORQUE:
             if "m0" not in plan:
                 plan["m0"] = engine_torque(u_prev[S.U_MF], w_e, z[S.P_IM], z[S.P_EM], p.engine)
@@ -162,6 +202,11 @@ class HeuristicController:
                 ),
                 err,
             )
+            if self.gains.sync_fuel > 0.0:
+                # keep the turbo spinning: fuel on, the generator brakes the difference
+                m_fuel = engine_torque(self.gains.sync_fuel, w_e, z[S.P_IM], z[S.P_EM], p.engine)
+                p_brake = self.gen_power_for(max(m_fuel - m_gs, 0.0) * w_e, w_e)
+                return self._fuel_and_gen(m_gs, p_brake, z, assist=0.0)
             m_drag = engine_torque(0.0, w_e, z[S.P_IM], z[S.P_EM], p.engine)
             if m_gs < m_drag:
                 return [0.0, 0.0, self.gen_power_for((m_drag - m_gs) * w_e, w_e)]
@@ -219,7 +264,58 @@ class HeuristicController:
             - g.d_twist * (dnet - dnet_ref)
         )
         fade = min(1.0, max(0.0, (1.0 - s3) / 0.25))  # P_gen and E_gen must end at zero
-        return self._fuel_and_gen(m_gs, p_gen, z, assist=g.gen_assist * fade)
+        u = self._fuel_and_gen(m_gs, p_gen, z, assist=g.gen_assist * fade)
+        if g.tau_fuel > 0.0:  # the exhaust pressure follows the fuel within milliseconds:
+            # a fuel that still moves at the end misses the stationarity of p_em (eq. 28)
+            u[S.U_MF] = u_prev[S.U_MF] + (u[S.U_MF] - u_prev[S.U_MF]) * min(1.0, dt / g.tau_fuel)
+        return u
+
+    def _unwind(self, z: Any, zdot: Any, tau: float, durations: tuple[float, ...]) -> float:
+        """Genset torque of the torque phase that leaves the shaft free to disengage.
+
+        A flatness feed-forward of a net-twist profile plus PD feedback on the twist. The
+        profile bumps the twist over the first ``hold_fraction`` of the phase, so that the
+        vehicle gains ``precompensate`` times the wheel speed it is predicted to lose until
+        the lash closes (the torque gap of phases 2 and 3a), then runs along a quintic to the
+        twist of the shaft's torque in neutral, at rest, and with the curvature at which the
+        lumped dynamics (eqs. 13-18) need zero genset torque at the phase end (eq. 28). That
+        torque is the drag reaction of the free transmission (about ``-i_fd b_tr w_tr``), at
+        which the transmission's acceleration is the same coupled and free (eqs. 19-22): it
+        runs on without ringing on the shaft.
+        """
+        p, sc, d, g, plan = self.p, self.sc, self.p.driveline, self.gains, self._plan
+        t1, hold = durations[0], g.hold_fraction * durations[0]
+        net, dnet = z[S.TH_TW] - z[S.TH_BL], zdot[S.TH_TW] - zdot[S.TH_BL]
+        ig, j1, j_veh = sc.i_g1 * d.i_fd, d.j_genset + d.j_tr12, sc.j_veh(p)
+        load = road_load(z[S.W_W], p, sc, FLOAT)
+        w_tr_end = z[S.W_TR] + zdot[S.W_TR] * max(t1 - tau, 0.0)
+        m_free = -d.i_fd * d.b_tr * w_tr_end / (1.0 - d.j_tr12 / (j1 * sc.i_g1**2))
+        if "net0" not in plan:
+            m0 = d.k_ds * net
+            loss = (
+                ((m0 + m_free) / 2 - load) * (t1 - hold) + (m_free - load) * durations[1]
+            ) / j_veh - load * durations[2] / j_veh  # wheel speed lost until contact
+            plan["net0"] = net
+            plan["bump"] = -g.precompensate * loss * j_veh / (d.k_ds * _BUMP_AREA * t1)
+        net0 = plan["net0"]
+        net_end = m_free / d.k_ds
+        curv_end = -m_free / (ig * ig * j1) - (m_free - load) / j_veh
+        b, db, ddb = _bump(tau / t1)
+        span = t1 - hold
+        q, dq, ddq = _quintic((tau - hold) / span)
+        r, dr, ddr = _to_rest((tau - hold) / span)
+        amp = plan["bump"]
+        ref = net0 + amp * b + (net_end - net0) * q + curv_end * span**2 * r
+        dref = amp * db / t1 + ((net_end - net0) * dq + curv_end * span**2 * dr) / span
+        ddref = amp * ddb / t1**2 + (net_end - net0) * ddq / span**2 + curv_end * ddr
+        m_ds_ref = d.k_ds * ref + d.b_ds * dref
+        dw_w_ref = (m_ds_ref - load) / j_veh
+        return (
+            j1 * ig * (dw_w_ref + ddref)
+            + m_ds_ref / ig
+            - g.k_twist1 * (net - ref)
+            - g.d_twist1 * (dnet - dref)
+        )
 
 
 def physical_to_action(u: Any, p: Params) -> np.ndarray:

@@ -144,6 +144,14 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _gains_arg(path: str | None) -> dict[str, Any] | None:
+    import dataclasses
+
+    from baselines.tune import load_gains
+
+    return None if path is None else dataclasses.asdict(load_gains(path))
+
+
 def cmd_train(args: argparse.Namespace) -> int:
     """Train PPO or SAC (resumes the run in --out if it has checkpoints)."""
     from agents.train import TrainConfig, train
@@ -160,6 +168,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         bc_dataset=args.bc,
         bc_epochs=args.bc_epochs,
         residual=args.residual,
+        residual_gains=_gains_arg(args.residual_gains),
         progress_bar=not args.no_progress,
         **{  # the residual's reach and interval default to TrainConfig's
             k: v
@@ -175,6 +184,21 @@ def cmd_train(args: argparse.Namespace) -> int:
     card = json.loads((Path(out) / "run_card.json").read_text())
     print(f"{card['status']}: {card['timesteps_done']} steps, {card['wall_time_s']:.0f} s; {path}")
     return 0 if card["status"] == "finished" else 3
+
+
+def cmd_tune(args: argparse.Namespace) -> int:
+    """CMA-ES search of the heuristic's gains on training-pool scenarios (resumable)."""
+    from baselines.tune import tune
+
+    tune(
+        args.out,
+        generations=args.generations,
+        n_scenarios=args.n_scenarios,
+        pool_seed=args.pool_seed,
+        seed=args.seed,
+    )
+    print(f"wrote {args.out}")
+    return 0
 
 
 def cmd_demonstrations(args: argparse.Namespace) -> int:
@@ -271,10 +295,20 @@ def main(argv: list[str] | None = None) -> int:
     tr.add_argument("--bc", default=None, help="behaviour-clone from this dataset folder first")
     tr.add_argument("--bc-epochs", type=int, default=1000)
     tr.add_argument("--residual", default=None, help="learn a correction of this base (heuristic)")
+    tr.add_argument(
+        "--residual-gains", default=None, help="gains file of the heuristic base (gearshift tune)"
+    )
     tr.add_argument("--residual-scale", type=float, default=None, help="residual reach")
     tr.add_argument("--residual-every", type=int, default=None, help="env steps per decision")
     tr.add_argument("--no-progress", action="store_true", help="no progress bar")
     tr.set_defaults(func=cmd_train)
+    tune = sub.add_parser("tune", help="tune the heuristic's gains by CMA-ES (resumable)")
+    tune.add_argument("--out", default="results/heuristic/heuristic-tuned.json", help="gains file")
+    tune.add_argument("--generations", type=int, default=120)
+    tune.add_argument("--n-scenarios", type=int, default=16, help="training-pool scenarios")
+    tune.add_argument("--pool-seed", type=int, default=7)
+    tune.add_argument("--seed", type=int, default=0, help="seed of the search")
+    tune.set_defaults(func=cmd_tune)
     demo = sub.add_parser("demonstrations", help="OCP demonstrations as a Minari dataset")
     demo.add_argument("--n", type=int, default=24, help="training-pool scenarios")
     demo.add_argument("--pool-seed", type=int, default=0)
@@ -283,7 +317,9 @@ def main(argv: list[str] | None = None) -> int:
     demo.set_defaults(func=cmd_demonstrations)
     ev = sub.add_parser("evaluate", help="score a policy against J* on the evaluation protocol")
     ev.add_argument(
-        "policy", help="model path, or heuristic, ocp-replay, shrinking-horizon, random"
+        "policy",
+        help="model path, gains file (gearshift tune), heuristic, ocp-replay, "
+        "shrinking-horizon, random",
     )
     ev.add_argument("--scenarios", choices=["all", "default", "held-out"], default="all")
     ev.add_argument("--out", default=None, help="folder (default out/evaluate/POLICY)")

@@ -343,6 +343,20 @@ class GearshiftVectorEnv(VectorEnv):
         return info
 
 
+def training_pool(n: int, pool_seed: int = 0) -> list[Scenario]:
+    """The first ``n`` scenarios of the training pool of ``GearshiftRandom-v0``."""
+    import gymnasium as gym
+
+    venv: Any = gym.make_vec(
+        "GearshiftRandom-v0",
+        1,
+        vectorization_mode="vector_entry_point",
+        scenario_pool=n,
+        pool_seed=pool_seed,
+    ).unwrapped
+    return list(venv.pool_scenarios())
+
+
 def _rows(mask: np.ndarray, like: np.ndarray) -> np.ndarray:
     """``mask`` over envs, shaped to broadcast against ``like`` (N, ...)."""
     return mask.reshape(mask.shape + (1,) * (like.ndim - 1))

@@ -223,12 +223,24 @@ def test_residual_agent_acts_alike_batched_and_in_the_single_env(scenario):
 
 
 def test_a_residual_run_trains_and_is_evaluated_on_the_heuristic(tmp_path, jstar_folder):
+    import gymnasium as gym
+
+    from baselines.heuristic import Gains
+
+    gains = Gains(unwind=True, sync_fuel=5.0)  # a base of other gains, as a tuned one
     config = dataclasses.replace(
-        _config("ppo", 128), residual="heuristic", residual_scale=0.2, residual_every=8
+        _config("ppo", 128),
+        residual="heuristic",
+        residual_scale=0.2,
+        residual_every=8,
+        residual_gains=dataclasses.asdict(gains),
     )
     train(config, tmp_path / "run")
     card = json.loads((tmp_path / "run" / "run_card.json").read_text())
     assert card["config"]["residual"] == "heuristic" and card["config"]["residual_every"] == 8
+    assert Gains(**card["config"]["residual_gains"]) == gains
+    policy = load_policy(str(tmp_path / "run")).make(gym.make("Gearshift-v0"), None)
+    assert policy.base.gains == gains  # type: ignore[attr-defined]  # evaluated on that base
     result = evaluate(
         load_policy(str(tmp_path / "run")), "default", jstar_folder, out=tmp_path / "ev"
     )
@@ -238,6 +250,8 @@ def test_a_residual_run_trains_and_is_evaluated_on_the_heuristic(tmp_path, jstar
         TrainConfig(residual="pid")
     with pytest.raises(ValueError, match="scale"):
         TrainConfig(residual="heuristic", residual_scale=0.0)
+    with pytest.raises(ValueError, match="kp_synch"):
+        TrainConfig(residual="heuristic", residual_gains={"kp_synch": 1.0})
 
 
 def test_overview_gives_the_spread_of_an_agent_over_its_seeds(tmp_path):

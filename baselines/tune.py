@@ -1,0 +1,235 @@
+"""Tuning the heuristic controller's gains by CMA-ES on training-pool scenarios.
+
+The heuristic (``baselines.heuristic``) is a rule-based controller with a dozen gains. Its
+default gains were set by hand; this module searches them for the smallest episode cost J of
+``Gearshift-v0`` over scenarios of the training pool of ``GearshiftRandom-v0`` (never the
+evaluation protocol's held-out ones): the objective is the mean of log J, so that no scenario
+dominates by its scale. The search is CMA-ES (Hansen 2016, "The CMA Evolution Strategy: A
+Tutorial", with its default population and learning rates) in the logarithm of the positive
+gains; booleans are held at their start values.
+
+The search state is written after every generation (atomically, JSON), and the same command on
+the same output resumes from it with every finished generation kept.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+import gearshift_env  # noqa: F401  (registers the envs)
+from gearshift_env.model.scenario import Scenario
+from gearshift_env.vector import training_pool
+
+from .heuristic import Gains, HeuristicPolicy, run_episode
+
+# where the search starts: the shaft unwound, most of the speed loss gained ahead, the turbo
+# kept spinning in synchronisation, the fuel smoothed after the lash closed
+TUNED_START = Gains(unwind=True, precompensate=0.9, sync_fuel=5.0, tau_fuel=0.02)
+
+
+def numeric_gains(gains: Gains) -> list[str]:
+    """Names of the gains the search moves: the positive floats (the search runs in their
+    logarithm); booleans and gains at zero (switched off) keep their values."""
+    return [
+        f.name
+        for f in dataclasses.fields(gains)
+        if isinstance(getattr(gains, f.name), float) and getattr(gains, f.name) > 0.0
+    ]
+
+
+def save_gains(gains: Gains, path: str | Path, meta: dict[str, Any] | None = None) -> None:
+    """Write gains as JSON (``{"gains": {...}, "meta": {...}}``), atomically."""
+    _write_json(Path(path), {"gains": dataclasses.asdict(gains), "meta": meta or {}})
+
+
+def load_gains(path: str | Path) -> Gains:
+    """Gains from a file of ``save_gains`` (unknown names are an error)."""
+    data = json.loads(Path(path).read_text())
+    if not isinstance(data, dict) or not isinstance(data.get("gains"), dict):
+        raise ValueError(f"{path}: not a gains file (expected {{'gains': {{...}}}})")
+    known = {f.name for f in dataclasses.fields(Gains)}
+    unknown = set(data["gains"]) - known
+    if unknown:
+        raise ValueError(f"{path}: unknown gains {sorted(unknown)}")
+    return Gains(**data["gains"])
+
+
+def episode_costs(gains: Gains, scenarios: Sequence[Scenario]) -> np.ndarray:
+    """J of the heuristic with ``gains`` in ``Gearshift-v0``, one per scenario."""
+    env = gym.make("Gearshift-v0")
+    out = []
+    for sc in scenarios:
+        summary = run_episode(env, HeuristicPolicy(env, gains), options={"scenario": sc})
+        out.append(summary["J"])
+    return np.asarray(out, float)
+
+
+class Cma:
+    """CMA-ES on R^n: ``ask`` a population, ``tell`` its values (smaller is better)."""
+
+    def __init__(self, mean: Sequence[float] | np.ndarray, sigma: float, seed: int = 0) -> None:
+        n = len(mean)
+        self.mean = np.asarray(mean, float)
+        self.sigma = float(sigma)
+        self.cov = np.eye(n)
+        self.path_c = np.zeros(n)
+        self.path_s = np.zeros(n)
+        self.generation = 0
+        self.rng = np.random.default_rng(seed)
+        self.lam = 4 + int(3 * math.log(n))
+        mu = self.lam // 2
+        w = math.log(mu + 0.5) - np.log(np.arange(1, mu + 1))
+        self.weights = w / w.sum()
+        self.mueff = 1.0 / float((self.weights**2).sum())
+        me = self.mueff
+        self.cc = (4 + me / n) / (n + 4 + 2 * me / n)
+        self.cs = (me + 2) / (n + me + 5)
+        self.c1 = 2 / ((n + 1.3) ** 2 + me)
+        self.cmu = min(1 - self.c1, 2 * (me - 2 + 1 / me) / ((n + 2) ** 2 + me))
+        self.damps = 1 + 2 * max(0.0, math.sqrt((me - 1) / (n + 1)) - 1) + self.cs
+        self.chi_n = math.sqrt(n) * (1 - 1 / (4 * n) + 1 / (21 * n * n))
+
+    def _eig(self) -> tuple[np.ndarray, np.ndarray]:
+        d2, b = np.linalg.eigh(self.cov)
+        return np.sqrt(np.maximum(d2, 1e-20)), b
+
+    def ask(self) -> np.ndarray:
+        """A population of ``lam`` points, shape (lam, n)."""
+        d, b = self._eig()
+        steps = self.rng.standard_normal((self.lam, len(self.mean))) * d @ b.T
+        return self.mean + self.sigma * steps
+
+    def tell(self, points: np.ndarray, values: Sequence[float]) -> None:
+        """Update mean, step size and covariance from the population's values."""
+        n, mu = len(self.mean), len(self.weights)
+        order = np.argsort(np.asarray(values, float))
+        steps = (points[order[:mu]] - self.mean) / self.sigma
+        step = self.weights @ steps
+        self.mean = self.mean + self.sigma * step
+        d, b = self._eig()
+        whiten = b @ np.diag(1 / d) @ b.T
+        cs, cc = self.cs, self.cc
+        self.path_s = (1 - cs) * self.path_s + math.sqrt(cs * (2 - cs) * self.mueff) * whiten @ step
+        self.generation += 1
+        norm_s = float(np.linalg.norm(self.path_s))
+        stalled = norm_s / math.sqrt(1 - (1 - cs) ** (2 * self.generation))
+        h = float(stalled < (1.4 + 2 / (n + 1)) * self.chi_n)
+        self.path_c = (1 - cc) * self.path_c + h * math.sqrt(cc * (2 - cc) * self.mueff) * step
+        rank_one = np.outer(self.path_c, self.path_c) + (1 - h) * cc * (2 - cc) * self.cov
+        rank_mu = (steps.T * self.weights) @ steps
+        self.cov = (1 - self.c1 - self.cmu) * self.cov + self.c1 * rank_one + self.cmu * rank_mu
+        self.sigma *= math.exp(self.cs / self.damps * (norm_s / self.chi_n - 1))
+
+    def state(self) -> dict[str, Any]:
+        """Everything ``restore`` needs to continue the search exactly."""
+        return {
+            "mean": self.mean.tolist(),
+            "sigma": self.sigma,
+            "cov": self.cov.tolist(),
+            "path_c": self.path_c.tolist(),
+            "path_s": self.path_s.tolist(),
+            "generation": self.generation,
+            "rng": self.rng.bit_generator.state,
+        }
+
+    def restore(self, s: dict[str, Any]) -> None:
+        self.mean, self.sigma = np.asarray(s["mean"]), float(s["sigma"])
+        self.cov = np.asarray(s["cov"])
+        self.path_c, self.path_s = np.asarray(s["path_c"]), np.asarray(s["path_s"])
+        self.generation = int(s["generation"])
+        self.rng.bit_generator.state = s["rng"]
+
+
+def tune(
+    out: str | Path,
+    generations: int = 120,
+    n_scenarios: int = 16,
+    pool_seed: int = 7,
+    sigma: float = 0.3,
+    seed: int = 0,
+    start: Gains = TUNED_START,
+    log: Callable[[str], None] = print,
+) -> Gains:
+    """Search the gains; write the best as ``out`` (``save_gains``) and return them.
+
+    ``out``'s sibling ``<stem>.state.json`` holds the search; a second call with the same
+    ``out`` continues it up to ``generations`` in all (other settings are an error).
+    """
+    out = Path(out)
+    state_path = out.with_name(out.stem + ".state.json")
+    names = numeric_gains(start)
+    if generations < 0 or n_scenarios < 1 or not sigma > 0:
+        raise ValueError("invalid tuning settings: generations >= 0, n_scenarios >= 1, sigma > 0")
+    settings = {
+        "n_scenarios": n_scenarios,
+        "pool_seed": pool_seed,
+        "sigma": sigma,
+        "seed": seed,
+        "start": dataclasses.asdict(start),
+    }
+    scenarios = training_pool(n_scenarios, pool_seed)
+
+    def gains_at(x: np.ndarray) -> Gains:
+        return dataclasses.replace(start, **dict(zip(names, np.exp(x).tolist(), strict=True)))
+
+    def objective(x: np.ndarray) -> float:
+        try:
+            return float(np.mean(np.log(episode_costs(gains_at(x), scenarios))))
+        except (ValueError, ZeroDivisionError, OverflowError, FloatingPointError):
+            return math.inf  # gains the controller cannot work with (its own numbers fail)
+
+    x0 = np.log([getattr(start, n) for n in names])
+    cma = Cma(x0, sigma, seed)
+    history: list[dict[str, Any]] = []
+    best = {"value": objective(x0), "x": x0.tolist(), "generation": 0}
+    if state_path.exists():
+        saved = json.loads(state_path.read_text())
+        if saved["settings"] != settings:
+            raise ValueError(f"{state_path}: a search with other settings; use another --out")
+        cma.restore(saved["cma"])
+        history, best = saved["history"], saved["best"]
+        log(f"resumed at generation {cma.generation}")
+    else:
+        log(f"start: mean log J = {best['value']:.4f}")
+    while cma.generation < generations:
+        points = cma.ask()
+        values = [objective(x) for x in points]
+        cma.tell(points, values)
+        k = int(np.argmin(values))
+        if values[k] < best["value"]:
+            best = {"value": values[k], "x": points[k].tolist(), "generation": cma.generation}
+        history.append({"generation": cma.generation, "best": values[k], "sigma": cma.sigma})
+        _write_json(
+            state_path,
+            {"settings": settings, "cma": cma.state(), "history": history, "best": best},
+        )
+        log(f"generation {cma.generation}: {values[k]:.4f} (best {best['value']:.4f})")
+    gains = gains_at(np.asarray(best["x"]))
+    costs = episode_costs(gains, scenarios)
+    meta = {
+        "objective": "mean log J over the training-pool scenarios",
+        **settings,
+        "generations": cma.generation,
+        "evaluations": cma.generation * cma.lam,
+        "mean_log_J_start": float(np.mean(np.log(episode_costs(start, scenarios)))),
+        "mean_log_J": float(np.mean(np.log(costs))),
+        "J": costs.tolist(),
+    }
+    save_gains(gains, out, meta)
+    return gains
+
+
+def _write_json(path: Path, data: dict[str, Any]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(data, indent=2))
+    os.replace(tmp, path)
