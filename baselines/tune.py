@@ -151,7 +151,7 @@ class Cma:
 
 def tune(
     out: str | Path,
-    generations: int = 120,
+    generations: int = 220,
     n_scenarios: int = 16,
     pool_seed: int = 7,
     sigma: float = 0.3,

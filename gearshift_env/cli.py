@@ -304,7 +304,7 @@ def main(argv: list[str] | None = None) -> int:
     tr.set_defaults(func=cmd_train)
     tune = sub.add_parser("tune", help="tune the heuristic's gains by CMA-ES (resumable)")
     tune.add_argument("--out", default="results/heuristic/heuristic-tuned.json", help="gains file")
-    tune.add_argument("--generations", type=int, default=120)
+    tune.add_argument("--generations", type=int, default=220)
     tune.add_argument("--n-scenarios", type=int, default=16, help="training-pool scenarios")
     tune.add_argument("--pool-seed", type=int, default=7)
     tune.add_argument("--seed", type=int, default=0, help="seed of the search")

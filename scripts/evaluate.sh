@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Score the baselines and every shipped agent (results/agents/*) on evaluation protocol 1 and
+# Score the baselines (the tuned heuristic of results/heuristic/ too) and every shipped agent
+# (results/agents/*) on evaluation protocol 1 and
 # print the overview the README shows. J* comes from results/jstar/, the protocol's optima as
 # shipped (valid while the model and OCP sources are those they were solved with: the file names
 # carry that hash); a J* missing there is solved into it first (hours for the held-out
@@ -9,8 +10,8 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 export MPLBACKEND=Agg OMP_NUM_THREADS=1
 jstar=results/jstar
-for policy in heuristic random ocp-replay results/agents/*/; do
-  name=$(basename "$policy")
+for policy in heuristic results/heuristic/heuristic-tuned.json random ocp-replay results/agents/*/; do
+  name=$(basename "$policy" .json)
   .venv/bin/gearshift evaluate "$policy" --no-plots --jstar-cache "$jstar" \
     --out "results/evaluate/$name" "$@" > /dev/null
 done

@@ -1,12 +1,27 @@
 #!/usr/bin/env bash
-# Train the shipped residual PPO agents (results/agents/ppo-residual-s*): three seeds, one after
-# the other, each resumable (run the script again after an interruption). About 33 minutes per
-# seed on these machines (measured with a second run beside it). Extra arguments go to every
-# `gearshift train`.
+# Train the shipped residual PPO agents, each resumable (run the script again after an
+# interruption): on the tuned heuristic (results/heuristic/heuristic-tuned.json, `gearshift
+# tune`), results/agents/ppo-residual-tuned-s*, seeds 0 and 1 side by side on the two cores
+# (about 40 minutes). `--hand` trains the earlier agents on the hand-set heuristic instead
+# (results/agents/ppo-residual-s*: three seeds one after the other, about 33 minutes each).
+# Other arguments go to every `gearshift train`.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export OMP_NUM_THREADS=1
-for seed in 0 1 2; do
-  .venv/bin/gearshift train --algo ppo --residual heuristic --timesteps 2500000 --seed "$seed" \
-    --out "runs/ppo-residual-s$seed" --no-progress "$@"
+if [[ "${1:-}" == "--hand" ]]; then
+  shift
+  for seed in 0 1 2; do
+    .venv/bin/gearshift train --algo ppo --residual heuristic --timesteps 2500000 --seed "$seed" \
+      --out "runs/ppo-residual-s$seed" --no-progress "$@"
+  done
+  exit 0
+fi
+pids=()
+for seed in 0 1; do
+  .venv/bin/gearshift train --algo ppo --residual heuristic \
+    --residual-gains results/heuristic/heuristic-tuned.json --residual-scale 0.1 \
+    --timesteps 2500000 --seed "$seed" \
+    --out "runs/ppo-residual-tuned-s$seed" --no-progress "$@" &
+  pids+=($!)
 done
+for pid in "${pids[@]}"; do wait "$pid"; done

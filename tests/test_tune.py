@@ -83,3 +83,16 @@ def test_the_unwinding_torque_phase_lets_the_transmission_disengage_without_ring
     assert unwind["success"] and abs(unwind["residuals"]["torque.M_gs"]) < 20.0  # its tolerance
     sync = "synchronisation"
     assert unwind["phases"][sync]["jerk"] < 0.02 * ramp["phases"][sync]["jerk"]
+
+
+def test_a_gains_file_is_a_policy_of_the_evaluation_protocol(tmp_path, jstar_folder):
+    from agents.evaluate import evaluate, load_policy
+
+    gains = Gains(unwind=True, precompensate=0.5)
+    save_gains(gains, tmp_path / "my-gains.json")
+    spec = load_policy(str(tmp_path / "my-gains.json"))
+    result = evaluate(spec, "default", jstar_folder, out=tmp_path / "ev", plots=False, solve=False)
+    (row,) = result["rows"]
+    env = gym.make("Gearshift-v0")
+    assert spec.name == "my-gains" and row["success"]
+    assert row["J"] == pytest.approx(run_episode(env, HeuristicPolicy(env, gains))["J"], rel=1e-12)
