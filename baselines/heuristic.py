@@ -24,7 +24,7 @@ spinning) and ``tau_fuel`` (phase 3b low-passes the fuel command).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Any
 
 import numpy as np
@@ -104,6 +104,14 @@ class Gains:
     unwind: bool = False  # torque phase: plan the shaft twist (True) instead of the torque ramp
     k_twist1: float = 60_000.0  # N m/rad, as k_twist, in the torque phase (``unwind``)
     d_twist1: float = 2_800.0  # N m s/rad, as d_twist, in the torque phase (``unwind``)
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, float) and not 0.0 <= value < math.inf:
+                raise ValueError(f"invalid gain {f.name} = {value!r}: finite and >= 0")
+        if not 0.0 < self.hold_fraction < 1.0:
+            raise ValueError(f"invalid hold_fraction = {self.hold_fraction!r}: in (0, 1)")
 
 
 class HeuristicController:
@@ -274,11 +282,12 @@ class HeuristicController:
         """Genset torque of the torque phase that leaves the shaft free to disengage.
 
         A flatness feed-forward of a net-twist profile plus PD feedback on the twist. The
-        profile bumps the twist over the first ``hold_fraction`` of the phase, so that the
-        vehicle gains ``precompensate`` times the wheel speed it is predicted to lose until
-        the lash closes (the torque gap of phases 2 and 3a), then runs along a quintic to the
-        twist of the shaft's torque in neutral, at rest, and with the curvature at which the
-        lumped dynamics (eqs. 13-18) need zero genset torque at the phase end (eq. 28). That
+        profile bumps the twist over the phase (peak at its middle), so that the vehicle gains
+        ``precompensate`` times the wheel speed it is predicted to lose until the lash closes
+        (the torque gap of phases 2 and 3a), and from ``hold_fraction`` of the phase on runs
+        along a quintic to the twist of the shaft's torque in neutral, at rest, and with the
+        curvature at which the lumped dynamics (eqs. 13-18) need zero genset torque at the
+        phase end (eq. 28). That
         torque is the drag reaction of the free transmission (about ``-i_fd b_tr w_tr``), at
         which the transmission's acceleration is the same coupled and free (eqs. 19-22): it
         runs on without ringing on the shaft.

@@ -66,6 +66,10 @@ def test_a_gains_file_with_unknown_names_is_refused(tmp_path):
     (tmp_path / "g.json").write_text(json.dumps(data))
     with pytest.raises(ValueError, match="unknown gains"):
         load_gains(tmp_path / "g.json")
+    with pytest.raises(ValueError, match="hold_fraction"):
+        Gains(hold_fraction=1.0)  # the torque phase would have no time left to unwind
+    with pytest.raises(ValueError, match="kp_sync"):
+        Gains(kp_sync=float("nan"))
     (tmp_path / "g.json").write_text("[1, 2]")
     with pytest.raises(ValueError, match="not a gains file"):
         load_gains(tmp_path / "g.json")
