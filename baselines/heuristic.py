@@ -31,7 +31,7 @@ import numpy as np
 
 from gearshift_env.model import state as S
 from gearshift_env.model.actuators import fuel_cap
-from gearshift_env.model.driveline import road_load
+from gearshift_env.model.driveline import road_load, shaft_torque
 from gearshift_env.model.engine import engine_torque, generator_shaft_power
 from gearshift_env.model.params import Params
 from gearshift_env.model.phases import PHASES, Phase, rhs, shaft_torque_at
@@ -108,7 +108,8 @@ class Gains:
     def __post_init__(self) -> None:
         for f in fields(self):
             value = getattr(self, f.name)
-            if isinstance(value, float) and not 0.0 <= value < math.inf:
+            number = isinstance(value, int | float) and not isinstance(value, bool)
+            if number and not 0.0 <= value < math.inf:
                 raise ValueError(f"invalid gain {f.name} = {value!r}: finite and >= 0")
         if not 0.0 < self.hold_fraction < 1.0:
             raise ValueError(f"invalid hold_fraction = {self.hold_fraction!r}: in (0, 1)")
@@ -317,7 +318,7 @@ class HeuristicController:
         ref = net0 + amp * b + (net_end - net0) * q + curv_end * span**2 * r
         dref = amp * db / t1 + ((net_end - net0) * dq + curv_end * span**2 * dr) / span
         ddref = amp * ddb / t1**2 + (net_end - net0) * ddq / span**2 + curv_end * ddr
-        m_ds_ref = d.k_ds * ref + d.b_ds * dref
+        m_ds_ref = shaft_torque(ref, 0.0, dref, 0.0, p)  # eq. 12 on the net twist
         dw_w_ref = (m_ds_ref - load) / j_veh
         return (
             j1 * ig * (dw_w_ref + ddref)
