@@ -104,6 +104,8 @@ def _sb3_policy(path: Path) -> PolicySpec:
         folder = folder.parent
     card = folder / "run_card.json"
     config = json.loads(card.read_text())["config"] if card.exists() else {}
+    gains = config.get("residual_gains")
+    base_gains = Gains.from_dict(gains) if gains else None  # a residual agent's base
     algo = config.get("algo")
     cls: Any = {"ppo": PPO, "sac": SAC}.get(algo or "", PPO)
     model = cls.load(str(model_file), device="cpu")
@@ -126,8 +128,7 @@ def _sb3_policy(path: Path) -> PolicySpec:
             from .residual import ResidualPolicy
 
             scale, every = config["residual_scale"], config["residual_every"]
-            gains = Gains(**config["residual_gains"]) if config.get("residual_gains") else None
-            return ResidualPolicy(env, lambda obs: act(obs, {}), scale, every, gains)
+            return ResidualPolicy(env, lambda obs: act(obs, {}), scale, every, base_gains)
 
         return act
 

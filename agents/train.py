@@ -116,9 +116,7 @@ class TrainConfig:
                     f"invalid residual = {self.residual!r}: one of {residual_agents.BASES}"
                 )
             if self.residual_gains is not None:
-                unknown = set(self.residual_gains) - set(Gains.__dataclass_fields__)
-                if unknown:
-                    raise ValueError(f"unknown residual_gains {sorted(unknown)}")
+                Gains.from_dict(self.residual_gains)  # checks the names and values
             residual_agents.check_scale(self.residual_scale)
             residual_agents.Ramp(1, self.residual_every)  # checks the interval
         unknown = set(self.hyperparameters) - set(DEFAULTS[self.algo])
@@ -198,7 +196,7 @@ def make_env(config: TrainConfig, seed: int) -> Any:
     if config.residual is not None:
         from .residual import ResidualVecEnv
 
-        gains = Gains(**config.residual_gains) if config.residual_gains else None
+        gains = Gains.from_dict(config.residual_gains) if config.residual_gains else None
         inner = ResidualVecEnv(inner, config.residual_scale, config.residual_every, gains)
     venv = VecMonitor(inner)
     venv.seed(seed)

@@ -105,6 +105,14 @@ class Gains:
     k_twist1: float = 60_000.0  # N m/rad, as k_twist, in the torque phase (``unwind``)
     d_twist1: float = 2_800.0  # N m s/rad, as d_twist, in the torque phase (``unwind``)
 
+    @classmethod
+    def from_dict(cls, values: dict[str, Any]) -> Gains:
+        """Gains by name (a gains file's, a run card's); unknown names are an error."""
+        unknown = set(values) - {f.name for f in fields(cls)}
+        if unknown:
+            raise ValueError(f"unknown gains {sorted(unknown)}")
+        return cls(**values)
+
     def __post_init__(self) -> None:
         for f in fields(self):
             value = getattr(self, f.name)

@@ -56,11 +56,10 @@ def load_gains(path: str | Path) -> Gains:
     data = json.loads(Path(path).read_text())
     if not isinstance(data, dict) or not isinstance(data.get("gains"), dict):
         raise ValueError(f"{path}: not a gains file (expected {{'gains': {{...}}}})")
-    known = {f.name for f in dataclasses.fields(Gains)}
-    unknown = set(data["gains"]) - known
-    if unknown:
-        raise ValueError(f"{path}: unknown gains {sorted(unknown)}")
-    return Gains(**data["gains"])
+    try:
+        return Gains.from_dict(data["gains"])
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}") from exc
 
 
 def episode_costs(gains: Gains, scenarios: Sequence[Scenario]) -> np.ndarray:
