@@ -80,6 +80,9 @@ class NlpResult:
     iterations: int
     solve_time: float
     max_violation: float  # recomputed from x: constraints and bounds
+    # max |grad f + J^T lam_g + lam_x| recomputed at x: the dual infeasibility in units of the
+    # objective per unit of a (scaled) variable, whatever scaling IPOPT worked with
+    stationarity: float = float("nan")
 
 
 @dataclass(frozen=True, slots=True)
@@ -242,6 +245,32 @@ class MultiPhaseNlp:
         lbx[-len(self.blocks) :], ubx[-len(self.blocks) :] = t_lo, t_hi
         return lbx, ubx
 
+    def objective_scaling_factor(
+        self,
+        x0: np.ndarray,
+        p: np.ndarray,
+        scale: float,
+        extra: dict[str, Any] | None = None,
+        free: np.ndarray | None = None,
+    ) -> float:
+        """IPOPT's ``obj_scaling_factor`` that makes the objective it sees ``scale`` times ours
+        from any start x0.
+
+        IPOPT's gradient-based scaling (its default) multiplies the objective by
+        1 / max(1, |grad f(x0)|_inf / nlp_scaling_max_gradient), a factor of the start: a
+        tolerance on the scaled dual infeasibility then asks a different precision of each
+        start, over the variables that are not fixed by their bounds (``free``; IPOPT takes
+        fixed ones out). The returned factor cancels it; the constraint rows keep their gradient
+        scaling.
+        """
+        opts = {**self.options, **(extra or {})}
+        if opts.get("ipopt.nlp_scaling_method", "gradient-based") != "gradient-based":
+            return scale
+        grad = np.asarray(self.solver(extra).get_function("nlp_grad_f")(x0, p)[1]).ravel()
+        grad = grad if free is None else grad[free]
+        limit = float(opts.get("ipopt.nlp_scaling_max_gradient", 100.0))
+        return scale * max(1.0, float(np.abs(grad).max(initial=0.0)) / limit)
+
     def solve(
         self,
         x0: np.ndarray | None,
@@ -250,9 +279,12 @@ class MultiPhaseNlp:
         t_hi: Sequence[float] | np.ndarray,
         warm: NlpResult | None = None,
         extra: dict[str, Any] | None = None,
+        objective_scale: float | None = None,
     ) -> NlpResult:
         """Solve from x0 (default: ``warm.x``) with the multipliers of ``warm`` if given; the
-        result carries IPOPT's status."""
+        result carries IPOPT's status. With ``objective_scale``, IPOPT sees the objective times
+        that factor whatever the start (``objective_scaling_factor``), so that its tolerance
+        asks the same precision of every start."""
         lbx, ubx = self.bounds(t_lo, t_hi)
         if x0 is None:
             if warm is None:
@@ -261,7 +293,13 @@ class MultiPhaseNlp:
         args: dict[str, Any] = dict(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=self.lbg, ubg=self.ubg)
         if warm is not None:
             args.update(lam_g0=warm.lam_g, lam_x0=warm.lam_x)
-        solver = self.solver(extra)
+        if objective_scale is None:
+            solver = self.solver(extra)
+        else:  # one solver per start's factor: built on the spot (milliseconds), not cached
+            factor = self.objective_scaling_factor(x0, p, objective_scale, extra, lbx != ubx)
+            opts = {**self.options, **(extra or {}), "ipopt.obj_scaling_factor": factor}
+            source = self.library if self.library is not None else self.nlp
+            solver = ca.nlpsol(self.name, "ipopt", source, opts)
         t0 = time.perf_counter()
         res = solver(**args)
         solve_time = time.perf_counter() - t0
@@ -277,6 +315,7 @@ class MultiPhaseNlp:
             iterations=int(st.get("iter_count", -1)),
             solve_time=solve_time,
             max_violation=self.max_violation(x, p, lbx, ubx),
+            stationarity=self.stationarity(x, p, res["lam_g"], res["lam_x"]),
         )
 
     # -- evaluation ----------------------------------------------------------------------
@@ -299,6 +338,14 @@ class MultiPhaseNlp:
         viol_g = np.maximum(np.maximum(gx - self.ubg, self.lbg - gx), 0.0)
         viol_x = np.maximum(np.maximum(x - ubx, lbx - x), 0.0)
         return float(max(viol_g.max(initial=0.0), viol_x.max(initial=0.0)))
+
+    def stationarity(self, x: np.ndarray, p: np.ndarray, lam_g: Any, lam_x: Any) -> float:
+        """max |grad f + J^T lam_g + lam_x| at x: the unscaled dual infeasibility."""
+        solver = self.solver()
+        grad = np.asarray(solver.get_function("nlp_grad_f")(x, p)[1]).ravel()
+        jac = solver.get_function("nlp_jac_g")(x, p)[1]
+        residual = grad + np.asarray(jac.T @ ca.DM(lam_g)).ravel() + np.asarray(lam_x).ravel()
+        return float(np.abs(residual).max(initial=0.0))
 
     def objective_at(self, x: np.ndarray, p: np.ndarray) -> float:
         """The objective at x."""

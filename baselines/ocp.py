@@ -58,6 +58,14 @@ from gearshift_env.steady import shift_boundary
 from .multiphase import MultiPhaseNlp, NlpResult, PhaseBlock
 
 PROBLEMS = ("min-time", "min-jerk", "min-jerk-fuel")
+# The objective scale IPOPT works with, the same from every start. IPOPT's own (gradient-based)
+# factor is one of the start: 0.0028 from the heuristic guess of a jerk problem, 1 from a warm
+# start near an optimum, so that the same tolerance stopped the default min-jerk solve at cost
+# 15.04 (dual infeasibility 2.3e-3 in cost units) and held its jerk + fuel continuation to
+# 1e-5, where it crept for hundreds of iterations. At 0.03 the default min-jerk problem goes on
+# to 10.77 and the jerk + fuel problem follows from there in 31 iterations (README, Optimal
+# control); the minimum-time problem keeps the factor 1 that its guess gave it.
+OBJECTIVE_SCALE = {"min-time": 1.0, "min-jerk": 0.03, "min-jerk-fuel": 0.03}
 
 Z_SCALE = np.array([100.0, 1e5, 1e5, 1e4, 10.0, 0.01, 0.01, 10.0, 1e4, 1e-3])
 U_SCALE = np.array([100.0, 1.0, 1e5])
@@ -126,6 +134,10 @@ class OcpOptions:
     # creep along a flat valley under heavy Hessian regularisation: from 1e-5 on, 200 more
     # iterations changed the min-jerk objective by 1.5e-4 (relative) and never reached 1e-6.
     tol: float = 1e-5
+    # What IPOPT's objective is multiplied by, whatever the start (default: OBJECTIVE_SCALE of
+    # the problem); ``tol`` on the scaled dual infeasibility is tol / objective_scale in units
+    # of the cost per unit of a scaled variable.
+    objective_scale: float | None = None
     max_iter: int = 400
     compiled: bool = True  # evaluate the NLP as compiled C (else CasADi's virtual machine)
     ipopt: tuple[tuple[str, Any], ...] = ()  # extra IPOPT options
@@ -137,6 +149,16 @@ class OcpOptions:
             raise ValueError(f"invalid delta = {self.delta!r}: must be >= 0")
         if self.durations is not None and not all(d > 0 for d in self.durations):
             raise ValueError(f"invalid durations = {self.durations!r}: must be > 0")
+        scale = self.objective_scale
+        if scale is not None and not (isinstance(scale, int | float) and 0 < scale < np.inf):
+            raise ValueError(f"invalid objective_scale = {scale!r}: must be finite and > 0")
+
+    @property
+    def scale(self) -> float:
+        """The objective scale IPOPT works with (``objective_scale`` or the problem's)."""
+        return (
+            OBJECTIVE_SCALE[self.problem] if self.objective_scale is None else self.objective_scale
+        )
 
     def weights(self) -> Weights:
         """The cost weights of the problem (the env's cost with the other terms at zero)."""
@@ -167,6 +189,7 @@ class SolverStats:
     build_time: float  # s, construction (and compilation, if not cached) of the NLP
     objective: float
     max_violation: float  # max over constraint rows (scaled) and bounds, recomputed
+    stationarity: float = float("nan")  # unscaled dual infeasibility, recomputed (cost units)
 
     def as_dict(self) -> dict[str, Any]:
         """Plain data."""
@@ -471,14 +494,32 @@ class ShiftOcp:
         guess: np.ndarray | None = None,
         warm: Solution | NlpResult | None = None,
         extra: dict[str, Any] | None = None,
+        loose: bool = False,
     ) -> Solution:
         """Solve from a scaled guess (default: the point of ``warm``), with the multipliers of
-        ``warm`` (a solution of this NLP for other parameters or bounds) if given."""
+        ``warm`` (a solution of this NLP for other parameters or bounds) if given.
+
+        IPOPT works with the objective times ``options.scale`` whatever the start; ``loose``
+        leaves it IPOPT's own factor of the start instead (``start_scale``), which from a far
+        guess asks less precision (a first pass, see ``solve_robust``)."""
         if isinstance(warm, Solution):
             warm = _as_result(warm)
-        res = self.nlp.solve(guess, self.p, self.t_lo, self.t_hi, warm=warm, extra=extra)
+        res = self.nlp.solve(
+            guess,
+            self.p,
+            self.t_lo,
+            self.t_hi,
+            warm=warm,
+            extra=extra,
+            objective_scale=None if loose else self.options.scale,
+        )
         self.last = res
         return self._solution(res)
+
+    def start_scale(self, x: np.ndarray) -> float:
+        """IPOPT's own objective scale from the start x (its gradient rule)."""
+        lbx, ubx = self.nlp.bounds(self.t_lo, self.t_hi)
+        return 1.0 / self.nlp.objective_scaling_factor(x, self.p, 1.0, free=lbx != ubx)
 
     def evaluate(self, x: np.ndarray) -> tuple[float, dict[str, np.ndarray]]:
         """Objective and the constraint rows' violations grouped by kind."""
@@ -497,6 +538,7 @@ class ShiftOcp:
             build_time=self.build_time,
             objective=res.objective,
             max_violation=res.max_violation,
+            stationarity=res.stationarity,
         )
         phases, t0 = [], 0.0
         for spec, ph in zip(self.options.grid.specs, self.nlp.unpack(res.x, self.p), strict=True):
@@ -531,6 +573,7 @@ def _as_result(sol: Solution) -> NlpResult:
         iterations=sol.stats.iterations,
         solve_time=sol.stats.solve_time,
         max_violation=sol.stats.max_violation,
+        stationarity=sol.stats.stationarity,
     )
 
 
@@ -728,9 +771,13 @@ def solve_robust(
     continuation from the jerk-only optimum (solved first, by this ladder); the guess with IPOPT's
     adaptive barrier update; a primal-dual warm restart from where the previous rung stopped (an
     "acceptable" or iteration-limited end is usually close); the guess with the monotone update
-    and its warm restart; the guess perturbed by 1 % (numerics-and-benchmarks.md 4.4). The first
-    ``Solve_Succeeded`` with a recomputed violation <= 1e-6 is returned; otherwise the last
-    attempt, whose status says that it failed.
+    and its warm restart; the guess perturbed by 1 % (numerics-and-benchmarks.md 4.4). A rung
+    from a guess is a continuation in the precision: it solves at IPOPT's own objective scale of
+    the guess and, where that is looser than ``options.scale``, polishes the result by a warm
+    start at the fixed scale (from the guess directly at the fixed scale, IPOPT's path to the
+    default min-jerk optimum ran 400 iterations without converging). The first
+    ``Solve_Succeeded`` with a recomputed violation <= 1e-6 at the fixed scale is returned;
+    otherwise the last attempt, whose status says that it failed.
     """
     attempts: list[dict[str, Any]] = []
     if warm is None and ocp.options.problem == "min-jerk-fuel":
@@ -762,14 +809,8 @@ def solve_robust(
         ("warm restart", "last", WARM_START),
         ("perturbed 1e-2, adaptive", x0 * (1 + 1e-2 * rng.standard_normal(x0.shape)), ADAPTIVE),
     ]
-    sol = None
-    for name, start, extra in rungs:
-        if isinstance(start, str):
-            sol = ocp.solve(warm=ocp.last, extra=extra)
-        elif isinstance(start, Solution):
-            sol = ocp.solve(guess, warm=start, extra=extra)
-        else:
-            sol = ocp.solve(start, extra=extra)
+
+    def attempt(name: str, sol: Solution) -> Solution:
         attempts.append(
             {
                 "rung": name,
@@ -779,6 +820,22 @@ def solve_robust(
                 "objective": sol.objective,
             }
         )
+        return sol
+
+    sol = None
+    for name, start, extra in rungs:
+        if isinstance(start, str):
+            sol = attempt(name, ocp.solve(warm=ocp.last, extra=extra))
+        elif isinstance(start, Solution):
+            sol = attempt(name, ocp.solve(guess, warm=start, extra=extra))
+        elif ocp.start_scale(start) >= ocp.options.scale:  # its own scale is as precise
+            sol = attempt(name, ocp.solve(start, extra=extra))
+        else:
+            sol = attempt(
+                f"{name} (own objective scale)", ocp.solve(start, extra=extra, loose=True)
+            )
+            if sol.stats.success:
+                sol = attempt(f"{name}: polished", ocp.solve(warm=ocp.last, extra=WARM_START))
         if sol.stats.success:
             break
     assert sol is not None

@@ -93,7 +93,8 @@ def cmd_solve(args: argparse.Namespace) -> int:
         f"{args.problem}: status={st.status}, "
         f"iterations={sol.meta.get('total_iterations', st.iterations)}, "
         f"solve time={sol.meta.get('total_solve_time', st.solve_time):.1f} s "
-        f"(build {st.build_time:.1f} s), max violation={st.max_violation:.2e}"
+        f"(build {st.build_time:.1f} s), max violation={st.max_violation:.2e}, "
+        f"stationarity={st.stationarity:.1e} (objective scale {options.scale:g})"
     )
     for a in sol.meta.get("attempts", []):
         print(f"  {a['rung']}: {a['status']}, {a['iterations']} it, {a['solve_time']:.1f} s")

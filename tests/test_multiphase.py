@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -11,14 +12,18 @@ import pytest
 from baselines.multiphase import MultiPhaseNlp, PhaseBlock
 
 
-def _double_integrator(n: int, name: str, compiled: bool = False, **ipopt: object) -> MultiPhaseNlp:
-    """x'' = a, |a| <= 1, first-order-hold a, one RK4 step per interval, cost = elapsed time.
+def _double_integrator(
+    n: int, name: str, compiled: bool = False, energy: float = 0.0, **ipopt: object
+) -> MultiPhaseNlp:
+    """x'' = a, |a| <= 1, first-order-hold a, one RK4 step per interval, cost = elapsed time
+    (or, with ``energy`` > 0, energy times the trapezoidal integral of a^2).
 
     Phase 1 ends at x = 1/2, phase 2 at rest at x = p[0]; the start is at rest at x = 0 with
     a = p[1]. The control may jump between the phases (bang-bang).
     """
     z, ua, ub, h = ca.SX.sym("z", 2), ca.SX.sym("ua"), ca.SX.sym("ub"), ca.SX.sym("h")
     p, u = ca.SX.sym("p", 2), ca.SX.sym("u")
+    cost = energy * (ua**2 + ub**2) / 2 * h if energy > 0 else h
 
     def f(zz: ca.SX, a: ca.SX) -> ca.SX:
         return ca.vertcat(zz[1], a)
@@ -28,7 +33,9 @@ def _double_integrator(n: int, name: str, compiled: bool = False, **ipopt: objec
     k2 = f(z + h / 2 * k1, um)
     k3 = f(z + h / 2 * k2, um)
     k4 = f(z + h * k3, ub)
-    interval = ca.Function("rk4", [z, ua, ub, h, p], [z + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), h])
+    interval = ca.Function(
+        "rk4", [z, ua, ub, h, p], [z + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), cost]
+    )
     end_1 = ca.Function("end_1", [z, u, p], [z[0] - 0.5])
     end_2 = ca.Function("end_2", [z, u, p], [ca.vertcat(z[0] - p[0], z[1])])
     blocks = [
@@ -74,6 +81,42 @@ def test_two_phase_minimum_time_double_integrator():
     np.testing.assert_allclose(first["u"], 1.0, atol=1e-7)
     np.testing.assert_allclose(second["u"], -1.0, atol=1e-7)
     np.testing.assert_allclose(second["z"][-1], [1.0, 0.0], atol=1e-9)
+    assert res.stationarity < 1e-8  # recomputed: grad f + J^T lam_g + lam_x at the optimum
+
+
+def _ipopt_objective_scale(log: Path) -> float:
+    """The objective's scaled / unscaled value in an IPOPT output file's summary."""
+    line = next(t for t in log.read_text().splitlines() if t.startswith("Objective....."))
+    scaled, unscaled = (float(v) for v in line.split(":")[1].split())
+    return scaled / unscaled
+
+
+def test_a_fixed_objective_scale_asks_the_same_precision_from_every_start(tmp_path):
+    """IPOPT scales the objective by its gradient at the start (here by 1/15 from a steep
+    start, by 1 from a flat one); with ``objective_scale`` it sees the objective times that
+    scale from both, and the recomputed dual infeasibility meets tol / scale (minimum energy,
+    fixed durations)."""
+    tol, scale = 1e-6, 1e-2
+    nlp = _double_integrator(10, "double_integrator_energy", energy=1e4, **{"ipopt.tol": tol})
+    p, T = np.array([1.0, 0.0]), [1.2, 1.2]
+    n = nlp.blocks[0].intervals
+    steep = nlp.pack([np.zeros((n + 1, 2))] * 2, [np.ones((n + 1, 1))] * 2, T)
+    flat = _guess(nlp, 1.2)
+    free = np.diff(nlp.bounds(T, T), axis=0).ravel() != 0  # IPOPT takes the durations out
+    grad = np.asarray(nlp.solver().get_function("nlp_grad_f")(steep, p)[1]).ravel()[free]
+    assert np.abs(grad).max() > 1e3  # IPOPT alone would scale this start's objective by < 0.1
+    factor = nlp.objective_scaling_factor(steep, p, scale, free=free)
+    assert factor == pytest.approx(scale * np.abs(grad).max() / 100.0)
+    assert nlp.objective_scaling_factor(flat, p, scale, free=free) == scale  # grad f = 0
+    for k, x0 in enumerate((steep, flat)):
+        log = {"ipopt.output_file": str(tmp_path / f"{k}.txt"), "ipopt.file_print_level": 5}
+        res = nlp.solve(x0, p, T, T, extra=log, objective_scale=scale)
+        assert res.status == "Solve_Succeeded" and res.max_violation < 1e-8
+        assert _ipopt_objective_scale(tmp_path / f"{k}.txt") == pytest.approx(scale, rel=1e-6)
+        assert res.stationarity <= tol / scale
+    log = {"ipopt.output_file": str(tmp_path / "own.txt"), "ipopt.file_print_level": 5}
+    nlp.solve(steep, p, T, T, extra=log)  # IPOPT's own factor, for contrast
+    assert _ipopt_objective_scale(tmp_path / "own.txt") == pytest.approx(100 / np.abs(grad).max())
 
 
 def test_fixed_durations_are_pinned_and_infeasibility_is_reported():

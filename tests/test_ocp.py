@@ -21,17 +21,19 @@ from gearshift_env.simulator import Simulator
 
 
 def _result_at(ocp, x, status, success=False, iterations=0):
-    """An NLP result at the point x (zero multipliers, the violation recomputed)."""
+    """An NLP result at the point x (zero multipliers, violation and stationarity recomputed)."""
+    lam_g, lam_x = np.zeros(len(ocp.nlp.lbg)), np.zeros_like(x)
     return NlpResult(
         x,
-        np.zeros(len(ocp.nlp.lbg)),
-        np.zeros_like(x),
+        lam_g,
+        lam_x,
         1.0,
         status,
         success,
         iterations,
         0.0,
         ocp.max_violation(x),
+        ocp.nlp.stationarity(x, ocp.p, lam_g, lam_x),
     )
 
 
@@ -154,6 +156,9 @@ def test_bad_options_raise():
         OcpOptions(problem="min-jerk-fuel", delta=-1.0)
     with pytest.raises(ValueError, match="durations"):
         OcpOptions(durations=(0.7, 0.0, 0.2, 0.4))
+    for scale in (0.0, -1.0, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="objective_scale"):
+            OcpOptions(objective_scale=scale)
 
 
 def test_nlp_optimisation_level_comes_from_the_environment(monkeypatch):
@@ -192,6 +197,10 @@ def test_min_jerk_solve_and_replay_in_env(min_jerk_solution):
     print(sol.stats, sol.meta)
     assert sol.stats.status == "Solve_Succeeded" and sol.stats.success, sol.meta
     assert sol.stats.max_violation <= 1e-6
+    # the precision asked, whatever the start: IPOPT's tolerance on the dual infeasibility of the
+    # objective times options.scale (its multipliers are small enough that IPOPT does not relax
+    # it further), recomputed from the returned point and multipliers
+    assert sol.stats.stationarity <= sol.options.tol / sol.options.scale
     again = cached_solve(ShiftOcp(options=OcpOptions(problem="min-jerk")), folder)
     assert "cached" in again.meta and again.objective == sol.objective
     env = gym.make("Gearshift-v0", weights={"fuel": 0.0})
