@@ -73,6 +73,7 @@ def _row(sol: Solution, build: float) -> dict[str, Any]:
         "build_time": build,
         "objective": sol.objective,
         "max_violation": sol.stats.max_violation,
+        "stationarity": sol.stats.stationarity,
         "durations": sol.durations,
         "rungs": [a["rung"] for a in sol.meta.get("attempts", [])],
     }
