@@ -763,6 +763,7 @@ def solve_robust(
     guess: np.ndarray | None = None,
     warm: Solution | None = None,
     seed: int = 0,
+    polish: bool = True,
 ) -> Solution:
     """Solve with a bounded retry ladder; the returned solution says what was tried.
 
@@ -775,7 +776,10 @@ def solve_robust(
     from a guess is a continuation in the precision: it solves at IPOPT's own objective scale of
     the guess and, where that is looser than ``options.scale``, polishes the result by a warm
     start at the fixed scale (from the guess directly at the fixed scale, IPOPT's path to the
-    default min-jerk optimum ran 400 iterations without converging). The first
+    default min-jerk optimum ran 400 iterations without converging); ``polish=False`` stops at
+    the guess's precision, for the start of a continuation that polishes anyway (the jerk-only
+    base of the jerk + fuel problem: from the unpolished min-jerk point the default jerk + fuel
+    problem converged in 15 iterations, against 55 + 36 through the polished one). The first
     ``Solve_Succeeded`` with a recomputed violation <= 1e-6 at the fixed scale is returned;
     otherwise the last attempt, whose status says that it failed.
     """
@@ -787,7 +791,7 @@ def solve_robust(
             dataclasses.replace(ocp.options, problem="min-jerk", delta=None),
             ocp.schedule,
         )
-        base = solve_robust(jerk_only, guess=guess, seed=seed)
+        base = solve_robust(jerk_only, guess=guess, seed=seed, polish=False)
         attempts += [
             {**a, "rung": f"continuation from min-jerk: {a['rung']}"} for a in base.meta["attempts"]
         ]
@@ -834,7 +838,7 @@ def solve_robust(
             sol = attempt(
                 f"{name} (own objective scale)", ocp.solve(start, extra=extra, loose=True)
             )
-            if sol.stats.success:
+            if sol.stats.success and polish:
                 sol = attempt(f"{name}: polished", ocp.solve(warm=ocp.last, extra=WARM_START))
         if sol.stats.success:
             break

@@ -15,6 +15,7 @@ from baselines.ocp import (
     load_solution,
     save_solution,
     simulate_heuristic,
+    solve_robust,
 )
 from gearshift_env.model.cost import MIN_JERK
 from gearshift_env.simulator import Simulator
@@ -348,3 +349,41 @@ def test_a_failed_optimal_cost_is_rescued_at_a_larger_budget(tmp_path, monkeypat
     again = expert.cached_optimal_cost(folder=tmp_path)
     assert again is not None and again.stats.success and "cached" in again.meta
     assert len(budgets) == 2 and len(list(tmp_path.glob("jstar-*.npz"))) == 2
+
+
+def test_a_guess_rung_is_solved_at_its_own_scale_then_polished(min_jerk_ocp, monkeypatch):
+    """From a guess whose own objective scale is looser than the fixed one, a rung solves at
+    the guess's scale and then warm-starts at the fixed scale; it succeeds only if the polish
+    does (else the ladder goes on); without the polish (``polish=False``) the first pass is
+    the answer. A guess as precise as the fixed scale is solved once."""
+    ocp = min_jerk_ocp
+    x0 = np.ones(ocp.nlp.n_x)
+    calls: list[tuple[str, bool]] = []
+    polish_status = ["Maximum_Iterations_Exceeded", "Solve_Succeeded"]
+
+    def fake_solve(guess=None, warm=None, extra=None, loose=False):
+        calls.append(("own scale" if loose else "fixed scale", warm is not None))
+        status = "Solve_Succeeded" if loose or not warm else polish_status.pop(0)
+        res = NlpResult(
+            x0, np.zeros(len(ocp.nlp.lbg)), np.zeros_like(x0), 1.0, status, True, 1, 0.0, 0.0
+        )
+        ocp.last = res
+        return ocp._solution(res)
+
+    monkeypatch.setattr(ocp, "solve", fake_solve)
+    monkeypatch.setattr(ocp, "start_scale", lambda x: ocp.options.scale / 10)
+    sol = solve_robust(ocp, guess=x0)
+    assert sol.stats.success
+    assert [a["rung"] for a in sol.meta["attempts"]] == [
+        "guess, mu_strategy=adaptive (own objective scale)",
+        "guess, mu_strategy=adaptive: polished",
+        "warm restart",
+    ]
+    assert calls == [("own scale", False), ("fixed scale", True), ("fixed scale", True)]
+    calls.clear()
+    sol = solve_robust(ocp, guess=x0, polish=False)  # the start of a continuation
+    assert sol.stats.success and calls == [("own scale", False)]
+    calls.clear()
+    monkeypatch.setattr(ocp, "start_scale", lambda x: ocp.options.scale)
+    sol = solve_robust(ocp, guess=x0)
+    assert sol.stats.success and calls == [("fixed scale", False)]
