@@ -257,10 +257,10 @@ class MultiPhaseNlp:
         from any start x0.
 
         IPOPT's gradient-based scaling (its default) multiplies the objective by
-        1 / max(1, |grad f(x0)|_inf / nlp_scaling_max_gradient), a factor of the start: a
-        tolerance on the scaled dual infeasibility then asks a different precision of each
-        start, over the variables that are not fixed by their bounds (``free``; IPOPT takes
-        fixed ones out). The returned factor cancels it; the constraint rows keep their gradient
+        1 / max(1, |grad f(x0)|_inf / nlp_scaling_max_gradient), the gradient taken over the
+        variables not fixed by their bounds (``free``; IPOPT takes fixed ones out): a factor of
+        the start, so that a tolerance on the scaled dual infeasibility asks another precision
+        of each start. The returned factor cancels it; the constraint rows keep their gradient
         scaling.
         """
         opts = {**self.options, **(extra or {})}

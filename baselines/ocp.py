@@ -62,9 +62,10 @@ PROBLEMS = ("min-time", "min-jerk", "min-jerk-fuel")
 # factor is one of the start: 0.0028 from the heuristic guess of a jerk problem, 1 from a warm
 # start near an optimum, so that the same tolerance stopped the default min-jerk solve at cost
 # 15.04 (dual infeasibility 2.3e-3 in cost units) and held its jerk + fuel continuation to
-# 1e-5, where it crept for hundreds of iterations. At 0.03 the default min-jerk problem goes on
-# to 10.77 and the jerk + fuel problem follows from there in 31 iterations (README, Optimal
-# control); the minimum-time problem keeps the factor 1 that its guess gave it.
+# 1e-5, where it crept for hundreds of iterations. At 0.03 (dual infeasibility <= 3.3e-4) the
+# polish takes the default min-jerk optimum on to 14.89 in 55 iterations and the jerk + fuel
+# problem converges in 15 (README, Optimal control); the minimum-time problem keeps the
+# factor 1 that its guess gives it.
 OBJECTIVE_SCALE = {"min-time": 1.0, "min-jerk": 0.03, "min-jerk-fuel": 0.03}
 
 Z_SCALE = np.array([100.0, 1e5, 1e5, 1e4, 10.0, 0.01, 0.01, 10.0, 1e4, 1e-3])
@@ -130,9 +131,9 @@ class OcpOptions:
     delta: float | None = None  # fuel weight [1/g] of min-jerk-fuel (default: Weights().fuel)
     durations: tuple[float, ...] | None = None  # s, fixed durations (default: the schedule's)
     grid: Grid = field(default_factory=Grid)
-    # IPOPT's tolerance on the scaled optimality error. Near the optimum the jerk problems
-    # creep along a flat valley under heavy Hessian regularisation: from 1e-5 on, 200 more
-    # iterations changed the min-jerk objective by 1.5e-4 (relative) and never reached 1e-6.
+    # IPOPT's tolerance on the scaled optimality error (the objective scaled by ``scale``).
+    # Near the optimum the jerk problems creep along a flat valley under heavy Hessian
+    # regularisation (negative curvature in the engine/generator split, README).
     tol: float = 1e-5
     # What IPOPT's objective is multiplied by, whatever the start (default: OBJECTIVE_SCALE of
     # the problem); ``tol`` on the scaled dual infeasibility is tol / objective_scale in units
