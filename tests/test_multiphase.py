@@ -92,7 +92,7 @@ def _ipopt_objective_scale(log: Path) -> float:
 
 
 def test_a_fixed_objective_scale_asks_the_same_precision_from_every_start(tmp_path):
-    """IPOPT scales the objective by its gradient at the start (here by 1/15 from a steep
+    """IPOPT scales the objective by its gradient at the start (here by 1/24 from a steep
     start, by 1 from a flat one); with ``objective_scale`` it sees the objective times that
     scale from both, and the recomputed dual infeasibility meets tol / scale (minimum energy,
     fixed durations)."""
