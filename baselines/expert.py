@@ -11,6 +11,7 @@
 
 from __future__ import annotations
 
+import ast
 import dataclasses
 import hashlib
 import json
@@ -36,13 +37,31 @@ RESCUE_MAX_ITER = 2000  # IPOPT iterations per rung of the J* rescue
 _PHASE_OF_LABEL = {s.label: int(s.phase) for s in PHASES}
 
 
+def _code_of(source: str) -> str:
+    """A module's code without comments, docstrings or layout (its syntax tree)."""
+    tree = ast.parse(source)
+    for node in ast.walk(tree):
+        body = getattr(node, "body", None)
+        if (
+            isinstance(body, list)
+            and body
+            and isinstance(body[0], ast.Expr)
+            and isinstance(body[0].value, ast.Constant)
+            and isinstance(body[0].value.value, str)
+        ):
+            node.body = body[1:] or [ast.Pass()]  # type: ignore[attr-defined]
+    return ast.dump(tree)
+
+
 def _source_digest() -> str:
+    """Hash of the code of the model and the transcription: an edit of a comment or a docstring
+    leaves it, and so every cached optimum, as it was."""
     root = Path(__file__).resolve().parent.parent
     h = hashlib.sha256()
     for name in _SOURCES:
         path = root / name
         for f in sorted(path.rglob("*.py")) if path.is_dir() else [path]:
-            h.update(f.read_bytes())
+            h.update(_code_of(f.read_text()).encode())
     return h.hexdigest()
 
 
@@ -100,15 +119,16 @@ def cached_solve(
 
 
 def refresh(folder: str | Path) -> list[dict[str, Any]]:
-    """Re-solve the stale solution files of ``folder`` (solved under other sources of the model
-    or the transcription) on the current ones, each from its own point and multipliers.
+    """Bring the stale solution files of ``folder`` (solved under other code of the model or
+    the transcription) onto the current code.
 
-    The current file replaces the stale one; its attempts say that it was warm-started, its
-    ``refreshed_from`` from which file. A refactor that leaves the problem as it was so costs
-    the re-convergence from a point near an optimum (74 to 1967 iterations for the shipped J*,
-    which creep on from their tolerance) instead of the J* procedure afresh, and keeps each
-    optimum's basin; where the problem did change, the warm start fails over to the rest of the
-    retry ladder. Returns one row per stale file.
+    Where the current NLP is unchanged at a stale file's point (``ShiftOcp.reuse``: objective,
+    violation and stationarity recomputed equal the stored ones), the optimum is re-keyed as it
+    is, with the statistics of its solve (``rekeyed_from``). Otherwise it is re-solved from its
+    own point and multipliers (``refreshed_from``): a changed problem costs the re-convergence
+    from near an optimum instead of the J* procedure afresh, and keeps each optimum's basin;
+    where the problem changed much, the warm start fails over to the rest of the retry ladder.
+    The current file replaces the stale one. Returns one row per stale file.
     """
     folder = Path(folder)
     rows = []
@@ -121,14 +141,23 @@ def refresh(folder: str | Path) -> list[dict[str, Any]]:
             continue
         if not old.raw:
             raise ValueError(f"{path}: no NLP point to re-solve from; delete it to solve afresh")
-        sol = cached_solve(ocp, folder, warm=old, name=name, refreshed_from=path.name)
+        sol = ocp.reuse(old)
+        rekeyed = sol is not None
+        if sol is not None:
+            sol.meta["rekeyed_from"] = path.name
+            save_solution(sol, str(current))
+        else:
+            sol = cached_solve(ocp, folder, warm=old, name=name, refreshed_from=path.name)
         path.unlink()
         rows.append(
             {
                 "stale": path.name,
                 "current": current.name,
                 "status": sol.stats.status,
-                "iterations": sol.meta.get("total_iterations", sol.stats.iterations),
+                "rekeyed": rekeyed,
+                "iterations": 0
+                if rekeyed
+                else sol.meta.get("total_iterations", sol.stats.iterations),
                 "objective_before": old.objective,
                 "objective": sol.objective,
             }

@@ -249,27 +249,28 @@ class MultiPhaseNlp:
         self,
         x0: np.ndarray,
         p: np.ndarray,
+        t_lo: Sequence[float] | np.ndarray,
+        t_hi: Sequence[float] | np.ndarray,
         scale: float,
         extra: dict[str, Any] | None = None,
-        free: np.ndarray | None = None,
     ) -> float:
         """IPOPT's ``obj_scaling_factor`` that makes the objective it sees ``scale`` times ours
-        from any start x0.
+        from any start x0 (durations in [t_lo, t_hi]).
 
         IPOPT's gradient-based scaling (its default) multiplies the objective by
         1 / max(1, |grad f(x0)|_inf / nlp_scaling_max_gradient), the gradient taken over the
-        variables not fixed by their bounds (``free``; IPOPT takes fixed ones out): a factor of
-        the start, so that a tolerance on the scaled dual infeasibility asks another precision
-        of each start. The returned factor cancels it; the constraint rows keep their gradient
+        variables not fixed by their bounds (IPOPT takes fixed ones out): a factor of the
+        start, so that a tolerance on the scaled dual infeasibility asks another precision of
+        each start. The returned factor cancels it; the constraint rows keep their gradient
         scaling.
         """
         opts = {**self.options, **(extra or {})}
         if opts.get("ipopt.nlp_scaling_method", "gradient-based") != "gradient-based":
             return scale
-        grad = np.asarray(self.solver(extra).get_function("nlp_grad_f")(x0, p)[1]).ravel()
-        grad = grad if free is None else grad[free]
+        lbx, ubx = self.bounds(t_lo, t_hi)
+        grad = np.asarray(self.solver().get_function("nlp_grad_f")(x0, p)[1]).ravel()
         limit = float(opts.get("ipopt.nlp_scaling_max_gradient", 100.0))
-        return scale * max(1.0, float(np.abs(grad).max(initial=0.0)) / limit)
+        return scale * max(1.0, float(np.abs(grad[lbx != ubx]).max(initial=0.0)) / limit)
 
     def solve(
         self,
@@ -296,7 +297,7 @@ class MultiPhaseNlp:
         if objective_scale is None:
             solver = self.solver(extra)
         else:  # one solver per start's factor: built on the spot (milliseconds), not cached
-            factor = self.objective_scaling_factor(x0, p, objective_scale, extra, lbx != ubx)
+            factor = self.objective_scaling_factor(x0, p, t_lo, t_hi, objective_scale, extra)
             opts = {**self.options, **(extra or {}), "ipopt.obj_scaling_factor": factor}
             source = self.library if self.library is not None else self.nlp
             solver = ca.nlpsol(self.name, "ipopt", source, opts)
@@ -319,9 +320,13 @@ class MultiPhaseNlp:
         )
 
     # -- evaluation ----------------------------------------------------------------------
+    def constraints_at(self, x: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """The constraint rows g(x, p) (scaled units; bounds ``lbg``, ``ubg``)."""
+        return np.asarray(self._g_fn(x, p)).ravel()
+
     def violations(self, x: np.ndarray, p: np.ndarray) -> dict[str, np.ndarray]:
         """The constraint rows' violations (>= 0, scaled units) grouped by kind."""
-        gx = np.asarray(self._g_fn(x, p)).ravel()
+        gx = self.constraints_at(x, p)
         viol = np.maximum(np.maximum(gx - self.ubg, self.lbg - gx), 0.0)
         rows: dict[str, np.ndarray] = {}
         i = 0
@@ -334,7 +339,7 @@ class MultiPhaseNlp:
         self, x: np.ndarray, p: np.ndarray, lbx: np.ndarray, ubx: np.ndarray
     ) -> float:
         """Largest violation of the constraints and bounds at x, recomputed (scaled rows)."""
-        gx = np.asarray(self._g_fn(x, p)).ravel()
+        gx = self.constraints_at(x, p)
         viol_g = np.maximum(np.maximum(gx - self.ubg, self.lbg - gx), 0.0)
         viol_x = np.maximum(np.maximum(x - ubx, lbx - x), 0.0)
         return float(max(viol_g.max(initial=0.0), viol_x.max(initial=0.0)))

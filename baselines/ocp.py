@@ -24,6 +24,7 @@ by their bounds. Compiled once (``baselines.codegen``), it is reused by every so
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
@@ -519,8 +520,7 @@ class ShiftOcp:
 
     def start_scale(self, x: np.ndarray) -> float:
         """IPOPT's own objective scale from the start x (its gradient rule)."""
-        lbx, ubx = self.nlp.bounds(self.t_lo, self.t_hi)
-        return 1.0 / self.nlp.objective_scaling_factor(x, self.p, 1.0, free=lbx != ubx)
+        return 1.0 / self.nlp.objective_scaling_factor(x, self.p, self.t_lo, self.t_hi, 1.0)
 
     def evaluate(self, x: np.ndarray) -> tuple[float, dict[str, np.ndarray]]:
         """Objective and the constraint rows' violations grouped by kind."""
@@ -529,6 +529,33 @@ class ShiftOcp:
     def max_violation(self, x: np.ndarray) -> float:
         """Largest violation of the constraints and bounds at x, recomputed (scaled rows)."""
         return self.nlp.max_violation(x, self.p, *self.nlp.bounds(self.t_lo, self.t_hi))
+
+    def reuse(self, sol: Solution) -> Solution | None:
+        """``sol`` read on this NLP if the NLP is unchanged at its point, else None.
+
+        Unchanged: the objective, the largest constraint violation and the stationarity,
+        recomputed from the stored point and multipliers, equal the stored ones to 1e-9
+        (relative). Then the stored optimum is one of this NLP too, with the statistics of the
+        solve that found it (a refactor of the sources re-keys a cached optimum without moving
+        it, see ``baselines.expert.refresh``).
+        """
+        if not sol.raw or sol.raw["x"].shape != self.nlp.lbw.shape:
+            return None
+        x, lam_g, lam_x = sol.raw["x"], sol.raw["lam_g"], sol.raw["lam_x"]
+        now = (
+            self.nlp.objective_at(x, self.p),
+            self.max_violation(x),
+            self.nlp.stationarity(x, self.p, lam_g, lam_x),
+        )
+        stored = (sol.objective, sol.stats.max_violation, sol.stats.stationarity)
+        if not all(
+            math.isclose(a, b, rel_tol=1e-9, abs_tol=1e-300)
+            for a, b in zip(now, stored, strict=True)
+        ):
+            return None
+        again = self._solution(_as_result(sol))
+        again.stats, again.meta = sol.stats, dict(sol.meta)
+        return again
 
     def _solution(self, res: NlpResult) -> Solution:
         stats = SolverStats(
@@ -736,7 +763,13 @@ def load_solution(path: str) -> Solution:
         objective=meta["objective"],
         meta={
             k: meta[k]
-            for k in ("attempts", "total_iterations", "total_solve_time", "refreshed_from")
+            for k in (
+                "attempts",
+                "total_iterations",
+                "total_solve_time",
+                "refreshed_from",
+                "rekeyed_from",
+            )
             if k in meta
         },
         raw=raw,

@@ -52,7 +52,7 @@ def main() -> None:
     hess = np.asarray(solver.get_function("nlp_hess_l")(x, ocp.p, 1.0, lam_g).full())
     hess = hess + hess.T - np.diag(np.diag(hess))  # IPOPT is handed the upper triangle
     jac = np.asarray(solver.get_function("nlp_jac_g")(x, ocp.p)[1].full())
-    g = np.asarray(nlp._g_fn(x, ocp.p)).ravel()
+    g = nlp.constraints_at(x, ocp.p)
     lbx, ubx = nlp.bounds(ocp.t_lo, ocp.t_hi)
     slack = np.minimum(nlp.ubg - g, g - nlp.lbg)
     rows = (nlp.lbg == nlp.ubg) | (slack < 1e-4)

@@ -117,16 +117,17 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
 
 def cmd_refresh(args: argparse.Namespace) -> int:
-    """Re-solve the stale optima of a solution folder from their own points."""
+    """Bring the stale optima of a solution folder onto the current code (re-key or re-solve)."""
     from baselines.expert import refresh
 
     rows = refresh(args.folder)
     for r in rows:
+        how = "re-keyed, unchanged" if r["rekeyed"] else f"re-solved, {r['iterations']} it"
         print(
-            f"{r['stale']} -> {r['current']}: {r['status']}, {r['iterations']} it, "
+            f"{r['stale']} -> {r['current']}: {r['status']}, {how}, "
             f"objective {r['objective_before']:.6g} -> {r['objective']:.6g}"
         )
-    print(f"{len(rows)} stale solution(s) re-solved in {args.folder}")
+    print(f"{len(rows)} stale solution(s) brought onto the current code in {args.folder}")
     return 0 if all(r["status"] == "Solve_Succeeded" for r in rows) else 1
 
 
@@ -272,7 +273,7 @@ def main(argv: list[str] | None = None) -> int:
     rep.add_argument("--out", default="out/reproduce", help="output folder (resumable)")
     rep.set_defaults(func=cmd_reproduce)
     fresh = sub.add_parser(
-        "refresh", help="re-solve the stale optima of a solution folder from their own points"
+        "refresh", help="bring a solution folder's stale optima onto the current code"
     )
     fresh.add_argument("folder", help="a solution folder, e.g. results/jstar")
     fresh.set_defaults(func=cmd_refresh)

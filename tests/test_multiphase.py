@@ -105,9 +105,9 @@ def test_a_fixed_objective_scale_asks_the_same_precision_from_every_start(tmp_pa
     free = np.diff(nlp.bounds(T, T), axis=0).ravel() != 0  # IPOPT takes the durations out
     grad = np.asarray(nlp.solver().get_function("nlp_grad_f")(steep, p)[1]).ravel()[free]
     assert np.abs(grad).max() > 1e3  # IPOPT alone would scale this start's objective by < 0.1
-    factor = nlp.objective_scaling_factor(steep, p, scale, free=free)
+    factor = nlp.objective_scaling_factor(steep, p, T, T, scale)
     assert factor == pytest.approx(scale * np.abs(grad).max() / 100.0)
-    assert nlp.objective_scaling_factor(flat, p, scale, free=free) == scale  # grad f = 0
+    assert nlp.objective_scaling_factor(flat, p, T, T, scale) == scale  # grad f = 0
     for k, x0 in enumerate((steep, flat)):
         log = {"ipopt.output_file": str(tmp_path / f"{k}.txt"), "ipopt.file_print_level": 5}
         res = nlp.solve(x0, p, T, T, extra=log, objective_scale=scale)

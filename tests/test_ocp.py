@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -224,24 +226,51 @@ def test_min_jerk_solve_and_replay_in_env(min_jerk_solution):
     assert info["shift"]["J"] == pytest.approx(sol.objective, rel=0.01)
 
 
-def test_refresh_resolves_a_stale_optimum_from_its_own_point(min_jerk_solution, tmp_path):
-    """A solution file under another key (as after a change of the sources) is re-solved on the
-    current NLP from its own point and multipliers, to an optimum no worse than it, and replaced
-    by the file under the current key; a second refresh finds nothing stale."""
+def test_refresh_rekeys_an_unchanged_optimum_and_resolves_a_changed_one(
+    min_jerk_solution, tmp_path
+):
+    """A solution file under another key (as after a change of the sources): where the current
+    NLP recomputes its objective, violation and stationarity, it is re-keyed as it is, without
+    a solve; where they differ (a stored objective off by 1e-6 stands for a changed problem),
+    it is re-solved on the current NLP from its own point and multipliers, to an optimum no
+    worse. Either way the file under the current key replaces it; a second refresh finds
+    nothing stale."""
     from baselines.expert import refresh, solution_path
 
     sol, _ = min_jerk_solution
-    stale = tmp_path / f"old-{'0' * 24}.npz"
-    save_solution(sol, str(stale))
-    rows = refresh(tmp_path)
-    print(rows)
     current = solution_path(ShiftOcp(options=OcpOptions(problem="min-jerk")), tmp_path, "old")
-    assert [r["current"] for r in rows] == [current.name] and not stale.exists()
-    assert rows[0]["status"] == "Solve_Succeeded" and rows[0]["objective_before"] == sol.objective
-    assert rows[0]["objective"] <= sol.objective * (1 + 1e-6)
-    fresh = load_solution(str(current))
-    assert fresh.stats.success and fresh.meta["refreshed_from"] == stale.name
-    assert refresh(tmp_path) == []
+    for changed in (False, True):
+        stale = tmp_path / f"old-{'0' * 24}.npz"
+        off = dataclasses.replace(sol, objective=sol.objective * (1 + 1e-6)) if changed else sol
+        save_solution(off, str(stale))
+        current.unlink(missing_ok=True)
+        rows = refresh(tmp_path)
+        print(rows)
+        assert [r["current"] for r in rows] == [current.name] and not stale.exists()
+        assert rows[0]["status"] == "Solve_Succeeded" and rows[0]["rekeyed"] is not changed
+        assert rows[0]["objective_before"] == off.objective
+        fresh = load_solution(str(current))
+        assert fresh.stats.success
+        if changed:
+            assert fresh.meta["refreshed_from"] == stale.name and rows[0]["iterations"] > 0
+            assert rows[0]["objective"] <= sol.objective * (1 + 1e-6)
+        else:
+            assert fresh.meta["rekeyed_from"] == stale.name and rows[0]["iterations"] == 0
+            assert fresh.objective == sol.objective and fresh.stats == sol.stats
+            for a, b in zip(fresh.phases, sol.phases, strict=True):
+                assert np.array_equal(a.z, b.z) and np.array_equal(a.u, b.u)
+        assert refresh(tmp_path) == []
+
+
+def test_the_key_of_an_optimum_ignores_comments_and_docstrings():
+    """J* is keyed by the code of the model and the transcription: a comment, a docstring or a
+    layout change leaves the key, a change of the code does not."""
+    from baselines.expert import _code_of
+
+    plain = "def f(x):\n    return 2 * x\n"
+    noted = '"""Module."""\n\n\ndef f(x):\n    """Twice x."""\n    return 2*x  # eq. 1\n'
+    assert _code_of(noted) == _code_of(plain)
+    assert _code_of(plain.replace("2", "3")) != _code_of(plain)
 
 
 def test_cached_solve_resumes_without_solving_again(min_jerk_ocp, tmp_path, monkeypatch):
