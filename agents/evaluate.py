@@ -23,7 +23,6 @@ from __future__ import annotations
 import csv
 import json
 import math
-import os
 import pickle
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -36,6 +35,7 @@ import numpy as np
 import gearshift_env  # noqa: F401  (registers the envs)
 from baselines.reproduce import series
 from gearshift_env.env import RANDOM_RANGES, draw_feasible
+from gearshift_env.files import atomic, write_json, write_text
 from gearshift_env.model import state as S
 from gearshift_env.model.driveline import road_load
 from gearshift_env.model.params import Params
@@ -281,8 +281,8 @@ def evaluate(
         folder = Path(out)
         folder.mkdir(parents=True, exist_ok=True)
         _write_csv(folder / "results.csv", rows)
-        _write_text(folder / "results.md", table(rows, summary))
-        _write_text(folder / "summary.json", json.dumps(summary, indent=2, default=float))
+        write_text(folder / "results.md", table(rows, summary))
+        write_json(folder / "summary.json", summary, default=float)
         if plots:
             from .plots import overlay
 
@@ -376,18 +376,10 @@ def _write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
     keys: list[str] = []
     for r in rows:
         keys += [k for k in r if k not in keys]
-    tmp = path.with_suffix(".tmp")
-    with tmp.open("w", newline="") as f:
+    with atomic(path) as tmp, tmp.open("w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=keys)
         w.writeheader()
         w.writerows(rows)
-    os.replace(tmp, path)
-
-
-def _write_text(path: Path, text: str) -> None:
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def _pct(x: float | None) -> str:

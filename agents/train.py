@@ -23,7 +23,6 @@ lost or repeated (the episodes that were running restart, from freshly drawn sce
 from __future__ import annotations
 
 import json
-import os
 import platform
 import signal
 import sys
@@ -35,6 +34,7 @@ from typing import Any
 import numpy as np
 
 from baselines.heuristic import Gains
+from gearshift_env.files import write_json
 
 from . import residual as residual_agents
 
@@ -173,12 +173,6 @@ def _prune(folder: Path, keep: int) -> None:
         (folder / f"replay_buffer_{old}.pkl").unlink(missing_ok=True)
 
 
-def _write_json(path: Path, data: dict[str, Any]) -> None:
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(data, indent=2, default=str))
-    os.replace(tmp, path)
-
-
 class _Interrupted(BaseException):
     """SIGTERM, raised like KeyboardInterrupt so that no ``except Exception`` on the way can
     swallow it (a run once went on after a SIGTERM; the cause was not traced)."""
@@ -291,7 +285,7 @@ def train(config: TrainConfig, out: str | Path, command: list[str] | None = None
             "status": "running",
         }
     )
-    _write_json(card_path, card)
+    write_json(card_path, card, default=str)
 
     def on_term(signum: int, frame: Any) -> None:
         raise _Interrupted
@@ -319,7 +313,7 @@ def train(config: TrainConfig, out: str | Path, command: list[str] | None = None
         card["sessions"] = card.get("sessions", 0) + 1
         card["timesteps_done"] = int(model.num_timesteps)
         card["status"] = status
-        _write_json(card_path, card)
+        write_json(card_path, card, default=str)
     if status == "finished":
         checkpoint()  # a later, longer run of the same configuration resumes from here
         model.save(str(out / "model.zip"))

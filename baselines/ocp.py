@@ -33,6 +33,7 @@ import casadi as ca
 import numpy as np
 
 from gearshift_env.casadi_ops import CASADI
+from gearshift_env.files import atomic
 from gearshift_env.model import state as S
 from gearshift_env.model.actuators import fuel_limit_residuals, rate_room
 from gearshift_env.model.constraints import path_constraints
@@ -694,7 +695,6 @@ def save_solution(sol: Solution, path: str) -> None:
     ``meta`` (JSON: format and package version, params, scenario, options, solver statistics,
     per-phase jerk/fuel/cost and the objective split). Written atomically."""
     import json
-    import os
 
     import gearshift_env
 
@@ -719,9 +719,8 @@ def save_solution(sol: Solution, path: str) -> None:
         arrays[f"t{k}"], arrays[f"z{k}"], arrays[f"u{k}"] = p.t, p.z, p.u
     for key, value in sol.raw.items():
         arrays[f"raw_{key}"] = value
-    tmp = f"{path}.tmp.npz"
-    np.savez_compressed(tmp, **arrays)
-    os.replace(tmp, path)
+    with atomic(path) as tmp:
+        np.savez_compressed(tmp, **arrays)
 
 
 def load_solution(path: str) -> Solution:

@@ -9,8 +9,6 @@ from __future__ import annotations
 
 import csv
 import dataclasses
-import json
-import os
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -18,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from gearshift_env.files import atomic, write_json
 from gearshift_env.model import state as S
 from gearshift_env.model.cost import Weights
 from gearshift_env.model.driveline import kappa
@@ -104,19 +103,16 @@ def solve_all(out: Path, log: Callable[[str], None] = print) -> Results:
 
 # -- output helpers --------------------------------------------------------------------------
 def _write_csv(path: Path, header: Sequence[str], rows: Sequence[Sequence[Any]]) -> None:
-    tmp = path.with_suffix(".csv.tmp")
-    with open(tmp, "w", newline="") as f:
+    with atomic(path) as tmp, open(tmp, "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(header)
         for r in rows:
             w.writerow([f"{v:.10g}" if isinstance(v, float) else v for v in r])
-    os.replace(tmp, path)
 
 
 def save_figure(fig: Any, path: Path) -> None:
-    tmp = path.with_suffix(".tmp.png")
-    fig.savefig(tmp, dpi=110, bbox_inches="tight")
-    os.replace(tmp, path)
+    with atomic(path) as tmp:
+        fig.savefig(tmp, dpi=110, bbox_inches="tight")
     import matplotlib.pyplot as plt
 
     plt.close(fig)
@@ -420,9 +416,7 @@ def reproduce(
         "solve_wall_time": t_solve,
         "wall_time": time.perf_counter() - t0,
     }
-    tmp = out / "summary.json.tmp"
-    tmp.write_text(json.dumps(summary, indent=2))
-    os.replace(tmp, out / "summary.json")
+    write_json(out / "summary.json", summary)
     failed = [n for n, s in every if not s.stats.success]
     if failed:
         log(f"NOT SOLVED: {failed} (their figure points are left out; see summary.json)")

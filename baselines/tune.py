@@ -17,7 +17,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import os
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -26,6 +25,7 @@ import gymnasium as gym
 import numpy as np
 
 import gearshift_env  # noqa: F401  (registers the envs)
+from gearshift_env.files import write_json
 from gearshift_env.model.scenario import Scenario
 from gearshift_env.vector import training_pool
 
@@ -48,7 +48,7 @@ def numeric_gains(gains: Gains) -> list[str]:
 
 def save_gains(gains: Gains, path: str | Path, meta: dict[str, Any] | None = None) -> None:
     """Write gains as JSON (``{"gains": {...}, "meta": {...}}``), atomically."""
-    _write_json(Path(path), {"gains": dataclasses.asdict(gains), "meta": meta or {}})
+    write_json(path, {"gains": dataclasses.asdict(gains), "meta": meta or {}})
 
 
 def load_gains(path: str | Path) -> Gains:
@@ -207,7 +207,7 @@ def tune(
         if values[k] < best["value"]:
             best = {"value": values[k], "x": points[k].tolist(), "generation": cma.generation}
         history.append({"generation": cma.generation, "best": values[k], "sigma": cma.sigma})
-        _write_json(
+        write_json(
             state_path,
             {"settings": settings, "cma": cma.state(), "history": history, "best": best},
         )
@@ -225,10 +225,3 @@ def tune(
     }
     save_gains(gains, out, meta)
     return gains
-
-
-def _write_json(path: Path, data: dict[str, Any]) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2))
-    os.replace(tmp, path)

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from baselines.ocp import ADAPTIVE, ShiftOcp, heuristic_guess
+from gearshift_env.files import write_json
 from gearshift_env.model.state import CONTROL_NAMES, N_U, N_Z, STATE_NAMES
 
 _Z_NAMES = (*STATE_NAMES, "m_fuel")
@@ -83,7 +84,7 @@ def main() -> None:
         "wall_time": time.perf_counter() - t0,
     }
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(result, indent=1) + "\n")
+    write_json(args.out, result, indent=1)
     print(json.dumps(result, indent=1))
 
 

@@ -22,13 +22,13 @@ import json
 import platform
 import tempfile
 import time
-from pathlib import Path
 from typing import Any
 
 import casadi as ca
 import numpy as np
 
 from baselines.ocp import Grid, OcpOptions, ShiftOcp, Solution, heuristic_guess, solve_robust
+from gearshift_env.files import write_json
 
 PROBLEMS = ("min-time", "min-jerk", "min-jerk-fuel")
 
@@ -183,11 +183,7 @@ def main() -> None:
 
 def _write(out: str, result: dict[str, Any]) -> None:
     """Write the JSON atomically."""
-    path = Path(out)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(result, indent=2, default=float))
-    tmp.replace(path)
+    write_json(out, result, default=float)
 
 
 if __name__ == "__main__":

@@ -14,13 +14,13 @@ the heuristic controller and a shipped agent.
 from __future__ import annotations
 
 import argparse
-import json
 from typing import Any
 
 import gymnasium as gym
 
 from agents.evaluate import load_policy, run_episode
 from baselines.expert import jstar
+from gearshift_env.files import write_json
 from gearshift_env.model.integrate import H_LASH, H_MAX
 from gearshift_env.model.phases import PHASES
 
@@ -60,8 +60,7 @@ def main() -> None:
     for name in ("ocp-replay", "heuristic", args.agent):
         spec = load_policy(name)
         result[spec.name] = [_drive(spec, optimum, f) for f in FACTORS]
-    with open(args.out, "w") as f:
-        json.dump(result, f, indent=1)
+    write_json(args.out, result, indent=1)
     labels = [spec.label for spec in PHASES]
     print("| policy | substeps / | J | jerk | " + " | ".join(labels) + " | fuel g | worst miss |")
     print("|---|---:|---:|---:|" + "---:|" * len(labels) + "---:|---:|")

@@ -5,10 +5,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from pathlib import Path
 from typing import Any
+
+from gearshift_env.files import write_json
 
 
 def _scenario_arg(text: str) -> dict[str, Any]:
@@ -24,12 +25,6 @@ def _scenario_arg(text: str) -> dict[str, Any]:
         except ValueError:
             out[key.strip()] = value.strip()
     return out
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
@@ -70,7 +65,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     summary["scenario"] = {
         k: getattr(inner.sim.scenario, k) for k in inner.sim.scenario.__dataclass_fields__
     }
-    _write_atomic(out / "summary.json", json.dumps(summary, indent=2, default=float))
+    write_json(out / "summary.json", summary, default=float)
     print(
         f"{args.policy}: success={summary['success']} ({summary['reason']}), "
         f"duration={summary['duration']:.3f} s, jerk={summary['jerk']:.4g}, "
@@ -141,7 +136,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if args.out:
         out = Path(args.out)
         out.parent.mkdir(parents=True, exist_ok=True)
-        _write_atomic(out, json.dumps(result, indent=2))
+        write_json(out, result)
         print(f"wrote {out}")
     return 0
 
