@@ -1,10 +1,12 @@
 #!/usr/bin/env bash
 # Train the shipped residual PPO agents, each resumable (run the script again after an
 # interruption): on the tuned heuristic (results/heuristic/heuristic-tuned.json, `gearshift
-# tune`), results/agents/ppo-residual-tuned-s*, seeds 0 and 1 side by side on the two cores
-# (about 40 minutes). `--hand` trains the earlier agents on the hand-set heuristic instead
-# (results/agents/ppo-residual-s*: three seeds one after the other, about 33 minutes each).
-# Other arguments go to every `gearshift train`.
+# tune`) at reach 0.3, results/agents/ppo-residual-tuned-reach0.3-s*, seeds 0 and 1 side by
+# side on the two cores (about 42 minutes). `--reach R` trains another reach instead (0.1:
+# results/agents/ppo-residual-tuned-s*, folder runs/ppo-residual-tuned-s*; other reaches:
+# runs/ppo-residual-tuned-reachR-s*). `--hand` trains the earlier agents on the hand-set
+# heuristic (results/agents/ppo-residual-s*: three seeds one after the other, about 33 minutes
+# each). Other arguments go to every `gearshift train`.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export OMP_NUM_THREADS=1
@@ -16,12 +18,19 @@ if [[ "${1:-}" == "--hand" ]]; then
   done
   exit 0
 fi
+reach=0.3
+if [[ "${1:-}" == "--reach" ]]; then
+  reach=$2
+  shift 2
+fi
+name="ppo-residual-tuned-reach$reach"
+[[ "$reach" == "0.1" ]] && name="ppo-residual-tuned"
 pids=()
 for seed in 0 1; do
   .venv/bin/gearshift train --algo ppo --residual heuristic \
-    --residual-gains results/heuristic/heuristic-tuned.json --residual-scale 0.1 \
+    --residual-gains results/heuristic/heuristic-tuned.json --residual-scale "$reach" \
     --timesteps 2500000 --seed "$seed" \
-    --out "runs/ppo-residual-tuned-s$seed" --no-progress "$@" &
+    --out "runs/$name-s$seed" --no-progress "$@" &
   pids+=($!)
 done
 for pid in "${pids[@]}"; do wait "$pid"; done
