@@ -5,8 +5,10 @@ drawn once from the randomisation ranges of ``GearshiftRandom-v0`` (mass, grade,
 size, start speed) with the protocol's own seed; training draws its scenario pool from other
 seeds, and a test checks that no held-out scenario is in the default training pool. Each
 scenario is driven once, deterministically, in ``Gearshift-v0`` (the jerk + fuel cost on the
-fixed schedule), and reported with: success, J, J*, the gap (J - J*) / J* and its split by phase
-(each phase's J minus the optimum's, over J*: the parts sum to the gap), and the shift's KPIs
+fixed schedule), and reported with: success, J, J*, the gap (J - J*) / J*, its split by phase
+(each phase's J minus the optimum's, over J*) and by term (jerk, fuel, time, and the misses:
+the boundary, path and failure penalties, which the optimum meets as constraints; each split
+sums to the gap), and the shift's KPIs
 (duration, jerk, fuel, the peak driveshaft-torque oscillation after engagement, the path
 violation and the worst boundary miss). J* is ``baselines.expert.optimal_cost`` (cached); a
 scenario whose J* did not solve is flagged and left out of the mean gap, never scored.
@@ -37,6 +39,7 @@ from baselines.reproduce import series
 from gearshift_env.env import RANDOM_RANGES, draw_feasible
 from gearshift_env.files import atomic, write_json, write_text
 from gearshift_env.model import state as S
+from gearshift_env.model.cost import Weights, running_cost
 from gearshift_env.model.driveline import road_load
 from gearshift_env.model.params import Params
 from gearshift_env.model.phases import PHASES, Phase
@@ -182,6 +185,7 @@ class Episode:
     z: np.ndarray
     u: np.ndarray
     path_violation: float  # integral of the scaled path violation [s]
+    weights: Weights
     kpis: dict[str, float] = field(default_factory=dict)
 
 
@@ -205,7 +209,7 @@ def run_episode(env: gym.Env, policy: Policy) -> Episode:
     u = np.array([[r[3][k] for k in S.CONTROL_NAMES] for r in rows])
     sim = inner.sim
     phase = np.array([r[1] for r in rows])
-    ep = Episode(info["shift"], sim.params, sim.scenario, t, phase, z, u, violation)
+    ep = Episode(info["shift"], sim.params, sim.scenario, t, phase, z, u, violation, sim.weights)
     ep.kpis = kpis(ep)
     return ep
 
@@ -312,9 +316,41 @@ def _row(name: str, sc: Scenario, ep: Episode | None, jstar: Any, solved: bool) 
         row[f"gap_{spec_.phase.name.lower()}"] = (
             (float(s["phases"][spec_.label]["cost"]) - opt) / row["jstar"] if solved else math.nan
         )
+    unsolved = {f"gap_{k}": math.nan for k in _TERMS}
+    row.update(
+        _term_gaps(s["phases"], jstar.phases, ep.weights, row["jstar"]) if solved else unsolved
+    )
     row.update(ep.kpis)
     row["note"] = "" if solved else "J* not solved: left out of the mean gap"
     return row
+
+
+_TERMS = ("jerk", "fuel", "time", "misses")
+
+
+def _term_gaps(
+    phases: dict[str, dict[str, float]], optimum: list[Any], w: Weights, jstar: float
+) -> dict[str, float]:
+    """The gap split by term, each over J*: jerk, fuel and time (the shift's minus the
+    optimum's, priced by ``running_cost``) and the misses (what the phases cost beyond their
+    running cost: boundary, path and failure penalties; the optimum's are zero up to its
+    tolerances). The parts sum to the gap."""
+    shift = [phases[spec.label] for spec in PHASES]
+
+    def total(key: str, runs: list[Any]) -> float:
+        return sum(float(r[key] if isinstance(r, dict) else getattr(r, key)) for r in runs)
+
+    def priced(runs: list[Any]) -> dict[str, float]:
+        jerk, fuel, duration = (total(k, runs) for k in ("jerk", "fuel", "duration"))
+        return {
+            "jerk": running_cost(jerk, 0.0, 0.0, w),
+            "fuel": running_cost(0.0, fuel, 0.0, w),
+            "time": running_cost(0.0, 0.0, duration, w),
+            "misses": total("cost", runs) - running_cost(jerk, fuel, duration, w),
+        }
+
+    mine, best = priced(shift), priced(optimum)
+    return {f"gap_{k}": (mine[k] - best[k]) / jstar for k in _TERMS}
 
 
 def _summarise(policy: str, rows: list[dict[str, Any]]) -> dict[str, Any]:
@@ -341,17 +377,18 @@ def _summarise(policy: str, rows: list[dict[str, Any]]) -> dict[str, Any]:
 def table(rows: list[dict[str, Any]], summary: dict[str, Any]) -> str:
     """A Markdown table of the rows, with the summary underneath."""
     head = (
-        "| scenario | success | J | J* | gap | torque | sync | 3a | 3b | duration s | jerk "
-        "| fuel g | osc. N m |"
+        "| scenario | success | J | J* | gap | torque | sync | 3a | 3b | of jerk | of fuel "
+        "| of misses | duration s | jerk | fuel g | osc. N m |"
     )
-    lines = [head, "|" + "---|" * 13]
+    lines = [head, "|" + "---|" * 16]
     for r in rows:
         if r["success"] is None:
             lines.append(
-                f"| {r['scenario']} | – | – | unsolved ({r['jstar_status']}) |" + " – |" * 9
+                f"| {r['scenario']} | – | – | unsolved ({r['jstar_status']}) |" + " – |" * 12
             )
             continue
-        parts = [f"{100 * r[f'gap_{p.name.lower()}']:+.0f} %" for p in Phase]
+        keys = [p.name.lower() for p in Phase] + ["jerk", "fuel", "misses"]
+        parts = [f"{100 * r[f'gap_{k}']:+.0f} %" for k in keys]
         jstar = f"{r['jstar']:.4g}" if math.isfinite(r["jstar"]) else r["jstar_status"]
         if not math.isfinite(r["gap"]):
             parts = ["–"] * len(parts)

@@ -110,6 +110,8 @@ def test_evaluation_scores_the_optimum_at_zero_and_orders_the_baselines(tmp_path
         (row,) = result["rows"]
         assert row["jstar_status"] == "Solve_Succeeded"
         gaps[name] = row["gap"]
+        if name == "ocp-replay":  # each term lands on the optimum's, the misses near zero
+            assert max(abs(row[f"gap_{k}"]) for k in ("jerk", "fuel", "time", "misses")) < 0.01
         assert (tmp_path / name / "results.csv").exists()
     assert abs(gaps["ocp-replay"]) < 0.01
     assert gaps["random"] > gaps["heuristic"] > gaps["ocp-replay"]
@@ -124,6 +126,8 @@ def test_evaluation_scores_the_optimum_at_zero_and_orders_the_baselines(tmp_path
     assert row["success"] in (True, False) and math.isfinite(row["J"])
     split = sum(row[f"gap_{p}"] for p in ("torque", "sync", "backlash", "accel"))
     assert split == pytest.approx(row["gap"], rel=1e-9)  # the phases' parts sum to the gap
+    terms = sum(row[f"gap_{k}"] for k in ("jerk", "fuel", "time", "misses"))
+    assert terms == pytest.approx(row["gap"], rel=1e-9)  # and so do the terms'
     assert np.isfinite(row["torque_oscillation"]) or not row["success"]
 
 
