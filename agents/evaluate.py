@@ -10,7 +10,8 @@ fixed schedule), and reported with: success, J, J*, the gap (J - J*) / J*, its s
 the boundary, path and failure penalties, which the optimum meets as constraints; each split
 sums to the gap), and the shift's KPIs
 (duration, jerk, fuel, the peak driveshaft-torque oscillation after engagement, the path
-violation and the worst boundary miss). J* is ``baselines.expert.optimal_cost`` (cached); a
+violation and the worst boundary miss; in the CSV also each boundary condition's residual at its
+phase end and its penalty). J* is ``baselines.expert.optimal_cost`` (cached); a
 scenario whose J* did not solve is flagged and left out of the mean gap, never scored.
 
 Policies (``load_policy``): a stable-baselines3 model (a run folder or its ``model.zip``, with
@@ -39,7 +40,7 @@ from baselines.reproduce import series
 from gearshift_env.env import RANDOM_RANGES, draw_feasible
 from gearshift_env.files import atomic, write_json, write_text
 from gearshift_env.model import state as S
-from gearshift_env.model.cost import Weights, running_cost
+from gearshift_env.model.cost import Weights, boundary_cost, running_cost
 from gearshift_env.model.driveline import road_load
 from gearshift_env.model.params import Params
 from gearshift_env.model.phases import PHASES, Phase
@@ -221,12 +222,14 @@ def kpis(ep: Episode) -> dict[str, float]:
     after = ep.phase == Phase.ACCEL
     load = float(road_load(sc.w_w0(p), p, sc, FLOAT))
     oscillation = float(np.max(np.abs(m_ds[after] - load))) if after.any() else math.nan
-    misses = []
+    misses, each = [], {}
     for key, value in s["residuals"].items():
         phase_name, cond_name = key.split(".")
         spec = PHASES[Phase[phase_name.upper()]]
         cond = next(c for c in spec.end_conditions if c.name == cond_name)
         misses.append(cond.violation(value) / cond.tol)
+        each[f"residual_{key}"] = float(value)
+        each[f"penalty_{key}"] = boundary_cost([misses[-1]], ep.weights)
     return {
         "duration": float(s["duration"]),
         "jerk": float(s["jerk"]),
@@ -234,6 +237,7 @@ def kpis(ep: Episode) -> dict[str, float]:
         "torque_oscillation": oscillation,
         "path_violation": ep.path_violation,
         "worst_boundary_miss": max(misses) if misses else math.nan,
+        **each,
     }
 
 

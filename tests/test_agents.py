@@ -13,6 +13,7 @@ pytest.importorskip("stable_baselines3")
 
 from agents.evaluate import N_HELD_OUT, evaluate, held_out_scenarios, load_policy
 from agents.train import TrainConfig, train
+from gearshift_env.model.cost import Weights
 
 TINY = {
     "ppo": {"n_steps": 32, "batch_size": 64, "n_epochs": 2},
@@ -112,6 +113,11 @@ def test_evaluation_scores_the_optimum_at_zero_and_orders_the_baselines(tmp_path
         gaps[name] = row["gap"]
         if name == "ocp-replay":  # each term lands on the optimum's, the misses near zero
             assert max(abs(row[f"gap_{k}"]) for k in ("jerk", "fuel", "time", "misses")) < 0.01
+        if name == "heuristic":  # its misses are the conditions' penalties and the path's
+            penalties = sum(v for k, v in row.items() if k.startswith("penalty_"))
+            paid = penalties + Weights().path * row["path_violation"]
+            assert row["gap_misses"] * row["jstar"] == pytest.approx(paid, rel=1e-6)
+            assert penalties > 0 and math.isfinite(row["residual_sync.sync"])
         assert (tmp_path / name / "results.csv").exists()
     assert abs(gaps["ocp-replay"]) < 0.01
     assert gaps["random"] > gaps["heuristic"] > gaps["ocp-replay"]
