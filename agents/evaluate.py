@@ -339,22 +339,20 @@ def _term_gaps(
     optimum's, priced by ``running_cost``) and the misses (what the phases cost beyond their
     running cost: boundary, path and failure penalties; the optimum's are zero up to its
     tolerances). The parts sum to the gap."""
-    shift = [phases[spec.label] for spec in PHASES]
+    keys = ("jerk", "fuel", "duration", "cost")
+    mine = [sum(float(phases[spec.label][k]) for spec in PHASES) for k in keys]
+    best = [sum(float(getattr(ph, k)) for ph in optimum) for k in keys]
 
-    def total(key: str, runs: list[Any]) -> float:
-        return sum(float(r[key] if isinstance(r, dict) else getattr(r, key)) for r in runs)
-
-    def priced(runs: list[Any]) -> dict[str, float]:
-        jerk, fuel, duration = (total(k, runs) for k in ("jerk", "fuel", "duration"))
+    def priced(jerk: float, fuel: float, duration: float, cost: float) -> dict[str, float]:
         return {
             "jerk": running_cost(jerk, 0.0, 0.0, w),
             "fuel": running_cost(0.0, fuel, 0.0, w),
             "time": running_cost(0.0, 0.0, duration, w),
-            "misses": total("cost", runs) - running_cost(jerk, fuel, duration, w),
+            "misses": cost - running_cost(jerk, fuel, duration, w),
         }
 
-    mine, best = priced(shift), priced(optimum)
-    return {f"gap_{k}": (mine[k] - best[k]) / jstar for k in _TERMS}
+    ours, theirs = priced(*mine), priced(*best)
+    return {f"gap_{k}": (ours[k] - theirs[k]) / jstar for k in _TERMS}
 
 
 def _summarise(policy: str, rows: list[dict[str, Any]]) -> dict[str, Any]:
