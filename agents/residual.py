@@ -36,7 +36,7 @@ from gearshift_env.model.scenario import scenario_of
 from .vec_env import GearshiftSb3VecEnv
 
 BASES = ("heuristic",)
-SCALE = 0.3  # default reach of the residual, in units of the action range
+SCALE = 0.4  # default reach of the residual, in action-range units (the best agents; README)
 EVERY = 10  # default env steps per decision
 N_EXTRA = 3  # the observation's extra entries: the residual now
 
