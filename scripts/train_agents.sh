@@ -20,7 +20,7 @@ if [[ "${1:-}" == "--hand" ]]; then
   done
   exit 0
 fi
-reach=0.4
+reach=$(.venv/bin/python -c "from agents.residual import SCALE; print(SCALE)")  # the default reach
 if [[ "${1:-}" == "--reach" ]]; then
   reach=$2
   shift 2
