@@ -1,36 +1,123 @@
-"""Atomic writes: a result file on disk is the old one or the new one, never half written (an
-interrupted run loses nothing it had finished)."""
+"""The store: how every cache entry and result file is written, checked, locked and built.
+
+* **Writes** (``atomic``, ``write_bytes``, ``write_text``, ``write_json``): a temporary file of
+  a unique name in the target's folder, flushed and fsynced, then renamed over the target (and
+  the folder fsynced), so that a reader, a concurrent writer or a kill sees the old file or the
+  new one, never half of one. A writer that appends its own suffix to a path (NumPy's ``.npz``,
+  SB3's ``.zip``) is given an open file instead of a path.
+* **Entries** (``Store``): a cache entry is a file with a sidecar ``<name>.sha256.json`` recording
+  its SHA-256, its size and the key it was made for. ``Store.load`` checks both before the file
+  is used (before ``dlopen`` for a library); a corrupt, truncated or foreign entry is reported
+  by its path, moved aside as ``<name>.corrupt-<time>`` and treated as missing, so that the
+  caller rebuilds or re-solves it. ``Store.get`` does that under the entry's lock.
+* **Locks** (``Store.lock``): one ``filelock.FileLock`` per entry under ``<root>/.locks``: one
+  process builds an entry while the others wait for it and then reuse it. The lock is the
+  kernel's ``flock``, released when its process dies, so a lock of a dead process is broken.
+* **Builds** (``run_build``): a compiler runs in a process group of its own, watched by a small
+  process that kills the group when its parent dies (a ``kill -9`` of the parent leaves no
+  compiler running); the temporaries of dead processes (``.<name>.<pid>.<tag>.tmp`` files and
+  ``.build-<pid>-*`` folders) are removed by ``sweep``, which every ``Store`` runs on its folder
+  once per process.
+"""
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
 import json
 import os
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+import secrets
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+import warnings
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
-from typing import Any
+from typing import IO, Any, TypeVar
 
-__all__ = ["atomic", "write_json", "write_text"]
+from filelock import FileLock
+
+__all__ = [
+    "CorruptEntry",
+    "Store",
+    "atomic",
+    "build_folder",
+    "digest_file",
+    "run_build",
+    "sweep",
+    "write_bytes",
+    "write_json",
+    "write_text",
+    "write_with",
+]
+
+T = TypeVar("T")
+_SIDECAR = ".sha256.json"
 
 
-@contextmanager
+class CorruptEntry(Exception):
+    """A cache entry that failed its check (the message names the file)."""
+
+
+def _pid_alive(pid: int) -> bool:
+    if pid <= 0:
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _temp_name(path: Path) -> Path:
+    return path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
+
+
+def _fsync_folder(folder: Path) -> None:
+    with contextlib.suppress(OSError):  # not every file system lets a folder be opened
+        fd = os.open(folder, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+
+@contextlib.contextmanager
 def atomic(path: str | Path) -> Iterator[Path]:
-    """A temporary path beside ``path`` (same suffix, so writers that go by it still work) that
-    replaces ``path`` when the block ends without an error; the parent folder is created."""
+    """A temporary path beside ``path`` that replaces ``path`` when the block ends without an
+    error (its content flushed to disk first); the parent folder is created. The temporary has
+    a unique name, so concurrent writers of one target never share it; the last rename wins."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f"{path.stem}.tmp{path.suffix}")
+    tmp = _temp_name(path)
     try:
         yield tmp
+        with open(tmp, "rb+") as f:
+            os.fsync(f.fileno())
         os.replace(tmp, path)
+        _fsync_folder(path.parent)
     finally:
         tmp.unlink(missing_ok=True)
 
 
+def write_with(path: str | Path, dump: Callable[[IO[bytes]], Any]) -> None:
+    """Write ``path`` atomically by ``dump(file)`` on an open binary file."""
+    with atomic(path) as tmp, open(tmp, "wb") as f:
+        dump(f)
+
+
+def write_bytes(path: str | Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically."""
+    write_with(path, lambda f: f.write(data))
+
+
 def write_text(path: str | Path, text: str) -> None:
     """Write ``text`` to ``path`` atomically."""
-    with atomic(path) as tmp:
-        tmp.write_text(text)
+    write_bytes(path, text.encode())
 
 
 def write_json(
@@ -38,3 +125,229 @@ def write_json(
 ) -> None:
     """Write ``data`` as JSON to ``path`` atomically (``default`` as in ``json.dumps``)."""
     write_text(path, json.dumps(data, indent=indent, default=default) + "\n")
+
+
+def digest_file(path: str | Path) -> str:
+    """SHA-256 of a file's bytes (hex)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+# -- temporaries of dead processes ---------------------------------------------------------
+_SWEPT: set[Path] = set()
+
+
+def sweep(folder: str | Path) -> list[Path]:
+    """Remove what dead processes left in ``folder``: temporaries of ``atomic`` and build
+    folders of ``build_folder``. Returns what was removed."""
+    folder = Path(folder)
+    removed: list[Path] = []
+    if not folder.is_dir():
+        return removed
+    for p in folder.iterdir():
+        parts = p.name.split(".")
+        if p.name.startswith(".") and p.name.endswith(".tmp") and len(parts) >= 5:
+            pid = parts[-3]
+        elif p.name.startswith(".build-"):
+            pid = p.name.split("-")[1]
+        else:
+            continue
+        if pid.isdigit() and not _pid_alive(int(pid)):
+            if p.is_dir():
+                shutil.rmtree(p, ignore_errors=True)
+            else:
+                p.unlink(missing_ok=True)
+            removed.append(p)
+    return removed
+
+
+@contextlib.contextmanager
+def build_folder(parent: str | Path) -> Iterator[Path]:
+    """A scratch folder for a build under ``parent``, named by this process (``sweep`` removes
+    it if the process dies before it could), removed when the block ends."""
+    parent = Path(parent)
+    parent.mkdir(parents=True, exist_ok=True)
+    folder = Path(tempfile.mkdtemp(prefix=f".build-{os.getpid()}-", dir=parent))
+    try:
+        yield folder
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+# The watchdog of a build: polls whether its parent is still there; once the parent has gone
+# (it is re-parented), it kills the build's process group and exits.
+_WATCHDOG = """
+import os, signal, sys, time
+parent, group = int(sys.argv[1]), int(sys.argv[2])
+while os.getppid() == parent:
+    time.sleep(0.2)
+try:
+    os.killpg(group, signal.SIGKILL)
+except (ProcessLookupError, PermissionError):
+    pass
+"""
+
+
+def run_build(cmd: Sequence[str], cwd: str | Path | None = None) -> subprocess.CompletedProcess:
+    """Run a build command (a compiler) in a process group of its own that is killed, compiler
+    children included, if this process dies first; output captured as text."""
+    proc = subprocess.Popen(
+        list(cmd),
+        cwd=cwd,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
+    watchdog = subprocess.Popen(
+        [sys.executable, "-c", _WATCHDOG, str(os.getpid()), str(proc.pid)],
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
+    try:
+        out, err = proc.communicate()
+    except BaseException:  # Ctrl-C: take the compiler down with us
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, 9)
+        proc.wait()
+        raise
+    finally:
+        watchdog.kill()
+        watchdog.wait()
+    return subprocess.CompletedProcess(list(cmd), proc.returncode, out, err)
+
+
+# -- checked entries -----------------------------------------------------------------------
+_LOCKS: dict[str, FileLock] = {}
+
+
+class Store:
+    """A folder of checked cache entries (see the module docstring).
+
+    ``read_only``: a shipped folder (``results/jstar``) is read and checked, never written
+    or swept; a corrupt entry there is reported and treated as missing but left in place.
+    """
+
+    def __init__(self, root: str | Path, read_only: bool = False) -> None:
+        self.root = Path(root)
+        self.read_only = read_only
+        if not read_only and self.root not in _SWEPT:
+            _SWEPT.add(self.root)
+            sweep(self.root)
+
+    def path(self, name: str) -> Path:
+        """Where the entry ``name`` lives."""
+        return self.root / name
+
+    def lock(self, name: str, timeout: float = -1) -> FileLock:
+        """The lock of entry ``name`` (``with store.lock(name): ...``)."""
+        folder = self.root / ".locks"
+        folder.mkdir(parents=True, exist_ok=True)
+        path = str(folder / f"{name}.lock")
+        if path not in _LOCKS:  # one object per file: re-entrant within the process
+            _LOCKS[path] = FileLock(path, timeout=timeout)
+        return _LOCKS[path]
+
+    def exists(self, name: str) -> bool:
+        """Whether an entry of that name is present (not whether it is intact)."""
+        return self.path(name).exists()
+
+    def has_record(self, name: str) -> bool:
+        """Whether entry ``name`` has a checksum record (entries the store wrote do)."""
+        path = self.path(name)
+        return path.with_name(path.name + _SIDECAR).exists()
+
+    def check(self, name: str, key: str | None = None) -> Path:
+        """The entry's path if its content matches its sidecar (and ``key``), else raise
+        ``CorruptEntry``; ``FileNotFoundError`` if there is no such entry."""
+        path = self.path(name)
+        if not path.exists():
+            raise FileNotFoundError(path)
+        side = path.with_name(path.name + _SIDECAR)
+        try:
+            record = json.loads(side.read_text())
+            want, size, entry_key = record["sha256"], int(record["size"]), record.get("key")
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise CorruptEntry(f"{path}: no valid checksum record ({side.name}: {exc})") from exc
+        if key is not None and entry_key != key:
+            raise CorruptEntry(f"{path}: made for key {entry_key!r}, not {key!r}")
+        actual = path.stat().st_size
+        if actual != size:
+            raise CorruptEntry(f"{path}: {actual} bytes where {size} were written (truncated?)")
+        if digest_file(path) != want:
+            raise CorruptEntry(f"{path}: its content does not match its checksum (altered?)")
+        return path
+
+    def load(self, name: str, read: Callable[[Path], T], key: str | None = None) -> T | None:
+        """``read(path)`` of an intact entry; None if it is missing, or corrupt (then it is
+        reported and moved aside). A read that races with a writer is re-checked under the
+        entry's lock (which writers hold) before the entry is called corrupt."""
+        try:
+            return read(self.check(name, key))
+        except FileNotFoundError:
+            return None
+        except Exception as exc:  # a failed check, or a file the reader cannot parse
+            if self.read_only:
+                self.discard(name, str(exc))
+                return None
+        with self.lock(name):
+            try:
+                return read(self.check(name, key))
+            except FileNotFoundError:
+                return None
+            except Exception as exc:
+                self.discard(name, str(exc))
+                return None
+
+    def discard(self, name: str, reason: str) -> None:
+        """Report an entry as unusable and move it (and its sidecar) aside."""
+        path = self.path(name)
+        warnings.warn(f"cache entry {path} is unusable and is rebuilt: {reason}", stacklevel=3)
+        if self.read_only or not path.exists():
+            return
+        stamp = time.strftime("%Y%m%dT%H%M%S")
+        for p in (path, path.with_name(path.name + _SIDECAR)):
+            if p.exists():
+                os.replace(p, p.with_name(f"{p.name}.corrupt-{stamp}-{os.getpid()}"))
+
+    def remove(self, name: str) -> None:
+        """Delete an entry and its sidecar."""
+        path = self.path(name)
+        path.unlink(missing_ok=True)
+        path.with_name(path.name + _SIDECAR).unlink(missing_ok=True)
+
+    def put(self, name: str, write: Callable[[Path], Any], key: str | None = None) -> Path:
+        """Make entry ``name`` by ``write(tmp_path)`` (which creates the file), then record its
+        checksum; the entry is renamed into place, then its sidecar. Call under the lock."""
+        if self.read_only:
+            raise PermissionError(f"{self.root} is a read-only store")
+        path = self.path(name)
+        with atomic(path) as tmp:
+            write(tmp)
+            record = {"sha256": digest_file(tmp), "size": tmp.stat().st_size, "key": key}
+        write_json(path.with_name(path.name + _SIDECAR), record)
+        return path
+
+    def get(
+        self,
+        name: str,
+        make: Callable[[Path], Any],
+        read: Callable[[Path], T],
+        key: str | None = None,
+    ) -> T:
+        """The entry read by ``read``, made first by ``make(tmp_path)`` (under the entry's lock,
+        so that concurrent callers make it once) if it is missing or unusable."""
+        found = self.load(name, read, key)
+        if found is not None:
+            return found
+        with self.lock(name):
+            found = self.load(name, read, key)  # made by another process meanwhile?
+            if found is not None:
+                return found
+            self.put(name, make, key)
+        return read(self.check(name, key))
