@@ -11,8 +11,8 @@
 
 from __future__ import annotations
 
-import ast
 import dataclasses
+import functools
 import hashlib
 import json
 from pathlib import Path
@@ -20,11 +20,13 @@ from typing import Any
 
 import numpy as np
 
+from gearshift_env.codekey import code_digest
+from gearshift_env.files import Store
 from gearshift_env.model import state as S
 from gearshift_env.model.cost import Weights
-from gearshift_env.model.params import Params
+from gearshift_env.model.params import Params, validate
 from gearshift_env.model.phases import PHASES, Phase
-from gearshift_env.model.scenario import Scenario
+from gearshift_env.model.scenario import Scenario, validate_scenario
 from gearshift_env.simulator import Schedule
 
 from .codegen import cache_root
@@ -32,51 +34,30 @@ from .heuristic import physical_to_action
 from .ocp import ENV_DT, Grid, OcpOptions, ShiftOcp, Solution, load_solution, save_solution
 from .ocp import solve_robust as _solve_robust
 
-_SOURCES = ("gearshift_env/model", "baselines/ocp.py", "baselines/multiphase.py")
 RESCUE_MAX_ITER = 2000  # IPOPT iterations per rung of the J* rescue
 _PHASE_OF_LABEL = {s.label: int(s.phase) for s in PHASES}
-
-
-def _code_of(source: str) -> str:
-    """A module's code without comments, docstrings or layout (its syntax tree)."""
-    tree = ast.parse(source)
-    for node in ast.walk(tree):
-        body = getattr(node, "body", None)
-        if (
-            isinstance(body, list)
-            and body
-            and isinstance(body[0], ast.Expr)
-            and isinstance(body[0].value, ast.Constant)
-            and isinstance(body[0].value.value, str)
-        ):
-            node.body = body[1:] or [ast.Pass()]  # type: ignore[attr-defined]
-    return ast.dump(tree)
-
-
-def _source_digest() -> str:
-    """Hash of the code of the model and the transcription: an edit of a comment or a docstring
-    leaves it, and so every cached optimum, as it was."""
-    root = Path(__file__).resolve().parent.parent
-    h = hashlib.sha256()
-    for name in _SOURCES:
-        path = root / name
-        for f in sorted(path.rglob("*.py")) if path.is_dir() else [path]:
-            h.update(_code_of(f.read_text()).encode())
-    return h.hexdigest()
+# what an optimum depends on: the transcription and, through its imports, the model, the
+# steady start and target, the heuristic guess (gearshift_env.codekey finds the closure)
+_TRANSCRIPTION = "baselines.ocp"
 
 
 def solution_key(
     params: Params, scenario: Scenario, options: OcpOptions, schedule: Schedule | None = None
 ) -> str:
-    """Hash of everything that determines an optimum (the solver's own options included)."""
+    """Hash of everything that determines an optimum (the solver's own options included, and
+    the code of every module the transcription imports)."""
     spec = {
         "params": dataclasses.asdict(params),
         "scenario": dataclasses.asdict(scenario),
         "options": dataclasses.asdict(options),
         "schedule": dataclasses.asdict(schedule or Schedule()),
-        "source": _source_digest(),
+        "source": code_digest(_TRANSCRIPTION),
     }
     return hashlib.sha256(json.dumps(spec, sort_keys=True, default=str).encode()).hexdigest()[:24]
+
+
+def _save_to(sol: Solution, path: Path) -> None:
+    save_solution(sol, str(path))
 
 
 def default_cache() -> Path:
@@ -84,11 +65,40 @@ def default_cache() -> Path:
     return cache_root() / "solutions"
 
 
+def _entry(
+    params: Params | None,
+    scenario: Scenario | None,
+    options: OcpOptions,
+    folder: str | Path | None,
+    name: str | None,
+) -> tuple[Store, str, str]:
+    """(store, entry name, key) of a problem, without building its NLP."""
+    params, scenario = validate(params or Params()), validate_scenario(scenario or Scenario())
+    key = solution_key(params, scenario, options, options.schedule())
+    store = Store(Path(folder) if folder is not None else default_cache())
+    return store, f"{name + '-' if name else ''}{key}.npz", key
+
+
 def solution_path(ocp: ShiftOcp, folder: str | Path | None, name: str | None) -> Path:
     """Where ``cached_solve`` keeps the solution of ``ocp``."""
-    folder = Path(folder) if folder is not None else default_cache()
-    key = solution_key(ocp.params, ocp.scenario, ocp.options, ocp.schedule)
-    return folder / f"{name + '-' if name else ''}{key}.npz"
+    store, entry, _ = _entry(ocp.params, ocp.scenario, ocp.options, folder, name)
+    return store.path(entry)
+
+
+def cached_solution(
+    params: Params | None,
+    scenario: Scenario | None,
+    options: OcpOptions,
+    folder: str | Path | None = None,
+    name: str | None = None,
+) -> Solution | None:
+    """The cached solution of a problem if there is an intact one, else None. Builds and
+    compiles nothing; a corrupt entry is reported by its path and moved aside."""
+    store, entry, key = _entry(params, scenario, options, folder, name)
+    sol = store.load(entry, lambda path: load_solution(str(path)), key=key)
+    if sol is not None:
+        sol.meta["cached"] = str(store.path(entry))
+    return sol
 
 
 def cached_solve(
@@ -101,20 +111,26 @@ def cached_solve(
 ) -> Solution:
     """``solve_robust`` unless this exact problem was solved before (then it is loaded).
 
-    Failed solves are stored too, with their status, so a resumed sweep does not repeat them;
-    delete the file to retry. ``name`` adds a readable prefix to the file name;
-    ``refreshed_from`` names the stale file that ``warm`` was loaded from (``refresh``).
+    The solution is an entry of the folder's ``Store``: checked before it is loaded (a
+    corrupt one is reported and re-solved); solved under the entry's lock, so that processes
+    asking for the same optimum at once solve it once. Failed solves are stored too, with
+    their status, so a resumed sweep does not repeat them; delete the file to retry. ``name``
+    adds a readable prefix to the file name; ``refreshed_from`` names the stale file that
+    ``warm`` was loaded from (``refresh``).
     """
-    path = solution_path(ocp, folder, name)
-    if path.exists():
-        sol = load_solution(str(path))
-        sol.meta["cached"] = str(path)
-        return sol
-    sol = _solve_robust(ocp, guess=guess, warm=warm)
-    if refreshed_from is not None:
-        sol.meta["refreshed_from"] = refreshed_from
-    path.parent.mkdir(parents=True, exist_ok=True)
-    save_solution(sol, str(path))
+    args = (ocp.params, ocp.scenario, ocp.options, folder, name)
+    store, entry, key = _entry(*args)
+    found = cached_solution(*args)
+    if found is not None:
+        return found
+    with store.lock(entry):
+        found = cached_solution(*args)  # solved by another process meanwhile
+        if found is not None:
+            return found
+        sol = _solve_robust(ocp, guess=guess, warm=warm)
+        if refreshed_from is not None:
+            sol.meta["refreshed_from"] = refreshed_from
+        store.put(entry, lambda tmp: save_solution(sol, str(tmp)), key=key)
     return sol
 
 
@@ -131,28 +147,35 @@ def refresh(folder: str | Path) -> list[dict[str, Any]]:
     The current file replaces the stale one. Returns one row per stale file.
     """
     folder = Path(folder)
+    store = Store(folder)
     rows = []
     for path in sorted(folder.glob("*.npz")):
-        old = load_solution(str(path))
-        ocp = ShiftOcp(old.params, old.scenario, old.options)
         name = path.stem.rpartition("-")[0] or None  # the key is hex: no "-" in it
-        current = solution_path(ocp, folder, name)
-        if current == path:
+        if store.has_record(path.name):
+            old = store.load(path.name, load_solution)
+            if old is None:  # reported and moved aside: nothing to refresh from
+                continue
+        else:  # a file written without the store (by hand, or before it): read as it is
+            old = load_solution(path)
+        _, entry, key = _entry(old.params, old.scenario, old.options, folder, name)
+        if entry == path.name:
             continue
         if not old.raw:
             raise ValueError(f"{path}: no NLP point to re-solve from; delete it to solve afresh")
+        ocp = ShiftOcp(old.params, old.scenario, old.options)
         sol = ocp.reuse(old)
         rekeyed = sol is not None
         if sol is not None:
             sol.meta["rekeyed_from"] = path.name
-            save_solution(sol, str(current))
+            with store.lock(entry):
+                store.put(entry, functools.partial(_save_to, sol), key=key)
         else:
             sol = cached_solve(ocp, folder, warm=old, name=name, refreshed_from=path.name)
-        path.unlink()
+        store.remove(path.name)
         rows.append(
             {
                 "stale": path.name,
-                "current": current.name,
+                "current": entry,
                 "status": sol.stats.status,
                 "rekeyed": rekeyed,
                 "iterations": 0
@@ -204,25 +227,29 @@ def _jstar_stages(
     scenario: Scenario | None, params: Params | None, folder: str | Path | None, solve: bool
 ) -> Solution | None:
     """The J* procedure: the ladder at the default budget, then at ``RESCUE_MAX_ITER``; the
-    first success, else the last stage reached (without ``solve``: the last one cached)."""
+    first success, else the last stage reached (without ``solve``: the last one cached, and
+    nothing is built or compiled)."""
     found = None
     for max_iter in (None, RESCUE_MAX_ITER):
-        ocp = _jstar_ocp(scenario, params, max_iter)
-        if not solve and not solution_path(ocp, folder, "jstar").exists():
+        options = _jstar_options(max_iter)
+        cached = cached_solution(params, scenario, options, folder, "jstar")
+        if cached is None and not solve:
             break
-        found = cached_solve(ocp, folder, name="jstar")
+        found = cached or cached_solve(ShiftOcp(params, scenario, options), folder, name="jstar")
         if found.stats.success:
             break
     return found
 
 
+def _jstar_options(max_iter: int | None = None) -> OcpOptions:
+    options = OcpOptions(problem="min-jerk-fuel", delta=Weights().fuel)
+    return options if max_iter is None else dataclasses.replace(options, max_iter=max_iter)
+
+
 def _jstar_ocp(
     scenario: Scenario | None, params: Params | None, max_iter: int | None = None
 ) -> ShiftOcp:
-    options = OcpOptions(problem="min-jerk-fuel", delta=Weights().fuel)
-    if max_iter is not None:
-        options = dataclasses.replace(options, max_iter=max_iter)
-    return ShiftOcp(params, scenario, options)
+    return ShiftOcp(params, scenario, _jstar_options(max_iter))
 
 
 class OcpReplayPolicy:

@@ -26,14 +26,16 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+import zipfile
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, NamedTuple
 
 import casadi as ca
 import numpy as np
 
 from gearshift_env.casadi_ops import CASADI
-from gearshift_env.files import atomic
+from gearshift_env.files import write_with
 from gearshift_env.model import state as S
 from gearshift_env.model.actuators import fuel_limit_residuals, rate_room
 from gearshift_env.model.constraints import path_constraints
@@ -690,7 +692,7 @@ def _params_from_dict(d: dict[str, Any]) -> Params:
     return validate(Params(**kwargs))
 
 
-def save_solution(sol: Solution, path: str) -> None:
+def save_solution(sol: Solution, path: str | Path) -> None:
     """Write a solution as ``.npz``: arrays ``t{k}``, ``z{k}``, ``u{k}`` per phase k, and
     ``meta`` (JSON: format and package version, params, scenario, options, solver statistics,
     per-phase jerk/fuel/cost and the objective split). Written atomically."""
@@ -719,12 +721,19 @@ def save_solution(sol: Solution, path: str) -> None:
         arrays[f"t{k}"], arrays[f"z{k}"], arrays[f"u{k}"] = p.t, p.z, p.u
     for key, value in sol.raw.items():
         arrays[f"raw_{key}"] = value
-    with atomic(path) as tmp:
-        np.savez_compressed(tmp, **arrays)
+    write_with(path, lambda f: np.savez_compressed(f, **arrays))  # any suffix, or none
 
 
-def load_solution(path: str) -> Solution:
-    """Read a file written by ``save_solution``."""
+def load_solution(path: str | Path) -> Solution:
+    """Read a file written by ``save_solution``; ``ValueError`` naming the file if it is not
+    a readable solution file."""
+    try:
+        return _load_solution(path)
+    except (OSError, ValueError, KeyError, TypeError, EOFError, zipfile.BadZipFile) as exc:
+        raise ValueError(f"{path}: not a readable solution file ({exc})") from exc
+
+
+def _load_solution(path: str | Path) -> Solution:
     import json
 
     with np.load(path, allow_pickle=False) as data:

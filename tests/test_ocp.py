@@ -265,7 +265,7 @@ def test_refresh_rekeys_an_unchanged_optimum_and_resolves_a_changed_one(
 def test_the_key_of_an_optimum_ignores_comments_and_docstrings():
     """J* is keyed by the code of the model and the transcription: a comment, a docstring or a
     layout change leaves the key, a change of the code does not."""
-    from baselines.expert import _code_of
+    from gearshift_env.codekey import _code_of
 
     plain = "def f(x):\n    return 2 * x\n"
     noted = '"""Module."""\n\n\ndef f(x):\n    """Twice x."""\n    return 2*x  # eq. 1\n'
@@ -295,6 +295,19 @@ def test_cached_solve_resumes_without_solving_again(min_jerk_ocp, tmp_path, monk
     other = ShiftOcp(options=OcpOptions(problem="min-jerk", compiled=False, tol=1e-7))
     expert.cached_solve(other, tmp_path, name="x")
     assert len(calls) == 2
+    path = expert.solution_path(min_jerk_ocp, tmp_path, "x")  # damaged: named, solved again
+    path.write_bytes(path.read_bytes()[:1000])
+    with pytest.warns(UserWarning, match=str(path)):
+        assert (
+            expert.cached_solution(
+                min_jerk_ocp.params, min_jerk_ocp.scenario, min_jerk_ocp.options, tmp_path, "x"
+            )
+            is None
+        )
+    assert not path.exists() and len(calls) == 2  # moved aside, nothing solved
+    again = expert.cached_solve(min_jerk_ocp, tmp_path, name="x")
+    assert len(calls) == 3 and "cached" not in again.meta
+    np.testing.assert_array_equal(first.raw["x"], again.raw["x"])
 
 
 def test_invalid_grids_and_durations_raise():
