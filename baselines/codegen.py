@@ -9,12 +9,12 @@ from __future__ import annotations
 
 import ctypes
 import os
-import tempfile
 from pathlib import Path
 
 import casadi as ca
 
 from gearshift_env.codegen import cache_root, compile_cached, compiler
+from gearshift_env.files import build_folder
 
 # Measured on the default gearshift NLP (51 MB of C, gcc 12, one core): -O0 compiles in 49 s and
 # solves the min-jerk problem in 25 s, -O1 compiles in 226 s and solves it in 14.5 s (the
@@ -71,13 +71,13 @@ def compiled_library(solver: ca.Function, name: str) -> str:
     """
     if compiler() is None:
         raise RuntimeError("no C compiler found (set CC): use compiled=False for the VM")
-    with tempfile.TemporaryDirectory(prefix="gearshift-cg-") as tmp:
+    with build_folder(cache_dir()) as tmp:
         cwd = os.getcwd()
         try:  # generate_dependencies writes into the working directory
             os.chdir(tmp)
             solver.generate_dependencies(f"{name}.c")
         finally:
             os.chdir(cwd)
-        library = compile_cached(Path(tmp) / f"{name}.c", name, cflags(), "nlp")
+        library = compile_cached(tmp / f"{name}.c", name, cflags(), "nlp")
     _pin_openmp_runtime()
     return library

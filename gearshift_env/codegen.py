@@ -4,11 +4,11 @@
 structure-of-arrays layout, which the C compiler vectorises (``-fopenmp-simd``, the vector
 maths of glibc's libmvec): the batched env step. ``compile_cached(source, name, cflags, kind)``
 hashes the C together with the compiler command, CasADi's version and (for ``-march=native``)
-the CPU, and compiles it into ``$GEARSHIFT_CACHE/<kind>/<name>-<hash>.so`` unless that file is
-already there. The same model code gives the same C, so a later process (or a CI
-run with a warm cache) loads the library in milliseconds; any change of model or parameters
-changes the hash. The library is written under a temporary name and renamed, so an interrupted
-compile leaves nothing half-written behind.
+the CPU, and compiles it into ``$GEARSHIFT_CACHE/<kind>/<name>-<hash>.so`` unless that entry is
+already there and intact (``files.Store``: checked against its recorded checksum before it is
+loaded; several processes on an empty cache compile it once). The same model code gives the
+same C, so a later process (or a CI run with a warm cache) loads the library in milliseconds;
+any change of model or parameters changes the hash.
 """
 
 from __future__ import annotations
@@ -18,11 +18,12 @@ import math
 import os
 import platform
 import shutil
-import subprocess
 from collections.abc import Sequence
 from pathlib import Path
 
 import casadi as ca
+
+from .files import Store, run_build
 
 
 def cache_root() -> Path:
@@ -42,9 +43,13 @@ def compiler() -> str | None:
 
 
 def compile_cached(source: Path, name: str, cflags: Sequence[str], kind: str) -> str:
-    """Path of the shared library of the C file ``source`` (compiling it if needed).
+    """Path of the shared library of the C file ``source``, checked against its recorded
+    checksum, compiled first (once, under the entry's lock) if it is missing or unusable.
 
-    Raises ``RuntimeError`` with the compiler's message if no compiler is found or it fails.
+    The entry is keyed by the C together with the compiler command, CasADi's version and (for
+    ``-march=native``) the CPU; the compiler runs in a build that dies with this process
+    (``files.run_build``). Raises ``RuntimeError`` with the compiler's message if no compiler
+    is found or it fails.
     """
     cc = compiler()
     if cc is None:
@@ -54,19 +59,15 @@ def compile_cached(source: Path, name: str, cflags: Sequence[str], kind: str) ->
     if "-march=native" in cflags:
         digest.update(_cpu_identity().encode())
     digest.update(source.read_bytes())
-    target = cache_root() / kind / f"{name}-{digest.hexdigest()[:20]}.so"
-    if target.exists():
-        return str(target)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    partial = target.with_suffix(f".{os.getpid()}.tmp")
-    proc = subprocess.run(
-        [cc, *cflags, str(source), "-o", str(partial), "-lm"], capture_output=True, text=True
-    )
-    if proc.returncode != 0:
-        partial.unlink(missing_ok=True)
-        raise RuntimeError(f"compiling {source.name} failed:\n{proc.stderr[-2000:]}")
-    os.replace(partial, target)
-    return str(target)
+    key = digest.hexdigest()
+    store = Store(cache_root() / kind)
+
+    def make(tmp: Path) -> None:
+        proc = run_build([cc, *cflags, str(source), "-o", str(tmp), "-lm"])
+        if proc.returncode != 0:
+            raise RuntimeError(f"compiling {source.name} failed:\n{proc.stderr[-2000:]}")
+
+    return str(store.get(f"{name}-{key[:20]}.so", make, lambda path: path, key=key))
 
 
 def _cpu_identity() -> str:

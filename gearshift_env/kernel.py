@@ -25,8 +25,6 @@ vector maths is within a few ulp of the scalar maths of the Python reference.
 from __future__ import annotations
 
 import ctypes
-import tempfile
-from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
 
@@ -34,7 +32,8 @@ import casadi as ca
 import numpy as np
 
 from .casadi_ops import CASADI
-from .codegen import compile_cached, native_cflags, soa_header, soa_loop
+from .codegen import cache_root, compile_cached, native_cflags, soa_header, soa_loop
+from .files import build_folder
 from .model import state as S
 from .model.actuators import limit_controls, limited_flags
 from .model.constraints import STATE_CHECKS, path_constraints
@@ -171,8 +170,8 @@ class StepKernel:
         self.substeps = tuple(substeps(spec, dt, h_max, h_lash) for spec in PHASES)
         fns = [phase_function(k, params, dt, h_max, h_lash, side) for k in range(len(PHASES))]
         code = soa_header() + "".join(soa_loop(f, f.name()) for f in fns) + _DRIVER
-        with tempfile.TemporaryDirectory(prefix="gearshift-kernel-") as tmp:
-            source = Path(tmp) / "gearshift_step.c"
+        with build_folder(cache_root() / "kernels") as tmp:
+            source = tmp / "gearshift_step.c"
             source.write_text(code)
             self.path = compile_cached(source, "gearshift_step", native_cflags(), "kernels")
         self._lib = ctypes.CDLL(self.path)
@@ -219,12 +218,19 @@ class StepKernel:
             raise ValueError("step_batch: a phase index is out of range")
 
 
-_KERNELS: dict[Any, StepKernel] = {}
+_KERNELS: dict[Any, StepKernel | Exception] = {}
 
 
 def step_kernel(params: Params, dt: float, h_max: float, h_lash: float, side: str) -> StepKernel:
-    """The kernel of a model (built, compiled or loaded once per process)."""
+    """The kernel of a model (built, compiled or loaded once per process). A build that failed
+    (no working compiler, a read-only cache) raises its error again without a second try."""
     key = (params, float(dt), float(h_max), float(h_lash), side)
     if key not in _KERNELS:
-        _KERNELS[key] = StepKernel(params, dt, h_max, h_lash, side)
-    return _KERNELS[key]
+        try:
+            _KERNELS[key] = StepKernel(params, dt, h_max, h_lash, side)
+        except (RuntimeError, OSError) as exc:
+            _KERNELS[key] = exc
+    found = _KERNELS[key]
+    if isinstance(found, Exception):
+        raise found
+    return found

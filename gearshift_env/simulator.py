@@ -17,6 +17,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
+import warnings
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -215,9 +216,16 @@ class Simulator:
             if backend == "compiled":
                 raise ValueError(f"the compiled backend does not apply: {why}")
             return "reference", why
-        kernel = step_kernel(
-            self.params, self.dt, self.h_max, self.h_lash, self.scenario.backlash_side
-        )
+        try:
+            kernel = step_kernel(
+                self.params, self.dt, self.h_max, self.h_lash, self.scenario.backlash_side
+            )
+        except (RuntimeError, OSError) as exc:  # the compiler failed, the cache is read-only
+            if backend == "compiled":
+                raise
+            why = f"the compiled step could not be built ({_first_line(exc)})"
+            _warn_once(f"gearshift: using the Python reference step: {why}")
+            return "reference", why
         self._row_in, self._row_out = np.zeros(N_IN), np.zeros(N_OUT)
         self._row_in[IN["scenario"]] = scenario_numbers(self.scenario)
         self._row_in[IN["w"]] = [getattr(self.weights, k) for k in WEIGHT_FIELDS]
@@ -531,6 +539,20 @@ class Simulator:
             "residuals": dict(st.residuals),
             "phases": per_phase,
         }
+
+
+_WARNED: set[str] = set()
+
+
+def _warn_once(message: str) -> None:
+    """One warning per distinct message and process (a vector env builds many simulators)."""
+    if message not in _WARNED:
+        _WARNED.add(message)
+        warnings.warn(message, RuntimeWarning, stacklevel=3)
+
+
+def _first_line(exc: BaseException) -> str:
+    return (str(exc).strip().splitlines() or [type(exc).__name__])[0]
 
 
 def _within_tol(key: str, value: float) -> bool:
