@@ -23,8 +23,11 @@ lost or repeated (the episodes that were running restart, from freshly drawn sce
 from __future__ import annotations
 
 import json
+import os
+import pickle
 import platform
 import signal
+import socket
 import sys
 import time
 from dataclasses import asdict, dataclass, field
@@ -32,9 +35,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from filelock import FileLock, Timeout
 
 from baselines.heuristic import Gains
-from gearshift_env.files import write_json
+from gearshift_env.files import CorruptEntry, Store, write_json, write_with
 
 from . import residual as residual_agents
 
@@ -150,27 +154,71 @@ def _versions() -> dict[str, str]:
     }
 
 
-def _latest_checkpoint(folder: Path) -> tuple[int, Path] | None:
-    """(timesteps, model file) of the newest complete checkpoint, or None."""
-    best = None
-    for path in (folder / "checkpoints").glob("model_*.zip"):
-        steps = int(path.stem.split("_")[1])
-        if (folder / "checkpoints" / f"vecnormalize_{steps}.pkl").exists() and (
-            best is None or steps > best[0]
-        ):
-            best = (steps, path)
-    return best
+def _checkpoints(folder: Path) -> list[int]:
+    """Timesteps of the complete checkpoints (their normalisation written last), newest first."""
+    steps = []
+    for path in (folder / "checkpoints").glob("vecnormalize_*.pkl"):
+        stem = path.name[len("vecnormalize_") : -len(".pkl")]
+        if stem.isdigit() and (folder / "checkpoints" / f"model_{stem}.zip").exists():
+            steps.append(int(stem))
+    return sorted(steps, reverse=True)
+
+
+def _checkpoint_files(steps: int, sac: bool) -> list[str]:
+    files = [f"model_{steps}.zip", f"vecnormalize_{steps}.pkl"]
+    return [*files, f"replay_buffer_{steps}.pkl"] if sac else files
+
+
+def _latest_checkpoint(folder: Path, sac: bool = False) -> tuple[int, Path] | None:
+    """(timesteps, model file) of the newest checkpoint whose files are all intact (checked
+    against their checksums); a damaged one is reported, moved aside, and the next older
+    one is tried."""
+    store = Store(folder / "checkpoints")
+    for steps in _checkpoints(folder):
+        bad = None
+        for name in _checkpoint_files(steps, sac):
+            try:
+                store.check(name)
+            except (CorruptEntry, FileNotFoundError) as exc:
+                bad = exc
+                break
+        if bad is None:
+            return steps, store.path(f"model_{steps}.zip")
+        for name in _checkpoint_files(steps, sac):
+            if store.exists(name):
+                store.discard(name, f"checkpoint {steps} is damaged ({bad})")
+    return None
 
 
 def _prune(folder: Path, keep: int) -> None:
     """Delete all but the ``keep`` newest complete checkpoints, and the replay buffers (230 MB
     each for SAC's default size) of all but the two newest."""
-    steps = sorted(int(p.stem.split("_")[1]) for p in folder.glob("vecnormalize_*.pkl"))
+    store = Store(folder)
+    steps = sorted(
+        int(p.name[len("vecnormalize_") : -len(".pkl")])
+        for p in folder.glob("vecnormalize_*.pkl")
+        if p.name[len("vecnormalize_") : -len(".pkl")].isdigit()
+    )
     for old in steps[:-keep]:
         for name in (f"model_{old}.zip", f"vecnormalize_{old}.pkl"):
-            (folder / name).unlink(missing_ok=True)
+            store.remove(name)
     for old in steps[:-2]:
-        (folder / f"replay_buffer_{old}.pkl").unlink(missing_ok=True)
+        store.remove(f"replay_buffer_{old}.pkl")
+
+
+def _save_pickle(obj: Any, path: Path) -> None:
+    with open(path, "wb") as f:
+        pickle.dump(obj, f)
+
+
+def _save_model(model: Any, path: Path) -> None:
+    with open(path, "wb") as f:  # a file object: SB3 appends no suffix to it
+        model.save(f)
+
+
+def _save_buffer(model: Any, path: Path) -> None:
+    with open(path, "wb") as f:
+        model.save_replay_buffer(f)
 
 
 class _Interrupted(BaseException):
@@ -198,36 +246,84 @@ def make_env(config: TrainConfig, seed: int) -> Any:
     return VecNormalize(venv, norm_obs=True, norm_reward=False, gamma=gamma)
 
 
+HEARTBEAT_S = 30.0  # how often a running session writes its wall time into the run card
+
+
+def read_card(folder: str | Path) -> dict[str, Any]:
+    """A run folder's card, with a session that died without a word (``kill -9``, a power
+    cut: the card still says "running" but nobody holds the folder's lock) booked as
+    ``"killed"``, its wall time up to its last heartbeat added to ``wall_time_s``."""
+    path = Path(folder) / "run_card.json"
+    card: dict[str, Any] = json.loads(path.read_text()) if path.exists() else {}
+    if card.get("status") == "running":
+        lock = _folder_lock(Path(folder))
+        try:
+            lock.acquire(timeout=0)
+        except Timeout:  # another process runs it right now
+            return card
+        try:
+            session = card.pop("session", {})
+            card["wall_time_s"] = card.get("wall_time_s", 0.0) + session.get("wall_time_s", 0.0)
+            card["sessions"] = card.get("sessions", 0) + 1
+            card.setdefault("killed_sessions", []).append(session)
+            card["status"] = "killed"
+            write_json(path, card, default=str)
+        finally:
+            lock.release()
+    return card
+
+
+def _folder_lock(folder: Path) -> FileLock:
+    return FileLock(str(folder / ".run.lock"))
+
+
 def train(config: TrainConfig, out: str | Path, command: list[str] | None = None) -> Path:
-    """Train (or resume) the run of ``config`` in ``out``; return the final model's path."""
+    """Train (or resume) the run of ``config`` in ``out``; return the final model's path.
+
+    The run folder is locked while it trains: a second process on the same folder stops with
+    a ``ValueError`` instead of overwriting the first one's checkpoints."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    card = read_card(out)  # books a session that was killed before it could
+    lock = _folder_lock(out)
+    try:
+        lock.acquire(timeout=0)
+    except Timeout:
+        raise ValueError(f"{out} is in use by another training run") from None
+    try:
+        return _train_locked(config, out, card, command)
+    finally:
+        lock.release()
+
+
+def _train_locked(
+    config: TrainConfig, out: Path, card: dict[str, Any], command: list[str] | None
+) -> Path:
     import torch
     from stable_baselines3 import PPO, SAC
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.vec_env import VecNormalize
 
     torch.set_num_threads(1)
-    out = Path(out)
     (out / "checkpoints").mkdir(parents=True, exist_ok=True)
     card_path = out / "run_card.json"
-    card = json.loads(card_path.read_text()) if card_path.exists() else {}
     if card and card.get("config") != _config_dict(config):
         raise ValueError(
             f"{out} holds a run of another configuration; use a new --out "
             f"(theirs: {card.get('config')})"
         )
     algo_cls: Any = {"ppo": PPO, "sac": SAC}[config.algo]
-    latest = _latest_checkpoint(out)
+    sac = config.algo == "sac"
+    latest = _latest_checkpoint(out, sac)
     done = latest[0] if latest else 0
     env = make_env(config, config.seed + done)  # a resumed run draws new scenarios
+    store = Store(out / "checkpoints")
     if latest is not None:
         steps, path = latest
-        env = VecNormalize.load(str(out / "checkpoints" / f"vecnormalize_{steps}.pkl"), env.venv)
+        env = VecNormalize.load(str(store.path(f"vecnormalize_{steps}.pkl")), env.venv)
         model = algo_cls.load(str(path), env=env, device="cpu")
-        buffer = out / "checkpoints" / f"replay_buffer_{steps}.pkl"
-        if config.algo == "sac":
-            if not buffer.exists():
-                raise ValueError(f"{buffer} is missing: resuming would lose the stored steps")
-            model.load_replay_buffer(str(buffer))
+        if sac:
+            model.load_replay_buffer(str(store.path(f"replay_buffer_{steps}.pkl")))
     else:
         model = algo_cls(
             "MlpPolicy",
@@ -243,39 +339,58 @@ def train(config: TrainConfig, out: str | Path, command: list[str] | None = None
 
     def checkpoint() -> None:
         steps = model.num_timesteps
-        model.save(str(out / "checkpoints" / f"model_{steps}.zip"))
-        if config.algo == "sac":
-            model.save_replay_buffer(str(out / "checkpoints" / f"replay_buffer_{steps}.pkl"))
-        env.save(str(out / "checkpoints" / f"vecnormalize_{steps}.pkl"))  # last: marks complete
+        store.put(f"model_{steps}.zip", lambda tmp: _save_model(model, tmp))
+        if sac:
+            store.put(f"replay_buffer_{steps}.pkl", lambda tmp: _save_buffer(model, tmp))
+        # last: a checkpoint with its normalisation is complete
+        store.put(f"vecnormalize_{steps}.pkl", lambda tmp: _save_pickle(env, tmp))
         _prune(out / "checkpoints", config.keep_checkpoints)
+
+    t0 = time.perf_counter()
+    session: dict[str, Any] = {
+        "pid": os.getpid(),
+        "host": socket.gethostname(),
+        "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "wall_time_s": 0.0,
+    }
+
+    def heartbeat() -> None:
+        session["wall_time_s"] = time.perf_counter() - t0
+        session["timesteps_done"] = int(model.num_timesteps)
+        write_json(card_path, card, default=str)
 
     class Every(BaseCallback):
         """Checkpoints at whole updates: PPO's at the start of a rollout (the previous one is
-        trained on), SAC's at any step (each step is stored and trained on)."""
+        trained on), SAC's at any step (each step is stored and trained on); a heartbeat in
+        the run card every ``HEARTBEAT_S`` seconds."""
 
         def __init__(self) -> None:
             super().__init__()
             self.next = (done // config.checkpoint_every + 1) * config.checkpoint_every
             self.trained = done  # timesteps whose data the weights have learned from
+            self.beat = time.perf_counter()
 
         def _maybe(self) -> None:
             if self.num_timesteps >= self.next:
                 checkpoint()
                 self.next += config.checkpoint_every
+                heartbeat()
 
         def _on_rollout_start(self) -> None:
-            if config.algo == "ppo":
+            if not sac:
                 self.trained = self.num_timesteps
                 self._maybe()
 
         def _on_step(self) -> bool:
-            if config.algo == "sac":
+            if sac:
                 self.trained = self.num_timesteps
                 self._maybe()
+            if time.perf_counter() - self.beat > HEARTBEAT_S:
+                self.beat = time.perf_counter()
+                heartbeat()
             return True
 
     every = Every()
-
     card.update(
         {
             "config": _config_dict(config),
@@ -283,6 +398,7 @@ def train(config: TrainConfig, out: str | Path, command: list[str] | None = None
             "command": command or sys.argv,
             "versions": _versions(),
             "status": "running",
+            "session": session,
         }
     )
     write_json(card_path, card, default=str)
@@ -291,7 +407,6 @@ def train(config: TrainConfig, out: str | Path, command: list[str] | None = None
         raise _Interrupted
 
     previous = signal.signal(signal.SIGTERM, on_term)
-    t0 = time.perf_counter()
     status = "finished"
     try:
         remaining = config.timesteps - model.num_timesteps
@@ -309,15 +424,17 @@ def train(config: TrainConfig, out: str | Path, command: list[str] | None = None
         checkpoint()
     finally:
         signal.signal(signal.SIGTERM, previous)
+        card.pop("session", None)
         card["wall_time_s"] = card.get("wall_time_s", 0.0) + time.perf_counter() - t0
         card["sessions"] = card.get("sessions", 0) + 1
         card["timesteps_done"] = int(model.num_timesteps)
         card["status"] = status
+        card["last_session"] = {**session, "wall_time_s": time.perf_counter() - t0}
         write_json(card_path, card, default=str)
     if status == "finished":
         checkpoint()  # a later, longer run of the same configuration resumes from here
-        model.save(str(out / "model.zip"))
-        env.save(str(out / "vecnormalize.pkl"))
+        write_with(out / "model.zip", model.save)
+        write_with(out / "vecnormalize.pkl", lambda f: pickle.dump(env, f))
     return out / "model.zip"
 
 
