@@ -1,10 +1,15 @@
 """The ``gearshift`` command line: simulate, solve, reproduce, bench, train, demonstrations,
-evaluate."""
+evaluate.
+
+Exit codes: 0 success; 1 a failed solve or evaluation (reported as such); 2 a usage or input
+error (one line on stderr, no traceback); 130 interrupted (Ctrl-C, SIGTERM).
+"""
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 from typing import Any
@@ -180,7 +185,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     path = train(config, out, command=["gearshift", *sys.argv[1:]])
     card = json.loads((Path(out) / "run_card.json").read_text())
     print(f"{card['status']}: {card['timesteps_done']} steps, {card['wall_time_s']:.0f} s; {path}")
-    return 0 if card["status"] == "finished" else 3
+    return 0 if card["status"] == "finished" else 130
 
 
 def cmd_tune(args: argparse.Namespace) -> int:
@@ -234,7 +239,10 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     )
     print(table(result["rows"], result["summary"]))
     print(f"wrote {out}")
-    return 0
+    unscored = [r["scenario"] for r in result["rows"] if not math.isfinite(r["jstar"])]
+    if unscored:
+        print(f"gearshift: {len(unscored)} scenario(s) not scored, no J*: {unscored}")
+    return 1 if unscored else 0
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -330,9 +338,21 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(args.func(args))
-    except ValueError as exc:
-        print(f"gearshift: error: {exc}", file=sys.stderr)
+    except (ValueError, FileNotFoundError, IsADirectoryError, PermissionError) as exc:
+        print(f"gearshift: error: {_one_line(exc)}", file=sys.stderr)
         return 2
+    except RuntimeError as exc:  # a build that failed: the compiler's own message follows
+        print(f"gearshift: failed: {str(exc).strip()}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("gearshift: interrupted", file=sys.stderr)
+        return 130
+
+
+def _one_line(exc: BaseException) -> str:
+    text = str(exc).strip() or type(exc).__name__
+    first = text.splitlines()[0]
+    return first if first == text else f"{first} (...)"
 
 
 if __name__ == "__main__":
