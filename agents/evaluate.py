@@ -307,6 +307,9 @@ def _row(name: str, sc: Scenario, ep: Episode | None, jstar: Any, solved: bool) 
     row: dict[str, Any] = {"scenario": name, **_scenario_dict(sc)}
     row["jstar"] = float(jstar.objective) if solved else math.nan
     row["jstar_status"] = jstar.stats.status
+    cert = getattr(jstar, "meta", {}).get("certificate") or {}
+    row["jstar_certified"] = bool(cert.get("certified", False))  # a multistart's (multistart.py)
+    row["jstar_starts"] = int(cert.get("starts", 1)) if solved else 0
     if ep is None:
         row.update({"success": None, "J": math.nan, "gap": math.nan, "note": "J* not solved"})
         return row
@@ -326,6 +329,8 @@ def _row(name: str, sc: Scenario, ep: Episode | None, jstar: Any, solved: bool) 
     )
     row.update(ep.kpis)
     row["note"] = "" if solved else "J* not solved: left out of the mean gap"
+    if solved and row["J"] < row["jstar"]:
+        row["note"] = "below J*: J* is not the optimum (gearshift jstar --from-policy)"
     return row
 
 
@@ -366,6 +371,8 @@ def _summarise(policy: str, rows: list[dict[str, Any]]) -> dict[str, Any]:
             "success_rate": sum(bool(r["success"]) for r in ran) / len(ran) if ran else math.nan,
             "mean_gap": float(np.mean(scored)) if scored else math.nan,
             "flagged": [r["scenario"] for r in sel if math.isnan(r["jstar"])],
+            "certified": sum(bool(r.get("jstar_certified")) for r in sel),
+            "below_jstar": [r["scenario"] for r in sel if r["J"] < r["jstar"]],
         }
 
     return {
@@ -392,6 +399,8 @@ def table(rows: list[dict[str, Any]], summary: dict[str, Any]) -> str:
         keys = [p.name.lower() for p in Phase] + ["jerk", "fuel", "misses"]
         parts = [f"{100 * r[f'gap_{k}']:+.0f} %" for k in keys]
         jstar = f"{r['jstar']:.4g}" if math.isfinite(r["jstar"]) else r["jstar_status"]
+        if math.isfinite(r["jstar"]) and not r["jstar_certified"]:
+            jstar += " (best known)"
         if not math.isfinite(r["gap"]):
             parts = ["–"] * len(parts)
         gap = f"{100 * r['gap']:+.1f} %" if math.isfinite(r["gap"]) else "–"
@@ -407,6 +416,8 @@ def table(rows: list[dict[str, Any]], summary: dict[str, Any]) -> str:
             f"\n{key}: {g['scored']}/{g['scenarios']} scored, success rate "
             f"{100 * g['success_rate']:.0f} %, mean gap {100 * g['mean_gap']:+.1f} %"
             + (f"; flagged (J* unsolved): {', '.join(g['flagged'])}" if g["flagged"] else "")
+            + f"; J* certified for {g['certified']}/{g['scored']}"
+            + (f"; BELOW J*: {', '.join(g['below_jstar'])}" if g["below_jstar"] else "")
         )
     return "\n".join(lines) + "\n"
 

@@ -223,15 +223,36 @@ def jstar(
     return _jstar_stages(scenario, None, folder, solve)
 
 
+BEST = "jstar-best"  # the entry of a multistart's best optimum (``baselines.multistart``)
+
+
+def store_best(
+    sol: Solution, params: Params | None, scenario: Scenario | None, folder: str | Path | None
+) -> Solution:
+    """Keep ``sol`` (a multistart's best, its certificate in ``meta``) as the scenario's J*
+    unless a lower optimum is kept already: J* only moves down. Returns the one kept."""
+    store, entry, key = _entry(params, scenario, jstar_options(), folder, BEST)
+    with store.lock(entry):
+        kept = store.load(entry, load_solution, key=key)
+        if kept is not None and kept.stats.success and kept.objective < sol.objective * (1 - 1e-12):
+            return kept
+        store.put(entry, functools.partial(_save_to, sol), key=key)
+    return sol
+
+
 def _jstar_stages(
     scenario: Scenario | None, params: Params | None, folder: str | Path | None, solve: bool
 ) -> Solution | None:
-    """The J* procedure: the ladder at the default budget, then at ``RESCUE_MAX_ITER``; the
-    first success, else the last stage reached (without ``solve``: the last one cached, and
-    nothing is built or compiled)."""
+    """J*: a multistart's best where one is stored (``store_best``), else the single-path
+    procedure: the ladder at the default budget, then at ``RESCUE_MAX_ITER``; the first
+    success, else the last stage reached (without ``solve``: the last one cached, and nothing
+    is built or compiled)."""
+    best = cached_solution(params, scenario, jstar_options(), folder, BEST)
+    if best is not None and best.stats.success:
+        return best
     found = None
     for max_iter in (None, RESCUE_MAX_ITER):
-        options = _jstar_options(max_iter)
+        options = jstar_options(max_iter)
         cached = cached_solution(params, scenario, options, folder, "jstar")
         if cached is None and not solve:
             break
@@ -241,7 +262,8 @@ def _jstar_stages(
     return found
 
 
-def _jstar_options(max_iter: int | None = None) -> OcpOptions:
+def jstar_options(max_iter: int | None = None) -> OcpOptions:
+    """The options of the J* problem: jerk + fuel at the env's fuel weight."""
     options = OcpOptions(problem="min-jerk-fuel", delta=Weights().fuel)
     return options if max_iter is None else dataclasses.replace(options, max_iter=max_iter)
 
@@ -249,7 +271,7 @@ def _jstar_options(max_iter: int | None = None) -> OcpOptions:
 def _jstar_ocp(
     scenario: Scenario | None, params: Params | None, max_iter: int | None = None
 ) -> ShiftOcp:
-    return ShiftOcp(params, scenario, _jstar_options(max_iter))
+    return ShiftOcp(params, scenario, jstar_options(max_iter))
 
 
 class OcpReplayPolicy:

@@ -29,7 +29,7 @@ import time
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import casadi as ca
 import numpy as np
@@ -60,6 +60,9 @@ from gearshift_env.simulator import Schedule
 from gearshift_env.steady import shift_boundary
 
 from .multiphase import MultiPhaseNlp, NlpResult, PhaseBlock
+
+if TYPE_CHECKING:
+    from .heuristic import Gains
 
 PROBLEMS = ("min-time", "min-jerk", "min-jerk-fuel")
 # The objective scale IPOPT works with, the same from every start. IPOPT's own (gradient-based)
@@ -614,10 +617,11 @@ def simulate_heuristic(
     schedule: Schedule,
     dt: float,
     actions: list[list[float]] | None = None,
+    gains: Gains | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(t, z, u, phase) of a shift driven by the heuristic controller (or by given physical
-    commands). Each phase's samples span it whole: its end state before the state map of the
-    next phase is included."""
+    """(t, z, u, phase) of a shift driven by the heuristic controller (with ``gains``, default
+    its own) or by given physical commands. Each phase's samples span it whole: its end state
+    before the state map of the next phase is included."""
     from gearshift_env.simulator import Simulator
 
     from .heuristic import HeuristicController
@@ -627,7 +631,7 @@ def simulate_heuristic(
     # path's guess, 1e-13 away, took 367 iterations to a local optimum of 11.59 instead of 182
     # to 9.391), so the guess is pinned to one evaluation of the model.
     sim = Simulator(params, scenario, schedule, dt=dt, backend="reference")
-    ctl = HeuristicController(params, scenario, schedule)
+    ctl = HeuristicController(params, scenario, schedule, gains)
     st = sim.state
     rows = [(0.0, int(st.phase), list(st.z), list(st.u))]
     k = 0
@@ -777,6 +781,7 @@ def _load_solution(path: str | Path) -> Solution:
                 "total_solve_time",
                 "refreshed_from",
                 "rekeyed_from",
+                "certificate",
             )
             if k in meta
         },

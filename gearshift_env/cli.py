@@ -8,6 +8,7 @@ error (one line on stderr, no traceback); 130 interrupted (Ctrl-C, SIGTERM).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import sys
@@ -223,6 +224,62 @@ def cmd_demonstrations(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_jstar(args: argparse.Namespace) -> int:
+    """Multistart J* of protocol scenarios: every start solved and kept, a certificate each."""
+    from agents.evaluate import load_policy, run_episode, scenarios
+    from baselines.multistart import multistart, trajectory_start
+
+    chosen = (
+        scenarios(args.scenarios)
+        if args.scenarios in ("all", "default", "held-out")
+        else [s for s in scenarios("all") if s[0] == args.scenarios]
+    )
+    if not chosen:
+        names = [n for n, _ in scenarios("all")]
+        raise ValueError(f"unknown scenario {args.scenarios!r}: all, default, held-out or {names}")
+    if args.starts < 1:
+        raise ValueError(f"invalid --starts {args.starts}: must be >= 1")
+    spec = load_policy(args.from_policy) if args.from_policy else None
+    failed = 0
+    for name, sc in chosen:
+        extra = []
+        if spec is not None:
+            import gymnasium as gym
+
+            from baselines.expert import jstar, jstar_options
+            from baselines.ocp import ShiftOcp
+
+            env = gym.make("Gearshift-v0", scenario=dataclasses.asdict(sc))
+            ep = run_episode(env, spec.make(env, jstar(sc, args.jstar_cache, solve=False)))
+            ocp = ShiftOcp(scenario=sc, options=jstar_options())
+            extra.append(trajectory_start(spec.name, ocp, ep.t, ep.z, ep.u, ep.phase))
+
+        def progress(done: int, total: int, cert: Any, name: str = name) -> None:
+            if not args.quiet:
+                best = (
+                    f"{cert.best:.6g} ({cert.within_0p1} within 0.1 %)" if cert.succeeded else "–"
+                )
+                print(f"  {name}: {done}/{total} starts, best {best}", flush=True)
+
+        cert, _ = multistart(
+            sc,
+            args.starts,
+            args.jobs,
+            args.jstar_cache,
+            seed=args.seed,
+            extra=extra,
+            progress=progress,
+        )
+        label = "certified" if cert.certified else "best known (not certified)"
+        print(
+            f"{name}: J* {cert.best:.6g} {label}: {cert.succeeded}/{cert.starts} starts "
+            f"succeeded, {cert.within_0p1} within 0.1 %, {cert.within_1} within 1 %, spread "
+            f"{100 * cert.spread:.2f} % (best from {cert.best_start})"
+        )
+        failed += int(cert.succeeded == 0)
+    return 1 if failed else 0
+
+
 def cmd_evaluate(args: argparse.Namespace) -> int:
     """Score a policy on the evaluation protocol against J*."""
     from agents.evaluate import evaluate, load_policy, table
@@ -239,6 +296,13 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     )
     print(table(result["rows"], result["summary"]))
     print(f"wrote {out}")
+    for r in result["rows"]:
+        if r["J"] < r["jstar"]:
+            print(
+                f"gearshift: {r['scenario']}: J {r['J']:.6g} below J* {r['jstar']:.6g}: that J* "
+                f"is not the optimum; polish this policy's rollout into a start with "
+                f"`gearshift jstar --scenarios {r['scenario']} --from-policy {args.policy}`"
+            )
     unscored = [r["scenario"] for r in result["rows"] if not math.isfinite(r["jstar"])]
     if unscored:
         print(f"gearshift: {len(unscored)} scenario(s) not scored, no J*: {unscored}")
@@ -320,6 +384,15 @@ def main(argv: list[str] | None = None) -> int:
     demo.add_argument("--out", default="out/expert", help="dataset folder")
     demo.add_argument("--no-solve", action="store_true", help="use only the J* cached so far")
     demo.set_defaults(func=cmd_demonstrations)
+    js = sub.add_parser("jstar", help="certify J* by a multistart (every start kept, resumable)")
+    js.add_argument("--scenarios", default="default", help="all, default, held-out or a name")
+    js.add_argument("--starts", type=int, default=16, help="starts per scenario")
+    js.add_argument("--jobs", type=int, default=None, help="parallel processes (default: CPUs)")
+    js.add_argument("--jstar-cache", default=None, help="solution folder (default ~/.cache)")
+    js.add_argument("--from-policy", default=None, help="also start from this policy's rollout")
+    js.add_argument("--seed", type=int, default=0, help="seed of the drawn starts")
+    js.add_argument("-q", "--quiet", action="store_true", help="no per-start progress")
+    js.set_defaults(func=cmd_jstar)
     ev = sub.add_parser("evaluate", help="score a policy against J* on the evaluation protocol")
     ev.add_argument(
         "policy",

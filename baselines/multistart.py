@@ -1,0 +1,305 @@
+"""Multistart J*: many independent starts of the J* procedure, each kept, and a certificate.
+
+J* is the optimum of a nonconvex NLP: from trivially different starts the J* procedure (the
+jerk-only solve, then the warm-started jerk + fuel step, ``solve_robust``) ends
+``Solve_Succeeded`` at different local optima. A multistart solves it from ``K`` starts:
+
+* ``heuristic``: the guess of the heuristic controller with its default gains;
+* ``tuned``: the heuristic with the gains of ``gearshift tune`` (``TUNED_GAINS``);
+* ``gains-i``: the heuristic with each tuned gain times exp(0.25 N(0, 1));
+* ``noise-s-i``: the heuristic guess times (1 + s N(0, 1)), s = 1e-2 or 1e-4;
+* ``policy-NAME``: any policy's rollout in the env (``trajectory_start``).
+
+Every start is a cached solve of its own (``expert.cached_solve``, under the store's lock and
+checks, in the solution cache's ``starts`` folder), so an interrupted multistart resumes with
+every finished start kept and a rerun solves nothing twice. J* is the best ``Solve_Succeeded``
+objective; the ``Certificate`` says how many starts ran and succeeded, how many reached within
+0.1 % and 1 % of the best, and their spread; J* is *certified* when at least ``CERTIFY_MIN``
+starts reach it within 0.1 %, else it is a best-known value. The best solution is stored as
+the scenario's J* entry (``expert.store_best``) with the certificate in its ``meta``, where
+``expert.jstar`` finds it. Starts run in parallel processes (``jobs``), one thread each.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import os
+from collections.abc import Callable, Iterable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gearshift_env.codekey import code_digest
+from gearshift_env.model.params import Params, validate
+from gearshift_env.model.scenario import Scenario, validate_scenario
+
+from .expert import cached_solution, cached_solve, default_cache, jstar_options, store_best
+from .heuristic import Gains
+from .ocp import ENV_DT, ShiftOcp, Solution, simulate_heuristic
+
+CERTIFY_MIN = 3  # starts within CERTIFY_TOL of the best that make J* certified
+CERTIFY_TOL = 1e-3
+NEAR_TOL = 1e-2
+TUNED_GAINS = Path(__file__).resolve().parent.parent / "results/heuristic/heuristic-tuned.json"
+_GAIN_SPREAD = 0.25
+_NOISE = (1e-2, 1e-4)
+STARTS = "starts"  # sub-folder of the solution cache where every start's solve is kept
+
+
+@dataclass(frozen=True)
+class Start:
+    """One start of a multistart: what the guess is made from (see the module docstring)."""
+
+    name: str
+    kind: str  # heuristic | tuned | gains | noise | trajectory
+    seed: int = 0
+    scale: float = 0.0  # the noise level of kind "noise"
+
+
+def start_plan(k: int, seed: int = 0) -> list[Start]:
+    """The first ``k`` starts of the plan: heuristic, tuned, then gains draws and perturbed
+    guesses in turn (deterministic in ``seed``)."""
+    if not isinstance(k, int) or k < 1:
+        raise ValueError(f"invalid number of starts {k!r}: must be an integer >= 1")
+    plan = [Start("heuristic", "heuristic"), Start("tuned", "tuned")]
+    i = 0
+    while len(plan) < k:
+        s = seed * 1000 + i
+        plan.append(Start(f"gains-{s}", "gains", s))
+        scale = _NOISE[i % len(_NOISE)]
+        plan.append(Start(f"noise-{scale:g}-{s}", "noise", s, scale))
+        i += 1
+    return plan[:k]
+
+
+def tuned_gains() -> Gains:
+    """The gains of ``gearshift tune`` shipped in ``results/heuristic``."""
+    from .tune import load_gains
+
+    return load_gains(TUNED_GAINS)
+
+
+def drawn_gains(base: Gains, seed: int, spread: float = _GAIN_SPREAD) -> Gains:
+    """``base`` with each tuned gain times exp(spread N(0, 1))."""
+    from .tune import numeric_gains
+
+    rng = np.random.default_rng(seed)
+    names = numeric_gains(base)
+    factors = np.exp(spread * rng.standard_normal(len(names)))
+    return dataclasses.replace(
+        base, **{n: getattr(base, n) * float(f) for n, f in zip(names, factors, strict=True)}
+    )
+
+
+def perturbed(x0: np.ndarray, scale: float, seed: int) -> np.ndarray:
+    """``x0`` times (1 + scale N(0, 1)), elementwise."""
+    rng = np.random.default_rng(seed)
+    return np.asarray(x0, float) * (1.0 + scale * rng.standard_normal(np.shape(x0)))
+
+
+def guess(ocp: ShiftOcp, start: Start) -> np.ndarray:
+    """The scaled initial guess of ``start`` for ``ocp``."""
+    if start.kind == "trajectory":
+        raise ValueError("a trajectory start carries its own guess (from_trajectory)")
+    gains = None
+    if start.kind == "tuned":
+        gains = tuned_gains()
+    elif start.kind == "gains":
+        gains = drawn_gains(tuned_gains(), start.seed)
+    elif start.kind not in ("heuristic", "noise"):
+        raise ValueError(f"unknown start kind {start.kind!r}")
+    t, z, u, ph = simulate_heuristic(ocp.params, ocp.scenario, ocp.schedule, ENV_DT, gains=gains)
+    x0 = ocp.guess_from_trajectory(t, z, u, ph)
+    return perturbed(x0, start.scale, start.seed) if start.kind == "noise" else x0
+
+
+def _start_name(start: Start) -> str:
+    """The store name of a start's solve: its name and a digest of how its guess is made
+    (this module's code and the tuned gains), so that a changed generator re-solves."""
+    h = hashlib.sha256(code_digest("baselines.multistart").encode())
+    h.update(json.dumps(dataclasses.asdict(start), sort_keys=True).encode())
+    if start.kind in ("tuned", "gains"):
+        h.update(TUNED_GAINS.read_bytes())
+    return f"start-{start.name}-{h.hexdigest()[:8]}"
+
+
+# -- one start ------------------------------------------------------------------------------
+def solve_start(
+    start: Start,
+    scenario: Scenario | None = None,
+    params: Params | None = None,
+    folder: str | Path | None = None,
+    x0: np.ndarray | None = None,
+) -> Solution:
+    """The J* procedure from one start, cached in ``folder`` under the start's name."""
+    ocp = ShiftOcp(params, scenario, jstar_options())
+    first = guess(ocp, start) if x0 is None else x0
+    return cached_solve(ocp, folder, guess=first, name=_start_name(start))
+
+
+def cached_start(
+    start: Start,
+    scenario: Scenario | None,
+    params: Params | None,
+    folder: str | Path | None,
+) -> Solution | None:
+    """A start's solve if it is cached (nothing is built or solved)."""
+    return cached_solution(params, scenario, jstar_options(), folder, _start_name(start))
+
+
+def _worker(args: tuple[Start, Scenario, Params, str]) -> tuple[str, dict[str, Any]]:
+    start, scenario, params, folder = args
+    sol = solve_start(start, scenario, params, folder)
+    return start.name, _outcome(sol)
+
+
+def _outcome(sol: Solution) -> dict[str, Any]:
+    return {
+        "objective": float(sol.objective),
+        "success": bool(sol.stats.success),
+        "status": sol.stats.status,
+        "iterations": int(sol.meta.get("total_iterations", sol.stats.iterations)),
+        "solve_time": float(sol.meta.get("total_solve_time", sol.stats.solve_time)),
+    }
+
+
+# -- the certificate ------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Certificate:
+    """What a multistart found: J* (the best success) and how far the starts agree on it."""
+
+    best: float
+    best_start: str
+    starts: int
+    succeeded: int
+    within_0p1: int  # successes within CERTIFY_TOL of the best (the best included)
+    within_1: int  # successes within NEAR_TOL of the best
+    spread: float  # (worst - best) / best over the successes
+    certified: bool
+    objectives: tuple[tuple[str, float, bool], ...]  # (start, objective, success)
+
+    def as_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["objectives"] = [list(o) for o in self.objectives]
+        return d
+
+
+def certify(outcomes: Iterable[tuple[str, float, bool]]) -> Certificate:
+    """The certificate of a set of (start, objective, success) outcomes."""
+    rows = tuple((str(n), float(j), bool(ok)) for n, j, ok in outcomes)
+    good = [(j, n) for n, j, ok in rows if ok and math.isfinite(j)]
+    if not good:
+        return Certificate(math.nan, "", len(rows), 0, 0, 0, math.nan, False, rows)
+    best, best_start = min(good)
+    scale = max(abs(best), 1e-12)
+    gaps = [(j - best) / scale for j, _ in good]
+    within = sum(g <= CERTIFY_TOL for g in gaps)
+    return Certificate(
+        best=best,
+        best_start=best_start,
+        starts=len(rows),
+        succeeded=len(good),
+        within_0p1=within,
+        within_1=sum(g <= NEAR_TOL for g in gaps),
+        spread=max(gaps),
+        certified=within >= CERTIFY_MIN,
+        objectives=rows,
+    )
+
+
+# -- the multistart -------------------------------------------------------------------------
+def multistart(
+    scenario: Scenario | None = None,
+    k: int = 16,
+    jobs: int | None = None,
+    folder: str | Path | None = None,
+    params: Params | None = None,
+    seed: int = 0,
+    extra: Sequence[tuple[Start, np.ndarray]] = (),
+    progress: Callable[[int, int, Certificate], None] | None = None,
+    starts_folder: str | Path | None = None,
+) -> tuple[Certificate, Solution | None]:
+    """Solve the J* procedure from ``k`` starts of ``start_plan`` (and the ``extra`` starts
+    with their own guesses), ``jobs`` processes at once (default: the CPUs); keep every solve
+    in ``starts_folder`` (default: ``STARTS`` in the solution cache); store the best success
+    as the scenario's J* in ``folder`` with its certificate. ``progress(done, total,
+    certificate so far)`` after each start."""
+    params, scenario = validate(params or Params()), validate_scenario(scenario or Scenario())
+    starts = str(starts_folder or default_cache() / STARTS)
+    plan = start_plan(k, seed)
+    outcomes: dict[str, dict[str, Any]] = {}
+    todo = []
+    for start in plan:  # finished starts are read, not solved again
+        sol = cached_start(start, scenario, params, starts)
+        if sol is None:
+            todo.append(start)
+        else:
+            outcomes[start.name] = _outcome(sol)
+    total = len(plan) + len(extra)
+
+    def report() -> None:
+        if progress is not None:
+            progress(len(outcomes), total, _certificate(outcomes))
+
+    report()
+    jobs = max(1, min(jobs or os.cpu_count() or 1, len(todo) or 1))
+    if jobs == 1:
+        for start in todo:
+            name, out = _worker((start, scenario, params, starts))
+            outcomes[name] = out
+            report()
+    elif todo:
+        os.environ.setdefault("OMP_NUM_THREADS", "1")  # one thread per worker
+        import multiprocessing
+
+        with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+            futures = [pool.submit(_worker, (s, scenario, params, starts)) for s in todo]
+            for fut in as_completed(futures):
+                name, out = fut.result()
+                outcomes[name] = out
+                report()
+    for start, x0 in extra:
+        outcomes[start.name] = _outcome(solve_start(start, scenario, params, starts, x0=x0))
+        report()
+    cert = _certificate(outcomes)
+    best = None
+    if cert.best_start:
+        by_name = {s.name: s for s in plan} | {s.name: s for s, _ in extra}
+        best = cached_start(by_name[cert.best_start], scenario, params, starts)
+        assert best is not None
+        best.meta["certificate"] = cert.as_dict()
+        store_best(best, params, scenario, folder)
+    return cert, best
+
+
+def _certificate(outcomes: dict[str, dict[str, Any]]) -> Certificate:
+    return certify((n, o["objective"], o["success"]) for n, o in outcomes.items())
+
+
+def trajectory_start(
+    name: str, ocp: ShiftOcp, t: np.ndarray, z: np.ndarray, u: np.ndarray, phase: np.ndarray
+) -> tuple[Start, np.ndarray]:
+    """A start from any trajectory (a policy's rollout), for ``multistart(extra=...)``."""
+    x0 = ocp.guess_from_trajectory(t, z, u, phase)
+    digest = hashlib.sha256(np.ascontiguousarray(x0).tobytes()).hexdigest()[:8]
+    return Start(f"policy-{name}-{digest}", "trajectory"), x0
+
+
+__all__ = [
+    "CERTIFY_MIN",
+    "Certificate",
+    "Start",
+    "certify",
+    "drawn_gains",
+    "guess",
+    "multistart",
+    "perturbed",
+    "start_plan",
+    "trajectory_start",
+]
