@@ -816,7 +816,8 @@ def solve_robust(
 
     Rungs: a primal-dual warm start from ``warm`` (a solution of the same NLP for nearby
     parameters: the previous point of a sweep); for the jerk + fuel problem without one, the
-    continuation from the jerk-only optimum (solved first, by this ladder); the guess with IPOPT's
+    continuation from the jerk-only optimum (solved first, by this ladder, from ``guess``; the
+    jerk + fuel step then starts at that optimum, not at ``guess``); the guess with IPOPT's
     adaptive barrier update; a primal-dual warm restart from where the previous rung stopped (an
     "acceptable" or iteration-limited end is usually close); the guess with the monotone update
     and its warm restart; the guess perturbed by 1 % (numerics-and-benchmarks.md 4.4). A rung
@@ -831,6 +832,7 @@ def solve_robust(
     otherwise the last attempt, whose status says that it failed.
     """
     attempts: list[dict[str, Any]] = []
+    warm_x = guess  # the primal start of a warm rung: the caller's guess, else warm's own point
     if warm is None and ocp.options.problem == "min-jerk-fuel":
         jerk_only = ShiftOcp(
             ocp.params,
@@ -842,8 +844,8 @@ def solve_robust(
         attempts += [
             {**a, "rung": f"continuation from min-jerk: {a['rung']}"} for a in base.meta["attempts"]
         ]
-        if base.stats.success:
-            warm = base
+        if base.stats.success:  # continue from the jerk-only optimum, not from the guess
+            warm, warm_x = base, None
     x0 = heuristic_guess(ocp) if guess is None and warm is None else guess
     rng = np.random.default_rng(seed)
     rungs: list[tuple[str, Any, dict[str, Any]]] = []
@@ -878,7 +880,7 @@ def solve_robust(
         if isinstance(start, str):
             sol = attempt(name, ocp.solve(warm=ocp.last, extra=extra))
         elif isinstance(start, Solution):
-            sol = attempt(name, ocp.solve(guess, warm=start, extra=extra))
+            sol = attempt(name, ocp.solve(warm_x, warm=start, extra=extra))
         elif ocp.start_scale(start) >= ocp.options.scale:  # its own scale is as precise
             sol = attempt(name, ocp.solve(start, extra=extra))
         else:

@@ -109,3 +109,19 @@ def test_a_multistart_keeps_every_start_resumes_and_stores_its_best(tmp_path, mo
     assert found is not None and found.objective == cert.best
     assert found.meta["certificate"]["starts"] == 4
     assert isinstance(Start("x", "heuristic"), Start)
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--starts", "0"], "must be >= 1"),
+        (["--scenarios", "nowhere"], "unknown scenario"),
+        (["--from-policy", "no-such-policy.zip"], "unknown policy"),
+    ],
+)
+def test_gearshift_jstar_refuses_bad_input_with_one_line(args, message, capsys):
+    from gearshift_env.cli import main
+
+    assert main(["jstar", *args]) == 2
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1

@@ -1,0 +1,655 @@
+"""Fault injection: every cache and result file under concurrency, damage and kills.
+
+Each fault runs in a scratch folder with a private cache (``GEARSHIFT_CACHE``), mostly in
+separate processes, and is scored by two questions: did the program survive (no crash, no
+hang; a bad entry named and rebuilt, a competing writer refused or serialised), and was any
+finished data lost (a result that existed before the fault is missing or different after
+it). The table is printed and written as JSON::
+
+    python benchmarks/faults.py [--only NAME ...] [--out results/benchmarks/faults.json]
+
+The test suite runs the same faults (``tests/test_faults.py``); ``--list`` names them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import textwrap
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+PYTHON = sys.executable
+
+
+@dataclass
+class Row:
+    """One fault's outcome."""
+
+    fault: str
+    survived: bool
+    data_lost: int  # finished results that are missing or changed afterwards
+    note: str
+    seconds: float = 0.0
+
+
+def _env(cache: Path, **extra: str) -> dict[str, str]:
+    env = {**os.environ, "GEARSHIFT_CACHE": str(cache), "MPLBACKEND": "Agg"}
+    env.setdefault("OMP_NUM_THREADS", "1")
+    env.setdefault("GEARSHIFT_NLP_OPT", "-O0")  # faults need the library, not its speed
+    env.update(extra)
+    return env
+
+
+def _py(code: str, cache: Path, cwd: Path, **extra: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [PYTHON, "-c", textwrap.dedent(code)],
+        cwd=cwd,
+        env=_env(cache, **extra),
+        capture_output=True,
+        text=True,
+        timeout=1800,
+    )
+
+
+def _counting_compiler(folder: Path) -> tuple[Path, Path]:
+    """A ``CC`` that logs each call and runs gcc: (the script, its log)."""
+    log = folder / "cc.log"
+    cc = folder / "cc"
+    cc.write_text(f'#!/bin/sh\necho "$$" >> "{log}"\nexec gcc "$@"\n')
+    cc.chmod(0o755)
+    return cc, log
+
+
+def _calls(log: Path) -> int:
+    return len(log.read_text().splitlines()) if log.exists() else 0
+
+
+def _leftovers(cache: Path) -> list[str]:
+    """Temporaries and build folders anywhere in the cache."""
+    return sorted(
+        str(p.relative_to(cache))
+        for p in cache.rglob("*")
+        if p.name.endswith(".tmp") or p.name.startswith(".build-")
+    )
+
+
+_WARM: dict[str, Path] = {}
+
+
+def _warm_nlp(work: Path) -> tuple[Path, str]:
+    """A private cache holding the compiled NLP (built once per run of this script, then
+    copied for each fault that needs it) and the min-time solve's printed result."""
+    import shutil
+
+    if "cache" not in _WARM:
+        base = Path(tempfile.mkdtemp(prefix="gearshift-faults-warm-"))
+        first = _py(_SOLVE, base / "cache", ROOT)
+        if first.returncode != 0:
+            raise RuntimeError(f"the reference solve failed: {first.stderr[-500:]}")
+        _WARM["cache"], _WARM["result"] = base / "cache", Path(first.stdout.strip())
+    cache = work / "cache"
+    shutil.copytree(_WARM["cache"], cache)
+    return cache, str(_WARM["result"])
+
+
+def _processes(pattern: str) -> list[int]:
+    out = subprocess.run(["pgrep", "-f", pattern], capture_output=True, text=True).stdout
+    return [int(pid) for pid in out.split()]
+
+
+# -- faults ----------------------------------------------------------------------------------
+_WRITER = """
+import sys, time, numpy as np
+from gearshift_env.files import Store
+store, k = Store(sys.argv[1]), int(sys.argv[2])
+while not (store.root / "ready").exists():  # until the reader reads
+    time.sleep(0.01)
+for i in range(int(sys.argv[3])):
+    data = np.full(20000, float(k * 100000 + i))
+    def write(tmp, data=data):
+        with open(tmp, "wb") as f:
+            np.save(f, data)
+    with store.lock("entry.npy"):
+        store.put("entry.npy", write, key="k")
+"""
+_READER = """
+import sys, time, warnings, numpy as np
+from gearshift_env.files import Store
+warnings.simplefilter("error")  # a damaged entry would be reported by a warning
+store, bad, good, t_end = Store(sys.argv[1]), 0, 0, time.time() + 600
+store.root.mkdir(parents=True, exist_ok=True)
+(store.root / "ready").touch()
+while time.time() < t_end and not (store.root / "done").exists():
+    try:
+        a = store.load("entry.npy", np.load, key="k")
+    except Warning:
+        bad += 1
+        continue
+    if a is not None:
+        bad += int(not (a == a[0]).all())
+        good += 1
+print(good, bad)
+"""
+
+
+def concurrent_writers(work: Path) -> Row:
+    """Two processes replace one entry 150 times each while a third reads it."""
+    cache = work / "cache"
+    folder = work / "store"
+    for name, code in (("writer.py", _WRITER), ("reader.py", _READER)):
+        (work / name).write_text(code)
+    env = _env(cache)
+    reader = subprocess.Popen(
+        [PYTHON, str(work / "reader.py"), str(folder), "25"],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=ROOT,
+    )
+    writers = [
+        subprocess.Popen(
+            [PYTHON, str(work / "writer.py"), str(folder), str(k), "150"],
+            env=env,
+            stderr=subprocess.PIPE,
+            text=True,
+            cwd=ROOT,
+        )
+        for k in (1, 2)
+    ]
+    errors = sum(w.wait() != 0 for w in writers)
+    (folder / "done").touch()
+    out, _ = reader.communicate()
+    good, bad = (int(v) for v in out.split()) if out.strip() else (0, -1)
+    ok = errors == 0 and bad == 0 and good > 0 and reader.returncode == 0
+    return Row(
+        "two writers and a reader on one entry",
+        ok,
+        int(bad != 0),
+        f"300 writes, {errors} failed; {good} reads, {bad} corrupt",
+    )
+
+
+def compile_once(work: Path) -> Row:
+    """Four processes build the env's compiled step on an empty cache at once."""
+    cache = work / "cache"
+    cc, log = _counting_compiler(work)
+    code = (
+        "import gymnasium as gym, gearshift_env; "
+        "print(gym.make('Gearshift-v0').unwrapped.sim.backend)"
+    )
+    procs = [
+        subprocess.Popen(
+            [PYTHON, "-c", code],
+            env=_env(cache, CC=str(cc)),
+            stdout=subprocess.PIPE,
+            text=True,
+            cwd=ROOT,
+        )
+        for _ in range(4)
+    ]
+    backends = [p.communicate()[0].strip() for p in procs]
+    calls = _calls(log)
+    ok = calls == 1 and backends == ["compiled"] * 4
+    return Row("four processes, one kernel, empty cache", ok, 0, f"{calls} compile(s); {backends}")
+
+
+def _damage(path: Path, how: str) -> None:
+    data = bytearray(path.read_bytes())
+    if how == "truncated":
+        path.write_bytes(bytes(data[: len(data) // 2]))
+    else:  # altered: flip one byte in the middle (constants, code)
+        data[len(data) // 2] ^= 0x10
+        path.write_bytes(bytes(data))
+
+
+_SHIFT_J = """
+import gymnasium as gym, warnings, gearshift_env
+from baselines.heuristic import HeuristicPolicy, run_episode
+with warnings.catch_warnings(record=True) as caught:
+    warnings.simplefilter("always")
+    env = gym.make("Gearshift-v0")
+    s = run_episode(env, HeuristicPolicy(env), seed=0)
+print(repr(s["J"]), env.unwrapped.sim.backend)
+for w in caught:
+    print("WARNING", w.message)
+"""
+
+
+def damaged_kernel(work: Path, how: str) -> Row:
+    """The env's compiled step library, truncated or with one byte altered."""
+    cache = work / "cache"
+    first = _py(_SHIFT_J, cache, ROOT)
+    (lib,) = (cache / "kernels").glob("*.so")
+    _damage(lib, how)
+    again = _py(_SHIFT_J, cache, ROOT)
+    named = str(lib) in again.stdout
+    same = first.stdout.split()[:2] == again.stdout.split()[:2]
+    ok = first.returncode == 0 and again.returncode == 0 and named and same
+    return Row(
+        f"{how} kernel library",
+        ok,
+        int(not same),
+        f"exit {again.returncode}; named: {named}; J {first.stdout.split()[:1]} -> "
+        f"{again.stdout.split()[:1]}",
+    )
+
+
+_SOLVE = """
+import sys, warnings
+from baselines.ocp import OcpOptions, ShiftOcp, solve_robust
+warnings.simplefilter("always")
+sol = solve_robust(ShiftOcp(options=OcpOptions(problem="min-time")))
+print(repr(sol.objective), sol.stats.status)
+"""
+
+
+def damaged_nlp(work: Path, how: str) -> Row:
+    """The compiled NLP library of the OCP, truncated or with one byte altered."""
+    cache, before = _warm_nlp(work)
+    lib = max((cache / "nlp").glob("*.so"), key=lambda p: p.stat().st_size)
+    _damage(lib, how)
+    again = _py(_SOLVE, cache, ROOT)
+    named = str(lib) in again.stderr
+    same = before == again.stdout.strip()
+    ok = again.returncode == 0 and named and same
+    return Row(
+        f"{how} NLP library",
+        ok,
+        int(not same),
+        f"exit {again.returncode}; named: {named}; {before} -> {again.stdout.strip()}",
+    )
+
+
+_SOLVE_CMD = ["solve", "--problem", "min-time"]
+
+
+def solve_out_suffixes(work: Path) -> Row:
+    """``gearshift solve --out`` with an odd suffix and with none."""
+    cache, _ = _warm_nlp(work)
+    lost, notes = 0, []
+    for name in ("min-time.sol", "min-time"):
+        out = work / "out" / name
+        proc = subprocess.run(
+            [PYTHON, "-m", "gearshift_env.cli", *_SOLVE_CMD, "--out", str(out)],
+            env=_env(cache),
+            capture_output=True,
+            text=True,
+            cwd=ROOT,
+        )
+        check = _py(
+            "from baselines.ocp import load_solution; "
+            f"print(load_solution({str(out)!r}).objective)",
+            cache,
+            ROOT,
+        )
+        fine = proc.returncode == 0 and check.returncode == 0
+        lost += int(not fine)
+        notes.append(f"{name}: exit {proc.returncode}, readable {check.returncode == 0}")
+    left = [p.name for p in (work / "out").iterdir() if p.name not in ("min-time.sol", "min-time")]
+    return Row("solve --out with any suffix", lost == 0 and not left, lost, "; ".join(notes))
+
+
+_JSTAR = """
+import sys, warnings
+from baselines.expert import jstar
+warnings.simplefilter("always")
+sol = jstar(None, sys.argv[1], solve=sys.argv[2] == "1")
+print(None if sol is None else repr(sol.objective))
+"""
+
+
+def corrupt_jstar(work: Path) -> Row:
+    """The default J*, solved into a folder, truncated, then asked for without and with
+    solving."""
+    cache, _ = _warm_nlp(work)
+    folder = work / "jstar"
+    (work / "jstar.py").write_text(_JSTAR)
+
+    def ask(solve: bool) -> subprocess.CompletedProcess:
+        cmd = [PYTHON, str(work / "jstar.py"), str(folder), str(int(solve))]
+        return subprocess.run(cmd, env=_env(cache), capture_output=True, text=True, cwd=ROOT)
+
+    first = ask(True)
+    entry = min(folder.glob("jstar-*.npz"), key=lambda p: p.stat().st_mtime)  # the first rung
+    _damage(entry, "truncated")
+    flagged, solved = ask(False), ask(True)
+    named = str(entry) in flagged.stderr
+    same = solved.stdout.strip() == first.stdout.strip() != "None"
+    ok = first.returncode == flagged.returncode == solved.returncode == 0
+    ok = ok and flagged.stdout.strip() == "None" and named and same
+    return Row(
+        "corrupt J* file",
+        ok,
+        int(not same),
+        f"named: {named}; without solving: {flagged.stdout.strip()}; re-solved: "
+        f"{solved.stdout.strip()} (was {first.stdout.strip()})",
+    )
+
+
+_TRAIN = [
+    "train",
+    "--algo",
+    "ppo",
+    "--env",
+    "Gearshift-v0",
+    "--num-envs",
+    "2",
+    "--hyperparameters",
+    '{"n_steps": 64, "batch_size": 64, "n_epochs": 1}',
+    "--no-progress",
+]
+
+
+def _train(work: Path, cache: Path, out: Path, steps: int, every: int) -> subprocess.Popen:
+    cmd = [PYTHON, "-m", "gearshift_env.cli", *_TRAIN]
+    cmd += ["--timesteps", str(steps), "--checkpoint-every", str(every), "--out", str(out)]
+    return subprocess.Popen(
+        cmd, env=_env(cache), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+
+
+def two_trainers(work: Path) -> Row:
+    """Two ``gearshift train --out X`` started together."""
+    cache, out = work / "cache", work / "run"
+    a, b = _train(work, cache, out, 512, 256), _train(work, cache, out, 512, 256)
+    codes = sorted([a.wait(), b.wait()])
+    errs = a.stderr.read() if a.stderr else ""  # type: ignore[union-attr]
+    errs += b.stderr.read() if b.stderr else ""  # type: ignore[union-attr]
+    card = json.loads((out / "run_card.json").read_text())
+    ok = codes == [0, 2] and "in use" in errs and card["timesteps_done"] == 512
+    return Row(
+        "two trainers on one run folder",
+        ok,
+        int(card["timesteps_done"] != 512),
+        f"exit codes {codes}; card {card['status']} at {card['timesteps_done']} steps",
+    )
+
+
+def corrupt_checkpoint(work: Path) -> Row:
+    """The newest checkpoint of a run truncated, then the run resumed."""
+    cache, out = work / "cache", work / "run"
+    first = _train(work, cache, out, 512, 128)
+    first.wait()
+    ckpt = out / "checkpoints"
+    newest = max(int(p.stem.split("_")[1]) for p in ckpt.glob("model_*.zip"))
+    _damage(ckpt / f"model_{newest}.zip", "truncated")
+    again = _train(work, cache, out, 768, 128)
+    code = again.wait()
+    err = again.stderr.read() if again.stderr else ""  # type: ignore[union-attr]
+    card = json.loads((out / "run_card.json").read_text())
+    ok = code == 0 and card["timesteps_done"] == 768 and f"model_{newest}.zip" in err
+    return Row(
+        "truncated newest checkpoint",
+        ok,
+        0,  # the damaged checkpoint's steps are trained again from the previous one
+        f"exit {code}; resumed to {card['timesteps_done']} steps; named: "
+        f"{f'model_{newest}.zip' in err}",
+    )
+
+
+def killed_trainer(work: Path) -> Row:
+    """``kill -9`` of a training run; its card read afterwards."""
+    cache, out = work / "cache", work / "run"
+    proc = _train(work, cache, out, 10**7, 10**6)
+    t_end = time.time() + 120
+    card: dict = {}
+    while time.time() < t_end:
+        time.sleep(1)
+        path = out / "run_card.json"
+        if path.exists():
+            card = json.loads(path.read_text())
+            if card.get("session", {}).get("wall_time_s", 0) > 0:
+                break
+    proc.kill()
+    proc.wait()
+    read = _py(
+        "from agents.train import read_card; import json; "
+        f"print(json.dumps(read_card({str(out)!r})))",
+        cache,
+        ROOT,
+    )
+    after = json.loads(read.stdout) if read.returncode == 0 else {}
+    ok = after.get("status") == "killed" and after.get("wall_time_s", 0) > 0
+    return Row(
+        "kill -9 of a training run",
+        ok,
+        0,
+        f"card: {after.get('status')}, wall time {after.get('wall_time_s', 0):.0f} s",
+    )
+
+
+def _kill_when(proc: subprocess.Popen, pattern: str, timeout: float) -> bool:
+    t_end = time.time() + timeout
+    while time.time() < t_end:
+        if _processes(pattern):
+            os.kill(proc.pid, signal.SIGKILL)
+            proc.wait()
+            return True
+        time.sleep(0.2)
+    return False
+
+
+def killed_compile(work: Path, what: str) -> Row:
+    """``kill -9`` of a process while its compiler runs (the env kernel or the NLP)."""
+    cache = work / "cache"
+    cc, _ = _counting_compiler(work)
+    marker = f"gearshift-fault-{os.getpid()}-{what}"
+    code = (
+        "import gymnasium as gym, gearshift_env; gym.make('Gearshift-v0')"
+        if what == "kernel"
+        else _SOLVE
+    )
+    wrapped = work / f"{marker}.py"
+    wrapped.write_text(code)
+    proc = subprocess.Popen(
+        [PYTHON, str(wrapped)],
+        env=_env(cache, CC=str(cc), GEARSHIFT_NLP_OPT="-O0"),
+        cwd=ROOT,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    killed = _kill_when(proc, str(cache), 600)
+    time.sleep(2.0)
+    orphans = _processes(str(cache))
+    _py(
+        "from gearshift_env.files import Store; from gearshift_env.codegen import cache_root; "
+        "[Store(cache_root() / k) for k in ('kernels', 'nlp')]",
+        cache,
+        ROOT,
+    )
+    left = _leftovers(cache)
+    ok = killed and not orphans and not left
+    return Row(
+        f"kill -9 during the {what} compile",
+        ok,
+        0,
+        f"killed: {killed}; compilers left: {len(orphans)}; leftovers after restart: {left}",
+    )
+
+
+def killed_solve(work: Path) -> Row:
+    """``kill -9`` of a process in the middle of an OCP solve (the library already built)."""
+    cache, _ = _warm_nlp(work)
+    (work / "solve.py").write_text(
+        "from baselines.expert import cached_solve\n"
+        "from baselines.ocp import OcpOptions, ShiftOcp\n"
+        f"cached_solve(ShiftOcp(options=OcpOptions(problem='min-jerk')), {str(work / 'sol')!r})\n"
+    )
+    proc = subprocess.Popen([PYTHON, str(work / "solve.py")], env=_env(cache), cwd=ROOT)
+    time.sleep(8.0)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    Path(work / "sol").mkdir(exist_ok=True)
+    _py(f"from gearshift_env.files import Store; Store({str(work / 'sol')!r})", cache, ROOT)
+    left = [p.name for p in (work / "sol").iterdir() if p.name != ".locks"]
+    orphans = _processes(str(work / "solve.py"))
+    ok = not left and not orphans
+    return Row("kill -9 during a solve", ok, 0, f"orphans: {len(orphans)}; files left: {left}")
+
+
+_COLD = """
+import warnings
+from agents.evaluate import evaluate, load_policy
+r = evaluate(load_policy("heuristic"), "default", {folder!r}, None, plots=False, solve=False)
+print(r["rows"][0]["jstar"])
+"""
+
+
+def no_solve_compiles_nothing(work: Path) -> Row:
+    """``evaluate --no-solve`` on a cold cache with every J* shipped."""
+    cache = work / "cache"
+    cc, log = _counting_compiler(work)
+    proc = _py(
+        _COLD.format(folder=str(ROOT / "results" / "jstar")),
+        cache,
+        ROOT,
+        CC=str(cc),
+    )
+    nlp = list((cache / "nlp").glob("*")) if (cache / "nlp").exists() else []
+    calls = [line for line in (log.read_text().splitlines() if log.exists() else [])]
+    # the env's kernel is compiled to drive the policy; the NLP must not be
+    ok = proc.returncode == 0 and not nlp and len(calls) <= 1
+    return Row(
+        "evaluate --no-solve on a cold cache",
+        ok,
+        0,
+        f"exit {proc.returncode}; NLP files: {len(nlp)}; compiler calls: {len(calls)} (kernel)",
+    )
+
+
+_FALLBACK = """
+import warnings, gymnasium as gym, gearshift_env
+with warnings.catch_warnings(record=True) as caught:
+    warnings.simplefilter("always")
+    env = gym.make("Gearshift-v0")
+    env.reset(seed=0)
+    env.step(env.action_space.sample())
+print(env.unwrapped.sim.backend, len([w for w in caught if "reference" in str(w.message)]))
+"""
+
+
+def auto_backend_fallback(work: Path) -> Row:
+    """``backend="auto"`` with a compiler that fails and with a cache that cannot be written
+    (a path that is a file: even root cannot make a folder there)."""
+    notes, ok = [], True
+    blocked = work / "not-a-folder"
+    blocked.write_text("")
+    for label, cache, extra in (
+        ("failing compiler", work / "cache", {"CC": "false"}),
+        ("unwritable cache", blocked / "cache", {}),
+    ):
+        proc = _py(_FALLBACK, cache, ROOT, **extra)
+        words = proc.stdout.split()
+        ok = ok and proc.returncode == 0 and words[:2] == ["reference", "1"]
+        notes.append(f"{label}: {' '.join(words) or proc.stderr[-200:]}")
+    return Row("backend=auto without a working build", ok, 0, "; ".join(notes))
+
+
+def stale_key(work: Path) -> Row:
+    """An edit of ``steady.py`` (the OCP's start and target) and of a docstring."""
+    import shutil
+
+    from gearshift_env import codekey
+
+    tree = work / "tree"
+    for pkg in codekey.PACKAGES:
+        shutil.copytree(ROOT / pkg, tree / pkg, ignore=shutil.ignore_patterns("__pycache__"))
+    probe = (
+        "import sys; sys.path.insert(0, {t!r}); import gearshift_env.codekey as c; "
+        "print(c.code_digest('baselines.ocp'))"
+    )
+    key0 = _py(probe.format(t=str(tree)), work / "cache", tree).stdout.strip()
+    steady = tree / "gearshift_env" / "steady.py"
+    text = steady.read_text()
+    steady.write_text(text.replace('"""Steady operating points', '"""Steady  operating points'))
+    key_doc = _py(probe.format(t=str(tree)), work / "cache", tree).stdout.strip()
+    steady.write_text(text.replace("CREEP_TOL = 1e-9", "CREEP_TOL = 2e-9"))
+    key_code = _py(probe.format(t=str(tree)), work / "cache", tree).stdout.strip()
+    ok = bool(key0) and key0 == key_doc and key_code != key0
+    return Row(
+        "edit of steady.py",
+        ok,
+        0,
+        f"docstring keeps the key: {key0 == key_doc}; code changes it: {key_code != key0}",
+    )
+
+
+FAULTS: dict[str, Callable[[Path], Row]] = {
+    "writers": concurrent_writers,
+    "compile-once": compile_once,
+    "kernel-truncated": lambda w: damaged_kernel(w, "truncated"),
+    "kernel-altered": lambda w: damaged_kernel(w, "altered"),
+    "nlp-truncated": lambda w: damaged_nlp(w, "truncated"),
+    "nlp-altered": lambda w: damaged_nlp(w, "altered"),
+    "out-suffix": solve_out_suffixes,
+    "jstar-corrupt": corrupt_jstar,
+    "two-trainers": two_trainers,
+    "checkpoint-corrupt": corrupt_checkpoint,
+    "trainer-killed": killed_trainer,
+    "kernel-compile-killed": lambda w: killed_compile(w, "kernel"),
+    "nlp-compile-killed": lambda w: killed_compile(w, "nlp"),
+    "solve-killed": killed_solve,
+    "no-solve": no_solve_compiles_nothing,
+    "auto-backend": auto_backend_fallback,
+    "stale-key": stale_key,
+}
+
+
+@contextlib.contextmanager
+def scratch() -> Iterator[Path]:
+    with tempfile.TemporaryDirectory(prefix="gearshift-faults-") as tmp:
+        yield Path(tmp)
+
+
+def run(name: str) -> Row:
+    """Run one fault in a scratch folder of its own."""
+    with scratch() as work:
+        t0 = time.perf_counter()
+        row = FAULTS[name](work)
+        row.seconds = time.perf_counter() - t0
+        return row
+
+
+def table(rows: list[Row]) -> str:
+    lines = ["| fault | survived | data lost | what happened |", "|---|---|---:|---|"]
+    lines += [
+        f"| {r.fault} | {'yes' if r.survived else 'NO'} | {r.data_lost} | {r.note} |" for r in rows
+    ]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--only", nargs="*", choices=sorted(FAULTS), help="these faults only")
+    parser.add_argument("--list", action="store_true", help="name the faults and stop")
+    parser.add_argument("--out", default=None, help="write the rows as JSON here")
+    args = parser.parse_args(argv)
+    if args.list:
+        print("\n".join(FAULTS))
+        return 0
+    rows = []
+    for name in args.only or FAULTS:
+        print(f"fault {name} ...", file=sys.stderr, flush=True)
+        rows.append(run(name))
+        print(f"  {rows[-1]}", file=sys.stderr, flush=True)
+    print(table(rows))
+    if args.out:
+        from gearshift_env.files import write_json
+
+        write_json(args.out, [asdict(r) for r in rows])
+    return 0 if all(r.survived and r.data_lost == 0 for r in rows) else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

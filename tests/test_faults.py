@@ -1,0 +1,37 @@
+"""The fault-injection script's faults as tests (``benchmarks/faults.py``): every one must be
+survived with no finished data lost. The faults that need the compiled NLP (several minutes
+of compiling and solving) are marked slow."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import pytest
+
+_PATH = Path(__file__).resolve().parent.parent / "benchmarks" / "faults.py"
+_spec = importlib.util.spec_from_file_location("faults", _PATH)
+assert _spec is not None and _spec.loader is not None
+faults = importlib.util.module_from_spec(_spec)
+sys.modules["faults"] = faults
+_spec.loader.exec_module(faults)
+
+NEED_NLP = {
+    "nlp-truncated",
+    "nlp-altered",
+    "out-suffix",
+    "jstar-corrupt",
+    "nlp-compile-killed",
+    "solve-killed",
+}
+
+
+@pytest.mark.parametrize(
+    "name",
+    [pytest.param(n, marks=pytest.mark.slow) if n in NEED_NLP else n for n in faults.FAULTS],
+)
+def test_fault_is_survived_without_losing_data(name):
+    row = faults.run(name)
+    print(row)
+    assert row.survived and row.data_lost == 0, row.note
