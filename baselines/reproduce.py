@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from gearshift_env.files import atomic, write_json
+from gearshift_env.files import atomic, write_json, write_with
 from gearshift_env.model import state as S
 from gearshift_env.model.cost import Weights
 from gearshift_env.model.driveline import kappa
@@ -111,8 +111,8 @@ def _write_csv(path: Path, header: Sequence[str], rows: Sequence[Sequence[Any]])
 
 
 def save_figure(fig: Any, path: Path) -> None:
-    with atomic(path) as tmp:
-        fig.savefig(tmp, dpi=110, bbox_inches="tight")
+    fmt = path.suffix.lstrip(".") or "png"  # the temporary's name says nothing of the format
+    write_with(path, lambda f: fig.savefig(f, format=fmt, dpi=110, bbox_inches="tight"))
     import matplotlib.pyplot as plt
 
     plt.close(fig)

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from .files import write_with
 from .model import state as S
 from .model.phases import PHASES, Phase, genset_out, rhs, shaft_torque_at
 from .ops import FLOAT
@@ -66,7 +68,8 @@ def draw_shift(
     fig.tight_layout()
     fig.canvas.draw()
     image = np.asarray(fig.canvas.buffer_rgba())[:, :, :3].copy()  # type: ignore[attr-defined]
-    if path:
-        fig.savefig(path)
+    if path:  # written atomically; the format from the suffix, as savefig would
+        fmt = Path(path).suffix.lstrip(".") or "png"
+        write_with(path, lambda f: fig.savefig(f, format=fmt))
     plt.close(fig)
     return image
