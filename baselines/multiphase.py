@@ -97,6 +97,12 @@ class Layout:
 class MultiPhaseNlp:
     """The NLP of a chain of phase blocks; built once, solved for any parameters and bounds."""
 
+    plugin = "ipopt"  # the nlpsol plugin that solves it
+
+    def solver_options(self, opts: dict[str, Any]) -> dict[str, Any]:
+        """The options handed to ``nlpsol`` (IPOPT's own, as given)."""
+        return opts
+
     def __init__(
         self,
         name: str,
@@ -120,7 +126,7 @@ class MultiPhaseNlp:
             # CasADi's own build evaluates the same maps serially (``violations``, ``unpack``)
             with _without_openmp_fallback_warnings():
                 self._build(start, u_bounds, final, "openmp")
-                vm = ca.nlpsol(name, "ipopt", self.nlp, self.options)
+                vm = ca.nlpsol(name, self.plugin, self.nlp, self.solver_options(self.options))
                 self.library = compiled_library(vm, name)
         else:
             self._build(start, u_bounds, final, "serial")
@@ -128,6 +134,25 @@ class MultiPhaseNlp:
         self.build_time = time.perf_counter() - t0
 
     # -- construction --------------------------------------------------------------------
+    def _phase_layout(
+        self, u_bounds: tuple[np.ndarray, np.ndarray]
+    ) -> tuple[list[Layout], np.ndarray, np.ndarray]:
+        """Where each phase's node states and controls sit in the (phase-wise) decision
+        vector, durations last, and the vector's bounds (the durations in [0, inf))."""
+        nz, nu, m = self.n_z, self.n_u, len(self.blocks)
+        u_lo, u_hi = (np.asarray(b, float) / self.u_scale for b in u_bounds)
+        layout, lo, hi, offset = [], [], [], 0
+        for b in self.blocks:
+            n = b.intervals
+            z_end, u_end = offset + nz * (n + 1), offset + (nz + nu) * (n + 1)
+            layout.append(Layout(slice(offset, z_end), slice(z_end, u_end), n))
+            lo += [np.full(nz * (n + 1), -np.inf), np.tile(u_lo, n + 1)]
+            hi += [np.full(nz * (n + 1), np.inf), np.tile(u_hi, n + 1)]
+            offset = u_end
+        lo.append(np.zeros(m))
+        hi.append(np.full(m, np.inf))
+        return layout, np.concatenate(lo), np.concatenate(hi)
+
     def _build(
         self,
         start: ca.Function,
@@ -143,13 +168,10 @@ class MultiPhaseNlp:
         g: list[ca.MX] = []
         lbg: list[float] = []
         ubg: list[float] = []
-        lbw: list[np.ndarray] = []
-        ubw: list[np.ndarray] = []
         self.rows: list[tuple[str, int]] = []
-        self.layout: list[Layout] = []
+        self.layout, self.lbw, self.ubw = self._phase_layout(u_bounds)
         outs_z, outs_u, costs, extras = [], [], [], []
         objective: ca.MX = ca.MX(0)
-        u_lo, u_hi = (np.asarray(b, float) / self.u_scale for b in u_bounds)
 
         def add(expr: ca.MX, lo: float, hi: float, kind: str) -> None:
             n = expr.numel()
@@ -158,22 +180,11 @@ class MultiPhaseNlp:
             ubg.extend([hi] * n)
             self.rows.append((kind, n))
 
-        offset = 0
         prev: tuple[ca.MX, ca.MX] | None = None
         for k, b in enumerate(self.blocks):
             n = b.intervals
             Zs, Us = ca.MX.sym(f"Z{k}", nz, n + 1), ca.MX.sym(f"U{k}", nu, n + 1)
             w += [ca.vec(Zs), ca.vec(Us)]
-            self.layout.append(
-                Layout(
-                    slice(offset, offset + nz * (n + 1)),
-                    slice(offset + nz * (n + 1), offset + (nz + nu) * (n + 1)),
-                    n,
-                )
-            )
-            offset += (nz + nu) * (n + 1)
-            lbw += [np.full(nz * (n + 1), -np.inf), np.tile(u_lo, n + 1)]
-            ubw += [np.full(nz * (n + 1), np.inf), np.tile(u_hi, n + 1)]
             Z, U = ca.repmat(zs, 1, n + 1) * Zs, ca.repmat(us, 1, n + 1) * Us
             hs = ca.repmat(self.T[k] / n, 1, n)
             ps = ca.repmat(self.p, 1, n)
@@ -210,12 +221,9 @@ class MultiPhaseNlp:
         if final is not None:
             add(final(prev[0], prev[1], self.p), -np.inf, 0.0, "final node")
         w.append(self.T)  # bounded per solve (``bounds``)
-        lbw.append(np.zeros(len(self.blocks)))
-        ubw.append(np.full(len(self.blocks), np.inf))
-        self.n_x = offset + len(self.blocks)
         self.x = ca.vertcat(*w)
+        self.n_x = self.x.numel()
         self.g = ca.vertcat(*g)
-        self.lbw, self.ubw = np.concatenate(lbw), np.concatenate(ubw)
         self.lbg, self.ubg = np.array(lbg), np.array(ubg)
         self.objective = objective
         self.nlp = {"x": self.x, "p": self.p, "f": objective, "g": self.g}
@@ -234,7 +242,9 @@ class MultiPhaseNlp:
         key = repr(sorted(opts.items()))
         if key not in self._solvers:
             source = self.library if self.library is not None else self.nlp
-            self._solvers[key] = ca.nlpsol(self.name, "ipopt", source, opts)
+            self._solvers[key] = ca.nlpsol(
+                self.name, self.plugin, source, self.solver_options(opts)
+            )
         return self._solvers[key]
 
     def bounds(
@@ -265,10 +275,12 @@ class MultiPhaseNlp:
         scaling.
         """
         opts = {**self.options, **(extra or {})}
+        if self.plugin != "ipopt":  # fatrop scales nothing: the factor is the scale
+            return scale
         if opts.get("ipopt.nlp_scaling_method", "gradient-based") != "gradient-based":
             return scale
         lbx, ubx = self.bounds(t_lo, t_hi)
-        grad = np.asarray(self.solver().get_function("nlp_grad_f")(x0, p)[1]).ravel()
+        grad = np.asarray(self.solver().get_function("nlp_grad_f")(x=x0, p=p)["grad_f_x"]).ravel()
         limit = float(opts.get("ipopt.nlp_scaling_max_gradient", 100.0))
         return scale * max(1.0, float(np.abs(grad[lbx != ubx]).max(initial=0.0)) / limit)
 
@@ -300,7 +312,7 @@ class MultiPhaseNlp:
             factor = self.objective_scaling_factor(x0, p, t_lo, t_hi, objective_scale, extra)
             opts = {**self.options, **(extra or {}), "ipopt.obj_scaling_factor": factor}
             source = self.library if self.library is not None else self.nlp
-            solver = ca.nlpsol(self.name, "ipopt", source, opts)
+            solver = ca.nlpsol(self.name, self.plugin, source, self.solver_options(opts))
         t0 = time.perf_counter()
         res = solver(**args)
         solve_time = time.perf_counter() - t0
@@ -347,8 +359,8 @@ class MultiPhaseNlp:
     def stationarity(self, x: np.ndarray, p: np.ndarray, lam_g: Any, lam_x: Any) -> float:
         """max |grad f + J^T lam_g + lam_x| at x: the unscaled dual infeasibility."""
         solver = self.solver()
-        grad = np.asarray(solver.get_function("nlp_grad_f")(x, p)[1]).ravel()
-        jac = solver.get_function("nlp_jac_g")(x, p)[1]
+        grad = np.asarray(solver.get_function("nlp_grad_f")(x=x, p=p)["grad_f_x"]).ravel()
+        jac = solver.get_function("nlp_jac_g")(x=x, p=p)["jac_g_x"]
         residual = grad + np.asarray(jac.T @ ca.DM(lam_g)).ravel() + np.asarray(lam_x).ravel()
         return float(np.abs(residual).max(initial=0.0))
 

@@ -153,10 +153,9 @@ def cached_start(
     return cached_solution(params, scenario, jstar_options(), folder, _start_name(start))
 
 
-def _worker(args: tuple[Start, Scenario, Params, str]) -> tuple[str, dict[str, Any]]:
+def _worker(args: tuple[Start, Scenario, Params, str]) -> tuple[str, Solution]:
     start, scenario, params, folder = args
-    sol = solve_start(start, scenario, params, folder)
-    return start.name, _outcome(sol)
+    return start.name, solve_start(start, scenario, params, folder)
 
 
 def _outcome(sol: Solution) -> dict[str, Any]:
@@ -234,13 +233,18 @@ def multistart(
     starts = str(starts_folder or default_cache() / STARTS)
     plan = start_plan(k, seed)
     outcomes: dict[str, dict[str, Any]] = {}
+    solved: dict[str, Solution] = {}  # the solutions themselves (a worker returns its own)
+
+    def done(name: str, sol: Solution) -> None:
+        solved[name], outcomes[name] = sol, _outcome(sol)
+
     todo = []
     for start in plan:  # finished starts are read, not solved again
         sol = cached_start(start, scenario, params, starts)
         if sol is None:
             todo.append(start)
         else:
-            outcomes[start.name] = _outcome(sol)
+            done(start.name, sol)
     total = len(plan) + len(extra)
 
     def report() -> None:
@@ -251,8 +255,7 @@ def multistart(
     jobs = max(1, min(jobs or os.cpu_count() or 1, len(todo) or 1))
     if jobs == 1:
         for start in todo:
-            name, out = _worker((start, scenario, params, starts))
-            outcomes[name] = out
+            done(*_worker((start, scenario, params, starts)))
             report()
     elif todo:
         os.environ.setdefault("OMP_NUM_THREADS", "1")  # one thread per worker
@@ -261,18 +264,15 @@ def multistart(
         with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
             futures = [pool.submit(_worker, (s, scenario, params, starts)) for s in todo]
             for fut in as_completed(futures):
-                name, out = fut.result()
-                outcomes[name] = out
+                done(*fut.result())
                 report()
     for start, x0 in extra:
-        outcomes[start.name] = _outcome(solve_start(start, scenario, params, starts, x0=x0))
+        done(start.name, solve_start(start, scenario, params, starts, x0=x0))
         report()
     cert = _certificate(outcomes)
     best = None
     if cert.best_start:
-        by_name = {s.name: s for s in plan} | {s.name: s for s, _ in extra}
-        best = cached_start(by_name[cert.best_start], scenario, params, starts)
-        assert best is not None
+        best = solved[cert.best_start]
         best.meta["certificate"] = cert.as_dict()
         store_best(best, params, scenario, folder)
     return cert, best

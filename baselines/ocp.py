@@ -60,11 +60,13 @@ from gearshift_env.simulator import Schedule
 from gearshift_env.steady import shift_boundary
 
 from .multiphase import MultiPhaseNlp, NlpResult, PhaseBlock
+from .stages import StageNlp
 
 if TYPE_CHECKING:
     from .heuristic import Gains
 
 PROBLEMS = ("min-time", "min-jerk", "min-jerk-fuel")
+SOLVERS = ("ipopt", "fatrop", "ipopt-stages")
 # The objective scale IPOPT works with, the same from every start. IPOPT's own (gradient-based)
 # factor is one of the start: 0.0028 from the heuristic guess of a jerk problem, 1 from a warm
 # start near an optimum, so that the same tolerance stopped the default min-jerk solve at cost
@@ -148,9 +150,12 @@ class OcpOptions:
     objective_scale: float | None = None
     max_iter: int = 400
     compiled: bool = True  # evaluate the NLP as compiled C (else CasADi's virtual machine)
+    solver: str = "ipopt"  # ipopt (phase-wise NLP), fatrop or ipopt-stages (stage-wise NLP)
     ipopt: tuple[tuple[str, Any], ...] = ()  # extra IPOPT options
 
     def __post_init__(self) -> None:
+        if self.solver not in SOLVERS:
+            raise ValueError(f"invalid solver = {self.solver!r}: one of {SOLVERS}")
         if self.problem not in PROBLEMS:
             raise ValueError(f"invalid problem = {self.problem!r}: one of {PROBLEMS}")
         if self.delta is not None and not self.delta >= 0:
@@ -368,10 +373,19 @@ _NLPS: dict[Any, MultiPhaseNlp] = {}
 
 
 def shift_nlp(
-    params: Params, grid: Grid, side: str, compiled: bool, solver_options: dict[str, Any]
+    params: Params,
+    grid: Grid,
+    side: str,
+    compiled: bool,
+    solver_options: dict[str, Any],
+    solver: str = "ipopt",
 ) -> MultiPhaseNlp:
-    """The NLP of a grid (built, and compiled, once per process and model)."""
-    key = (params, grid, side, compiled, repr(sorted(solver_options.items())))
+    """The NLP of a grid (built, and compiled, once per process and model): ordered phase by
+    phase for IPOPT (``solver="ipopt"``), stage by stage for fatrop (``"fatrop"``, or
+    ``"ipopt-stages"``: the stage-wise NLP solved by IPOPT, the cross-check)."""
+    if solver not in SOLVERS:
+        raise ValueError(f"invalid solver {solver!r}: one of {SOLVERS}")
+    key = (params, grid, side, compiled, repr(sorted(solver_options.items())), solver)
     if key not in _NLPS:
         blocks = [
             _phase_block(spec, n, k, params, side)
@@ -390,8 +404,12 @@ def shift_nlp(
             np.array([lim.u_mf[0], lim.u_wg[0], lim.p_gen[0]]),
             np.array([lim.u_mf[1], lim.u_wg[1], lim.p_gen[1]]),
         )
-        _NLPS[key] = MultiPhaseNlp(
-            "gearshift_ocp",
+        kind: Any = MultiPhaseNlp
+        extra: dict[str, Any] = {}
+        if solver != "ipopt":
+            kind, extra = StageNlp, {"plugin": "fatrop" if solver == "fatrop" else "ipopt"}
+        _NLPS[key] = kind(
+            "gearshift_ocp" if solver == "ipopt" else "gearshift_ocp_stages",
             blocks,
             start,
             N_PARAMS,
@@ -401,6 +419,7 @@ def shift_nlp(
             final=final,
             compiled=compiled,
             solver_options=solver_options,
+            **extra,
         )
     return _NLPS[key]
 
@@ -441,10 +460,11 @@ class ShiftOcp:
             "ipopt.print_level": 0,
             "print_time": False,
             "ipopt.sb": "yes",
+            "show_eval_warnings": False,  # a NaN at a trial point is IPOPT's to handle
             **dict(o.ipopt),
         }
         self.nlp = shift_nlp(
-            self.params, grid, self.scenario.backlash_side, o.compiled, solver_options
+            self.params, grid, self.scenario.backlash_side, o.compiled, solver_options, o.solver
         )
         self.build_time = time.perf_counter() - t0
 

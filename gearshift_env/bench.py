@@ -175,7 +175,7 @@ def versions() -> dict[str, str]:
         "gymnasium": gym.__version__,
         "casadi": str(getattr(casadi, "__version__", "")),
         "machine": platform.machine(),
-        "cpu": _cpu_model(),
+        "cpu": cpu_model(),
         "cores": str(os.cpu_count()),
     }
     for name in ("stable_baselines3", "torch"):
@@ -186,7 +186,8 @@ def versions() -> dict[str, str]:
     return out
 
 
-def _cpu_model() -> str:
+def cpu_model() -> str:
+    """The CPU's model name (``/proc/cpuinfo``), else what ``platform`` says."""
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
             if line.startswith("model name"):

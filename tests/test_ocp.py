@@ -66,6 +66,29 @@ def test_env_rollout_is_a_feasible_point_of_the_transcription(min_jerk_ocp):
     assert f == pytest.approx(running, rel=1e-9)
 
 
+def test_the_stage_wise_nlp_is_the_same_problem(min_jerk_ocp):
+    """The stage-wise NLP (``baselines.stages``, fatrop's form) at the env rollout: the same
+    objective and the same path and end rows as the phase-wise NLP, every shooting, control
+    and duration link met to round-off, and the same trajectories read back."""
+    ocp = min_jerk_ocp
+    staged = ShiftOcp(options=dataclasses.replace(ocp.options, solver="ipopt-stages"))
+    t, z, u, phase = simulate_heuristic(ocp.params, ocp.scenario, ocp.schedule, ENV_DT)
+    x, xs = (o.guess_from_trajectory(t, z, u, phase) for o in (ocp, staged))
+    (f, rows), (fs, rows_s) = ocp.evaluate(x), staged.evaluate(xs)
+    assert fs == pytest.approx(f, rel=1e-12) and len(xs) > len(x)
+    for kind, viol in rows_s.items():
+        if "shooting" in kind or "controls" in kind or kind in ("durations", "start state"):
+            assert viol.max(initial=0.0) < 1e-8, kind
+        elif kind in rows:  # path rows, end conditions, the final node: the same rows
+            np.testing.assert_allclose(np.sort(viol), np.sort(rows[kind]), rtol=1e-12, atol=0)
+    for a, b in zip(ocp.nlp.unpack(x, ocp.p), staged.nlp.unpack(xs, staged.p), strict=True):
+        np.testing.assert_allclose(a["z"], b["z"], rtol=1e-12)
+        np.testing.assert_array_equal(a["u"], b["u"])
+        assert a["cost"] == pytest.approx(b["cost"], rel=1e-12)
+    lo, hi = staged.nlp.bounds(staged.t_lo, staged.t_hi)
+    assert np.all(lo <= xs) and np.all(xs <= hi)
+
+
 def test_a_shooting_interval_is_the_env_interval_to_the_bit():
     """The OCP's interval (a chain of calls of one compiled substep) computes what
     ``rk4_interval`` computes, the env's step, to the last bit, in every phase."""
