@@ -243,13 +243,23 @@ def store_best(
 def _jstar_stages(
     scenario: Scenario | None, params: Params | None, folder: str | Path | None, solve: bool
 ) -> Solution | None:
-    """J*: a multistart's best where one is stored (``store_best``), else the single-path
-    procedure: the ladder at the default budget, then at ``RESCUE_MAX_ITER``; the first
-    success, else the last stage reached (without ``solve``: the last one cached, and nothing
-    is built or compiled)."""
+    """J*: the lower of a multistart's best (``store_best``) and the single-path optimum
+    (``single_path_jstar``) where a multistart ran, else the single-path optimum."""
     best = cached_solution(params, scenario, jstar_options(), folder, BEST)
-    if best is not None and best.stats.success:
+    single = single_path_jstar(scenario, params, folder, solve and best is None)
+    if best is not None and best.stats.success:  # the lower of the two optima known
+        if single is not None and single.stats.success and single.objective < best.objective:
+            return single
         return best
+    return single
+
+
+def single_path_jstar(
+    scenario: Scenario | None, params: Params | None, folder: str | Path | None, solve: bool
+) -> Solution | None:
+    """The J* procedure from the heuristic guess alone (no multistart): the ladder at the
+    default budget, then at ``RESCUE_MAX_ITER``; the first success, else the last stage
+    reached (without ``solve``: the last one cached, nothing built or compiled)."""
     found = None
     for max_iter in (None, RESCUE_MAX_ITER):
         options = jstar_options(max_iter)

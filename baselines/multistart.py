@@ -8,7 +8,8 @@ jerk-only solve, then the warm-started jerk + fuel step, ``solve_robust``) ends
 * ``tuned``: the heuristic with the gains of ``gearshift tune`` (``TUNED_GAINS``);
 * ``gains-i``: the heuristic with each tuned gain times exp(0.25 N(0, 1));
 * ``noise-s-i``: the heuristic guess times (1 + s N(0, 1)), s = 1e-2 or 1e-4;
-* ``policy-NAME``: any policy's rollout in the env (``trajectory_start``).
+* ``policy-NAME``: any policy's rollout in the env (``trajectory_start``);
+* ``single-path``: the scenario's J* solved before without a multistart, where there is one.
 
 Every start is a cached solve of its own (``expert.cached_solve``, under the store's lock and
 checks, in the solution cache's ``starts`` folder), so an interrupted multistart resumes with
@@ -39,7 +40,14 @@ from gearshift_env.codekey import code_digest
 from gearshift_env.model.params import Params, validate
 from gearshift_env.model.scenario import Scenario, validate_scenario
 
-from .expert import cached_solution, cached_solve, default_cache, jstar_options, store_best
+from .expert import (
+    cached_solution,
+    cached_solve,
+    default_cache,
+    jstar_options,
+    single_path_jstar,
+    store_best,
+)
 from .heuristic import Gains
 from .ocp import ENV_DT, ShiftOcp, Solution, simulate_heuristic
 
@@ -269,6 +277,9 @@ def multistart(
     for start, x0 in extra:
         done(start.name, solve_start(start, scenario, params, starts, x0=x0))
         report()
+    single = single_path_jstar(scenario, params, folder, solve=False)
+    if single is not None and single.stats.success:  # the J* known before: one more start
+        done("single-path", single)
     cert = _certificate(outcomes)
     best = None
     if cert.best_start:

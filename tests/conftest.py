@@ -27,6 +27,6 @@ def jstar_folder(tmp_path_factory: pytest.TempPathFactory) -> Path:
     against the default J* load it instead of solving it (an optimum of a changed model or OCP
     source has another file name, so it is solved into this folder, never into the repo)."""
     folder = tmp_path_factory.mktemp("jstar")
-    for f in (Path(__file__).parent.parent / "results" / "jstar").glob("*.npz"):
-        shutil.copy(f, folder / f.name)
+    for f in (Path(__file__).parent.parent / "results" / "jstar").glob("*.npz*"):
+        shutil.copy(f, folder / f.name)  # each optimum with its checksum record
     return folder

@@ -11,7 +11,7 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
-from agents.evaluate import N_HELD_OUT, evaluate, held_out_scenarios, load_policy
+from agents.evaluate import N_HELD_OUT, evaluate, held_out_scenarios, load_policy, table
 from agents.train import TrainConfig, train
 from gearshift_env.model.cost import Weights
 
@@ -288,3 +288,26 @@ def test_overview_gives_the_spread_of_an_agent_over_its_seeds(tmp_path):
         "| ppo-x (2) | +100.0 ± 70.7 % | +200.0 ± 141.4 % | 100 % (lowest) "
         "| 10-20 min, 2.0 M learner steps |" in text
     )
+
+
+def test_a_policy_below_jstar_is_named_and_a_best_known_jstar_is_marked(jstar_folder, monkeypatch):
+    """A J* above what a policy scores is not the optimum: the row, the summary and the table
+    say so; a J* without a multistart certificate is shown as best known."""
+    import dataclasses
+
+    import baselines.expert as expert
+
+    real = expert.jstar
+
+    def inflated(scenario=None, folder=None, solve=True):
+        sol = real(scenario, folder, solve)
+        return dataclasses.replace(sol, objective=1e6, meta={})
+
+    monkeypatch.setattr(expert, "jstar", inflated)
+    result = evaluate(load_policy("heuristic"), "default", jstar_folder, plots=False, solve=False)
+    (row,) = result["rows"]
+    assert row["J"] < row["jstar"] == 1e6 and "below J*" in row["note"]
+    assert result["summary"]["default"]["below_jstar"] == ["default"]
+    assert not row["jstar_certified"]
+    text = table(result["rows"], result["summary"])
+    assert "BELOW J*: default" in text and "(best known)" in text

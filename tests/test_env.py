@@ -193,8 +193,7 @@ def test_step_refinement_keeps_the_optimum_jerk():
     from baselines.expert import OcpReplayPolicy, cached_optimal_cost
 
     optimum = cached_optimal_cost(folder=Path(__file__).parent.parent / "results" / "jstar")
-    if optimum is None:
-        pytest.skip("results/jstar has no J* for this source: re-solve it (scripts/evaluate.sh)")
+    assert optimum is not None, "results/jstar is stale: gearshift refresh results/jstar"
     env_steps, quarter = (
         run_episode(
             gym.make("Gearshift-v0", h_max=H_MAX / k, h_lash=H_LASH / k, backend=backend),

@@ -89,9 +89,12 @@ def test_a_multistart_keeps_every_start_resumes_and_stores_its_best(tmp_path, mo
     def fake_solve(ocp, guess=None, warm=None):
         from tests.test_ocp import _result_at
 
-        value = 20.0 + round(float(np.mean(guess)) * 1e3) % 3  # three "basins"
+        from baselines.ocp import heuristic_guess
+
+        x = heuristic_guess(ocp) if guess is None else guess
+        value = 20.0 + round(float(np.mean(x)) * 1e3) % 3  # three "basins"
         calls.append(value)
-        sol = ocp._solution(_result_at(ocp, guess, "Solve_Succeeded", success=True))
+        sol = ocp._solution(_result_at(ocp, x, "Solve_Succeeded", success=True))
         sol.stats.success = True
         return dataclasses.replace(sol, objective=value)
 
@@ -108,6 +111,12 @@ def test_a_multistart_keeps_every_start_resumes_and_stores_its_best(tmp_path, mo
     found = expert.jstar(None, tmp_path / "jstar", solve=False)
     assert found is not None and found.objective == cert.best
     assert found.meta["certificate"]["starts"] == 4
+    # a lower optimum of the single-path procedure: served as J*, and counted as a start
+    calls.clear()
+    low = expert.cached_solve(expert._jstar_ocp(None, None), tmp_path / "jstar", name="jstar")
+    low = dataclasses.replace(low, objective=1.0)
+    monkeypatch.setattr(expert, "cached_solution", _serving(expert.cached_solution, low))
+    assert expert.jstar(None, tmp_path / "jstar", solve=False).objective == 1.0
     assert isinstance(Start("x", "heuristic"), Start)
 
 
@@ -125,3 +134,12 @@ def test_gearshift_jstar_refuses_bad_input_with_one_line(args, message, capsys):
     assert main(["jstar", *args]) == 2
     err = capsys.readouterr().err
     assert message in err and len(err.strip().splitlines()) == 1
+
+
+def _serving(real, low):
+    """``cached_solution`` with the single-path entry replaced by ``low``."""
+
+    def lookup(params, scenario, options, folder=None, name=None):
+        return low if name == "jstar" else real(params, scenario, options, folder, name)
+
+    return lookup
