@@ -69,15 +69,19 @@ def held_out_scenarios(n: int = N_HELD_OUT, params: Params | None = None) -> lis
 
 
 def scenarios(which: str = "all") -> list[tuple[str, Scenario]]:
-    """Named scenarios of the protocol: ``default``, ``held-out`` or ``all``."""
-    if which not in ("default", "held-out", "all"):
-        raise ValueError(f"invalid scenario set {which!r}: default, held-out or all")
-    out: list[tuple[str, Scenario]] = []
-    if which in ("default", "all"):
-        out.append(("default", Scenario()))
-    if which in ("held-out", "all"):
-        out += [(f"held-out-{k}", sc) for k, sc in enumerate(held_out_scenarios())]
-    return out
+    """Named scenarios of the protocol: ``default``, ``held-out``, ``all`` or one by name
+    (``held-out-3``)."""
+    every = [("default", Scenario())]
+    every += [(f"held-out-{k}", sc) for k, sc in enumerate(held_out_scenarios())]
+    chosen = {
+        "all": every,
+        "default": every[:1],
+        "held-out": every[1:],
+    }.get(which, [s for s in every if s[0] == which])
+    if not chosen:
+        names = ", ".join(n for n, _ in every)
+        raise ValueError(f"unknown scenario {which!r}: default, held-out, all or one of {names}")
+    return chosen
 
 
 # -- policies ------------------------------------------------------------------------------

@@ -154,14 +154,21 @@ def _versions() -> dict[str, str]:
     }
 
 
-def _checkpoints(folder: Path) -> list[int]:
-    """Timesteps of the complete checkpoints (their normalisation written last), newest first."""
+def _saved_steps(folder: Path) -> list[int]:
+    """Timesteps of the normalisation files in a checkpoints folder (written last of a
+    checkpoint), newest first."""
     steps = []
-    for path in (folder / "checkpoints").glob("vecnormalize_*.pkl"):
+    for path in folder.glob("vecnormalize_*.pkl"):
         stem = path.name[len("vecnormalize_") : -len(".pkl")]
-        if stem.isdigit() and (folder / "checkpoints" / f"model_{stem}.zip").exists():
+        if stem.isdigit():
             steps.append(int(stem))
     return sorted(steps, reverse=True)
+
+
+def _checkpoints(folder: Path) -> list[int]:
+    """Timesteps of the complete checkpoints (their normalisation written last), newest first."""
+    ckpt = folder / "checkpoints"
+    return [s for s in _saved_steps(ckpt) if (ckpt / f"model_{s}.zip").exists()]
 
 
 def _checkpoint_files(steps: int, sac: bool) -> list[str]:
@@ -194,31 +201,12 @@ def _prune(folder: Path, keep: int) -> None:
     """Delete all but the ``keep`` newest complete checkpoints, and the replay buffers (230 MB
     each for SAC's default size) of all but the two newest."""
     store = Store(folder)
-    steps = sorted(
-        int(p.name[len("vecnormalize_") : -len(".pkl")])
-        for p in folder.glob("vecnormalize_*.pkl")
-        if p.name[len("vecnormalize_") : -len(".pkl")].isdigit()
-    )
+    steps = sorted(_saved_steps(folder))
     for old in steps[:-keep]:
         for name in (f"model_{old}.zip", f"vecnormalize_{old}.pkl"):
             store.remove(name)
     for old in steps[:-2]:
         store.remove(f"replay_buffer_{old}.pkl")
-
-
-def _save_pickle(obj: Any, path: Path) -> None:
-    with open(path, "wb") as f:
-        pickle.dump(obj, f)
-
-
-def _save_model(model: Any, path: Path) -> None:
-    with open(path, "wb") as f:  # a file object: SB3 appends no suffix to it
-        model.save(f)
-
-
-def _save_buffer(model: Any, path: Path) -> None:
-    with open(path, "wb") as f:
-        model.save_replay_buffer(f)
 
 
 class _Interrupted(BaseException):
@@ -339,11 +327,11 @@ def _train_locked(
 
     def checkpoint() -> None:
         steps = model.num_timesteps
-        store.put(f"model_{steps}.zip", lambda tmp: _save_model(model, tmp))
+        store.put_with(f"model_{steps}.zip", model.save)  # a file object: SB3 adds no suffix
         if sac:
-            store.put(f"replay_buffer_{steps}.pkl", lambda tmp: _save_buffer(model, tmp))
+            store.put_with(f"replay_buffer_{steps}.pkl", model.save_replay_buffer)
         # last: a checkpoint with its normalisation is complete
-        store.put(f"vecnormalize_{steps}.pkl", lambda tmp: _save_pickle(env, tmp))
+        store.put_with(f"vecnormalize_{steps}.pkl", lambda f: pickle.dump(env, f))
         _prune(out / "checkpoints", config.keep_checkpoints)
 
     t0 = time.perf_counter()

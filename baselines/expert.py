@@ -56,10 +56,6 @@ def solution_key(
     return hashlib.sha256(json.dumps(spec, sort_keys=True, default=str).encode()).hexdigest()[:24]
 
 
-def _save_to(sol: Solution, path: Path) -> None:
-    save_solution(sol, str(path))
-
-
 def default_cache() -> Path:
     """Folder of cached solutions (under ``codegen.cache_root``)."""
     return cache_root() / "solutions"
@@ -95,7 +91,7 @@ def cached_solution(
     """The cached solution of a problem if there is an intact one, else None. Builds and
     compiles nothing; a corrupt entry is reported by its path and moved aside."""
     store, entry, key = _entry(params, scenario, options, folder, name)
-    sol = store.load(entry, lambda path: load_solution(str(path)), key=key)
+    sol = store.load(entry, load_solution, key=key)
     if sol is not None:
         sol.meta["cached"] = str(store.path(entry))
     return sol
@@ -130,7 +126,7 @@ def cached_solve(
         sol = _solve_robust(ocp, guess=guess, warm=warm)
         if refreshed_from is not None:
             sol.meta["refreshed_from"] = refreshed_from
-        store.put(entry, lambda tmp: save_solution(sol, str(tmp)), key=key)
+        store.put(entry, functools.partial(save_solution, sol), key=key)
     return sol
 
 
@@ -168,7 +164,7 @@ def refresh(folder: str | Path) -> list[dict[str, Any]]:
         if sol is not None:
             sol.meta["rekeyed_from"] = path.name
             with store.lock(entry):
-                store.put(entry, functools.partial(_save_to, sol), key=key)
+                store.put(entry, functools.partial(save_solution, sol), key=key)
         else:
             sol = cached_solve(ocp, folder, warm=old, name=name, refreshed_from=path.name)
         store.remove(path.name)
@@ -236,7 +232,7 @@ def store_best(
         kept = store.load(entry, load_solution, key=key)
         if kept is not None and kept.stats.success and kept.objective < sol.objective * (1 - 1e-12):
             return kept
-        store.put(entry, functools.partial(_save_to, sol), key=key)
+        store.put(entry, functools.partial(save_solution, sol), key=key)
     return sol
 
 

@@ -114,7 +114,7 @@ def perturbed(x0: np.ndarray, scale: float, seed: int) -> np.ndarray:
 def guess(ocp: ShiftOcp, start: Start) -> np.ndarray:
     """The scaled initial guess of ``start`` for ``ocp``."""
     if start.kind == "trajectory":
-        raise ValueError("a trajectory start carries its own guess (from_trajectory)")
+        raise ValueError("a trajectory start carries its own guess (trajectory_start)")
     gains = None
     if start.kind == "tuned":
         gains = tuned_gains()
@@ -164,16 +164,6 @@ def cached_start(
 def _worker(args: tuple[Start, Scenario, Params, str]) -> tuple[str, Solution]:
     start, scenario, params, folder = args
     return start.name, solve_start(start, scenario, params, folder)
-
-
-def _outcome(sol: Solution) -> dict[str, Any]:
-    return {
-        "objective": float(sol.objective),
-        "success": bool(sol.stats.success),
-        "status": sol.stats.status,
-        "iterations": int(sol.meta.get("total_iterations", sol.stats.iterations)),
-        "solve_time": float(sol.meta.get("total_solve_time", sol.stats.solve_time)),
-    }
 
 
 # -- the certificate ------------------------------------------------------------------------
@@ -240,11 +230,10 @@ def multistart(
     params, scenario = validate(params or Params()), validate_scenario(scenario or Scenario())
     starts = str(starts_folder or default_cache() / STARTS)
     plan = start_plan(k, seed)
-    outcomes: dict[str, dict[str, Any]] = {}
-    solved: dict[str, Solution] = {}  # the solutions themselves (a worker returns its own)
+    solved: dict[str, Solution] = {}  # by start (a worker returns its own solution)
 
     def done(name: str, sol: Solution) -> None:
-        solved[name], outcomes[name] = sol, _outcome(sol)
+        solved[name] = sol
 
     todo = []
     for start in plan:  # finished starts are read, not solved again
@@ -257,7 +246,7 @@ def multistart(
 
     def report() -> None:
         if progress is not None:
-            progress(len(outcomes), total, _certificate(outcomes))
+            progress(len(solved), total, _certificate(solved))
 
     report()
     jobs = max(1, min(jobs or os.cpu_count() or 1, len(todo) or 1))
@@ -280,7 +269,7 @@ def multistart(
     single = single_path_jstar(scenario, params, folder, solve=False)
     if single is not None and single.stats.success:  # the J* known before: one more start
         done("single-path", single)
-    cert = _certificate(outcomes)
+    cert = _certificate(solved)
     best = None
     if cert.best_start:
         best = solved[cert.best_start]
@@ -289,8 +278,8 @@ def multistart(
     return cert, best
 
 
-def _certificate(outcomes: dict[str, dict[str, Any]]) -> Certificate:
-    return certify((n, o["objective"], o["success"]) for n, o in outcomes.items())
+def _certificate(solved: dict[str, Solution]) -> Certificate:
+    return certify((n, s.objective, s.stats.success) for n, s in solved.items())
 
 
 def trajectory_start(

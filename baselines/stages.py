@@ -129,7 +129,7 @@ class StageNlp(MultiPhaseNlp):
 
         # the mapped interval and node functions of each phase, on the stage variables
         first_of_phase = [i for i, st in enumerate(stages) if st["node"] == 0]
-        results: dict[int, tuple[Any, Any, Any]] = {}
+        results: dict[int, tuple[Any, Any]] = {}
         costs, extras = [], []
         objective: ca.MX = ca.MX(0)
         for j, b in enumerate(self.blocks):
@@ -146,7 +146,7 @@ class StageNlp(MultiPhaseNlp):
             objective = objective + cost
             costs.append(cost)
             extras.append(ca.vertcat(*[ca.sum2(e) for e in res[2:]]) if b.extras else ca.MX())
-            results[j] = (res[0], node, own)
+            results[j] = (res[0], node)
 
         outs_z: list[list[ca.MX]] = [[] for _ in self.blocks]
         outs_u: list[list[ca.MX]] = [[] for _ in self.blocks]
@@ -157,7 +157,7 @@ class StageNlp(MultiPhaseNlp):
             z_phys, u_phys = zs * st["z"], us * st["u"]
             outs_z[j].append(z_phys)
             outs_u[j].append(u_phys)
-            z_end, node, _ = results[j]
+            z_end, node = results[j]
             if i + 1 < len(stages):  # the dynamics to the next stage, first
                 nxt = stages[i + 1]
                 if k < n:

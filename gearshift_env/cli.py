@@ -229,14 +229,7 @@ def cmd_jstar(args: argparse.Namespace) -> int:
     from agents.evaluate import load_policy, run_episode, scenarios
     from baselines.multistart import multistart, trajectory_start
 
-    chosen = (
-        scenarios(args.scenarios)
-        if args.scenarios in ("all", "default", "held-out")
-        else [s for s in scenarios("all") if s[0] == args.scenarios]
-    )
-    if not chosen:
-        names = [n for n, _ in scenarios("all")]
-        raise ValueError(f"unknown scenario {args.scenarios!r}: all, default, held-out or {names}")
+    chosen = scenarios(args.scenarios)
     if args.starts < 1:
         raise ValueError(f"invalid --starts {args.starts}: must be >= 1")
     spec = load_policy(args.from_policy) if args.from_policy else None

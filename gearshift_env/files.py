@@ -333,6 +333,15 @@ class Store:
         write_json(path.with_name(path.name + _SIDECAR), record)
         return path
 
+    def put_with(self, name: str, dump: Callable[[IO[bytes]], Any], key: str | None = None) -> Path:
+        """``put`` by ``dump(file)`` on an open binary file (as ``write_with``)."""
+
+        def write(tmp: Path) -> None:
+            with open(tmp, "wb") as f:
+                dump(f)
+
+        return self.put(name, write, key)
+
     def get(
         self,
         name: str,
