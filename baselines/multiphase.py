@@ -27,7 +27,7 @@ import contextlib
 import io
 import sys
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -50,6 +50,47 @@ def _without_openmp_fallback_warnings() -> Iterator[None]:
         for buf, stream in ((out, sys.stdout), (err, sys.stderr)):
             lines = buf.getvalue().splitlines(True)
             stream.write("".join(line for line in lines if "WITH_OPENMP" not in line))
+
+
+# what a solve reports every few iterations: iteration, objective, largest constraint violation
+Progress = Callable[[int, float, float], None]
+PROGRESS_EVERY = 10  # iterations between two reports
+
+
+class _IterationReport(ca.Callback):
+    """IPOPT's iteration callback: every ``PROGRESS_EVERY`` iterations, the objective and the
+    largest violation of the constraint rows go to ``report``."""
+
+    def __init__(self, n_x: int, lbg: np.ndarray, ubg: np.ndarray, report: Progress) -> None:
+        ca.Callback.__init__(self)
+        self.n_x, self.lbg, self.ubg, self.report, self.calls = n_x, lbg, ubg, report, 0
+        self.construct("iteration_report", {})
+
+    def get_n_in(self) -> int:
+        return int(ca.nlpsol_n_out())
+
+    def get_n_out(self) -> int:
+        return 1
+
+    def get_name_in(self, i: int) -> str:
+        return str(ca.nlpsol_out(i))
+
+    def get_name_out(self, i: int) -> str:
+        return "stop"
+
+    def get_sparsity_in(self, i: int) -> ca.Sparsity:
+        name = ca.nlpsol_out(i)
+        sizes = {"f": 1, "x": self.n_x, "lam_x": self.n_x, "g": self.lbg.size}
+        sizes["lam_g"] = self.lbg.size
+        return ca.Sparsity.dense(sizes[name]) if name in sizes else ca.Sparsity(0, 0)
+
+    def eval(self, arg: Sequence[Any]) -> list[int]:
+        # the first call is at iteration 0, then one every PROGRESS_EVERY iterations
+        g = np.asarray(arg[2]).ravel()
+        viol = np.maximum(np.maximum(g - self.ubg, self.lbg - g), 0.0).max(initial=0.0)
+        self.report(PROGRESS_EVERY * self.calls, float(arg[1]), float(viol))
+        self.calls += 1
+        return [0]
 
 
 @dataclass(frozen=True)
@@ -127,7 +168,7 @@ class MultiPhaseNlp:
             with _without_openmp_fallback_warnings():
                 self._build(start, u_bounds, final, "openmp")
                 vm = ca.nlpsol(name, self.plugin, self.nlp, self.solver_options(self.options))
-                self.library = compiled_library(vm, name)
+            self.library = compiled_library(vm, name)  # a cold build says so as it starts
         else:
             self._build(start, u_bounds, final, "serial")
         self._solvers: dict[str, ca.Function] = {}
@@ -293,11 +334,13 @@ class MultiPhaseNlp:
         warm: NlpResult | None = None,
         extra: dict[str, Any] | None = None,
         objective_scale: float | None = None,
+        progress: Progress | None = None,
     ) -> NlpResult:
         """Solve from x0 (default: ``warm.x``) with the multipliers of ``warm`` if given; the
         result carries IPOPT's status. With ``objective_scale``, IPOPT sees the objective times
         that factor whatever the start (``objective_scaling_factor``), so that its tolerance
-        asks the same precision of every start."""
+        asks the same precision of every start. ``progress(iteration, objective, violation)``
+        is called every ``PROGRESS_EVERY`` iterations (IPOPT only)."""
         lbx, ubx = self.bounds(t_lo, t_hi)
         if x0 is None:
             if warm is None:
@@ -306,11 +349,18 @@ class MultiPhaseNlp:
         args: dict[str, Any] = dict(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=self.lbg, ubg=self.ubg)
         if warm is not None:
             args.update(lam_g0=warm.lam_g, lam_x0=warm.lam_x)
-        if objective_scale is None:
+        report = None
+        if progress is not None and self.plugin == "ipopt":
+            report = _IterationReport(self.n_x, self.lbg, self.ubg, progress)
+        if objective_scale is None and report is None:
             solver = self.solver(extra)
         else:  # one solver per start's factor: built on the spot (milliseconds), not cached
-            factor = self.objective_scaling_factor(x0, p, t_lo, t_hi, objective_scale, extra)
-            opts = {**self.options, **(extra or {}), "ipopt.obj_scaling_factor": factor}
+            opts = {**self.options, **(extra or {})}
+            if objective_scale is not None:
+                factor = self.objective_scaling_factor(x0, p, t_lo, t_hi, objective_scale, extra)
+                opts["ipopt.obj_scaling_factor"] = factor
+            if report is not None:
+                opts.update(iteration_callback=report, iteration_callback_step=PROGRESS_EVERY)
             source = self.library if self.library is not None else self.nlp
             solver = ca.nlpsol(self.name, self.plugin, source, self.solver_options(opts))
         t0 = time.perf_counter()

@@ -59,7 +59,7 @@ from gearshift_env.model.scenario import (
 from gearshift_env.simulator import Schedule
 from gearshift_env.steady import shift_boundary
 
-from .multiphase import MultiPhaseNlp, NlpResult, PhaseBlock
+from .multiphase import MultiPhaseNlp, NlpResult, PhaseBlock, Progress
 from .stages import StageNlp
 
 if TYPE_CHECKING:
@@ -428,7 +428,8 @@ class ShiftOcp:
     """One problem of eq. (30) for one scenario: the grid's NLP with its parameters and bounds.
 
     ``start`` (z, u) replaces the computed steady start (a re-solve from a mid-shift state on a
-    grid whose ``first_phase`` is the current phase).
+    grid whose ``first_phase`` is the current phase). ``progress(iteration, objective,
+    violation)`` hears from every solve every few iterations (``multiphase.PROGRESS_EVERY``).
     """
 
     def __init__(
@@ -438,8 +439,10 @@ class ShiftOcp:
         options: OcpOptions | None = None,
         schedule: Schedule | None = None,
         start: tuple[Any, Any] | None = None,
+        progress: Progress | None = None,
     ) -> None:
         t0 = time.perf_counter()
+        self.progress = progress
         self.params = validate(params or Params())
         self.scenario = validate_scenario(scenario or Scenario())
         self.options = o = options or OcpOptions()
@@ -540,6 +543,7 @@ class ShiftOcp:
             warm=warm,
             extra=extra,
             objective_scale=None if loose else self.options.scale,
+            progress=self.progress,
         )
         self.last = res
         return self._solution(res)
@@ -859,6 +863,7 @@ def solve_robust(
             ocp.scenario,
             dataclasses.replace(ocp.options, problem="min-jerk", delta=None),
             ocp.schedule,
+            progress=ocp.progress,
         )
         base = solve_robust(jerk_only, guess=guess, seed=seed, polish=False)
         attempts += [

@@ -12,6 +12,7 @@ import dataclasses
 import json
 import math
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -87,7 +88,18 @@ def cmd_solve(args: argparse.Namespace) -> int:
     from gearshift_env.model.scenario import scenario_from
 
     options = OcpOptions(problem=args.problem, delta=args.delta, compiled=not args.no_compile)
-    ocp = ShiftOcp(scenario=scenario_from(args.scenario or None), options=options)
+    t0 = time.perf_counter()
+
+    def progress(iteration: int, objective: float, violation: float) -> None:
+        print(
+            f"  iteration {iteration:4d}  objective {objective:12.6g}  violation {violation:8.1e}"
+            f"  {time.perf_counter() - t0:6.1f} s",
+            flush=True,
+        )
+
+    scenario = scenario_from(args.scenario or None)
+    ocp = ShiftOcp(scenario=scenario, options=options, progress=None if args.quiet else progress)
+    t0 = time.perf_counter()
     sol = solve_robust(ocp)
     st = sol.stats
     print(
@@ -328,6 +340,7 @@ def main(argv: list[str] | None = None) -> int:
     solve.add_argument(
         "--no-compile", action="store_true", help="evaluate the NLP in CasADi's VM (no C compiler)"
     )
+    solve.add_argument("-q", "--quiet", action="store_true", help="no per-iteration progress")
     solve.set_defaults(func=cmd_solve)
     rep = sub.add_parser("reproduce", help="the paper's Figs. 4, 6-10 and Table 3 (PNG + CSV)")
     rep.add_argument("--out", default="out/reproduce", help="output folder (resumable)")

@@ -18,6 +18,8 @@ import math
 import os
 import platform
 import shutil
+import sys
+import time
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -63,11 +65,36 @@ def compile_cached(source: Path, name: str, cflags: Sequence[str], kind: str) ->
     store = Store(cache_root() / kind)
 
     def make(tmp: Path) -> None:
+        size = source.stat().st_size / 1e6
+        print(
+            f"gearshift: compiling {source.name} ({size:.1f} MB of C, {cflags[0]}), once per"
+            f" model change, into {store.root}: {_build_estimate(size, cflags)}",
+            file=sys.stderr,
+            flush=True,
+        )
+        t0 = time.perf_counter()
         proc = run_build([cc, *cflags, str(source), "-o", str(tmp), "-lm"])
         if proc.returncode != 0:
             raise RuntimeError(f"compiling {source.name} failed:\n{proc.stderr[-2000:]}")
+        print(f"gearshift: compiled in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
 
     return str(store.get(f"{name}-{key[:20]}.so", make, lambda path: path, key=key))
+
+
+# seconds of one core per MB of C, measured with gcc 12 on an AMD EPYC (the NLP's 52 MB: -O0
+# 49 s, -O1 4.6 min; -O2 and -O3 taken as -O1)
+_SECONDS_PER_MB = {"-O0": 1.0, "-Og": 1.0}
+_SECONDS_PER_MB_OPTIMISED = 5.3
+
+
+def _build_estimate(size_mb: float, cflags: Sequence[str]) -> str:
+    """Roughly how long a compile of ``size_mb`` MB of C takes (one quiet core)."""
+    seconds = size_mb * _SECONDS_PER_MB.get(cflags[0], _SECONDS_PER_MB_OPTIMISED)
+    if seconds < 20:
+        return "a few seconds"
+    if seconds < 90:
+        return f"about {10 * round(seconds / 10):.0f} s of one core"
+    return f"about {seconds / 60:.0f} min of one core"
 
 
 def _cpu_identity() -> str:

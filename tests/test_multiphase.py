@@ -132,14 +132,18 @@ def test_fixed_durations_are_pinned_and_infeasibility_is_reported():
     assert bad.max_violation > 1e-3
 
 
-def test_compiled_library_is_cached_and_solves_like_the_vm(tmp_path, monkeypatch):
-    """The generated C is compiled once into the cache and reused; it gives the VM's answer."""
+def test_compiled_library_is_cached_and_solves_like_the_vm(tmp_path, monkeypatch, capfd):
+    """The generated C is compiled once into the cache, saying so, and reused silently; it
+    gives the VM's answer."""
     monkeypatch.setenv("GEARSHIFT_CACHE", str(tmp_path))
     first = _double_integrator(10, "di_compiled", compiled=True, **{"ipopt.tol": 1e-12})
     assert first.library is not None and first.library.startswith(str(tmp_path))
+    said = capfd.readouterr().err
+    assert "compiling di_compiled.c" in said and "a few seconds" in said and "compiled in" in said
     stamp = os.stat(first.library).st_mtime_ns
     second = _double_integrator(10, "di_compiled", compiled=True, **{"ipopt.tol": 1e-12})
     assert second.library == first.library and os.stat(second.library).st_mtime_ns == stamp
+    assert "compiling" not in capfd.readouterr().err
     assert not list(tmp_path.rglob("*.tmp"))
     vm = _double_integrator(10, "di_vm", **{"ipopt.tol": 1e-12})
     p = np.array([1.0, 1.0])
@@ -169,3 +173,20 @@ def test_unloading_a_compiled_library_keeps_the_process_alive(tmp_path):
     for _ in range(3):
         proc = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True)
         assert proc.returncode == 0, proc.stderr.decode()[-2000:]
+
+
+def test_a_solve_reports_its_progress_every_few_iterations():
+    """``progress`` hears iteration 0 (the start: its objective and violation), then every
+    PROGRESS_EVERY iterations; the solve's result is the one without a report."""
+    from baselines.multiphase import PROGRESS_EVERY
+
+    nlp = _double_integrator(10, "double_integrator", **{"ipopt.tol": 1e-12})
+    p, x0 = np.array([1.0, 1.0]), _guess(nlp, 1.5)
+    heard: list[tuple[int, float, float]] = []
+    res = nlp.solve(x0, p, [0.1, 0.1], [5.0, 5.0], progress=lambda *a: heard.append(a))
+    quiet = nlp.solve(x0, p, [0.1, 0.1], [5.0, 5.0])
+    assert res.objective == quiet.objective and res.iterations == quiet.iterations
+    assert [k for k, _, _ in heard] == list(range(0, res.iterations + 1, PROGRESS_EVERY))
+    lbx, ubx = nlp.bounds([0.1, 0.1], [5.0, 5.0])
+    assert heard[0][1] == pytest.approx(nlp.objective_at(x0, p), rel=1e-12)
+    assert heard[0][2] == pytest.approx(nlp.max_violation(x0, p, lbx, ubx), rel=1e-12)
