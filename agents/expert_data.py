@@ -51,13 +51,32 @@ def demonstration_scenarios(n: int, pool_seed: int = 0) -> list[Scenario]:
     return training_pool(n, pool_seed)
 
 
+def _solve_jstar(item: tuple[Scenario, str | Path | None]) -> str:
+    """A scenario's J* solved into its cache, as a sweep task; returns its status."""
+    from baselines.expert import jstar
+
+    sol = jstar(item[0], item[1], True)
+    return "not solved" if sol is None else sol.stats.status
+
+
 def record_demonstrations(
-    scenarios: list[Scenario], jstar_folder: str | Path | None = None, solve: bool = True
+    scenarios: list[Scenario],
+    jstar_folder: str | Path | None = None,
+    solve: bool = True,
+    jobs: int | None = None,
+    address: str | None = None,
 ) -> tuple[list[Demonstration], list[tuple[Scenario, str]]]:
     """Demonstrations of the scenarios whose J* solved, and (scenario, status) of the others
-    (without ``solve``, a J* not cached yet counts as not solved)."""
+    (without ``solve``, a J* not cached yet counts as not solved). The J* not cached yet are
+    solved first as Ray tasks (``gearshift_env.sweep``: an embedded Ray with ``jobs`` CPUs, or
+    the cluster at ``address``), where Ray is installed and ``jobs`` is not 1."""
     from baselines.expert import OcpReplayPolicy, jstar
+    from gearshift_env import sweep
 
+    if solve and (address is not None or (jobs != 1 and sweep.available())):
+        todo = [(sc, jstar_folder) for sc in scenarios if jstar(sc, jstar_folder, False) is None]
+        for _ in sweep.run(_solve_jstar, todo, address=address, cpus=jobs):
+            pass  # each J* is in its cache now; the loop below reads it
     demos, failed = [], []
     for sc in scenarios:
         sol = jstar(sc, jstar_folder, solve)

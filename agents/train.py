@@ -284,6 +284,24 @@ def train(config: TrainConfig, out: str | Path, command: list[str] | None = None
         lock.release()
 
 
+def train_task(item: tuple[TrainConfig, str, list[str] | None]) -> str:
+    """``train(config, out, command)`` of one seed's run, as a sweep task (``gearshift train
+    --seeds``, ``gearshift_env.sweep``): a retried task resumes from the run's checkpoints."""
+    config, out, command = item
+    return str(train(config, out, command))
+
+
+def _where() -> dict[str, str]:
+    """The machine a session runs on, and its Ray node when it runs as a Ray task."""
+    where = {"host": socket.gethostname()}
+    if "ray" in sys.modules:
+        import ray
+
+        if ray.is_initialized():
+            where["ray_node"] = str(ray.get_runtime_context().get_node_id())
+    return where
+
+
 def _train_locked(
     config: TrainConfig, out: Path, card: dict[str, Any], command: list[str] | None
 ) -> Path:
@@ -337,7 +355,7 @@ def _train_locked(
     t0 = time.perf_counter()
     session: dict[str, Any] = {
         "pid": os.getpid(),
-        "host": socket.gethostname(),
+        **_where(),
         "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "wall_time_s": 0.0,
     }

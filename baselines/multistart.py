@@ -18,7 +18,8 @@ objective; the ``Certificate`` says how many starts ran and succeeded, how many 
 0.1 % and 1 % of the best, and their spread; J* is *certified* when at least ``CERTIFY_MIN``
 starts reach it within 0.1 %, else it is a best-known value. The best solution is stored as
 the scenario's J* entry (``expert.store_best``) with the certificate in its ``meta``, where
-``expert.jstar`` finds it. Starts run in parallel processes (``jobs``), one thread each.
+``expert.jstar`` finds it. Starts run as Ray tasks (``gearshift_env.sweep``), one thread each,
+on this machine or a cluster.
 """
 
 from __future__ import annotations
@@ -27,18 +28,19 @@ import dataclasses
 import hashlib
 import json
 import math
-import os
+import warnings
 from collections.abc import Callable, Iterable, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from gearshift_env import sweep
 from gearshift_env.codekey import code_digest
 from gearshift_env.model.params import Params, validate
 from gearshift_env.model.scenario import Scenario, validate_scenario
+from gearshift_env.sweep import Tally
 
 from .expert import (
     cached_solution,
@@ -219,21 +221,30 @@ def multistart(
     params: Params | None = None,
     seed: int = 0,
     extra: Sequence[tuple[Start, np.ndarray]] = (),
-    progress: Callable[[int, int, Certificate], None] | None = None,
+    progress: Callable[[Tally, Certificate], None] | None = None,
     starts_folder: str | Path | None = None,
+    address: str | None = None,
 ) -> tuple[Certificate, Solution | None]:
     """Solve the J* procedure from ``k`` starts of ``start_plan`` (and the ``extra`` starts
-    with their own guesses), ``jobs`` processes at once (default: the CPUs); keep every solve
-    in ``starts_folder`` (default: ``STARTS`` in the solution cache); store the best success
-    as the scenario's J* in ``folder`` with its certificate. ``progress(done, total,
-    certificate so far)`` after each start."""
+    with their own guesses); keep every solve in ``starts_folder`` (default: ``STARTS`` in the
+    solution cache); store the best success as the scenario's J* in ``folder`` with its
+    certificate. The starts are Ray tasks (``gearshift_env.sweep``): on an embedded Ray with
+    ``jobs`` CPUs (default: all), or on the cluster at ``address``; ``jobs=1`` without an
+    address solves them in this process. ``progress(tally, certificate so far)`` after each
+    start."""
     params, scenario = validate(params or Params()), validate_scenario(scenario or Scenario())
     starts = str(starts_folder or default_cache() / STARTS)
     plan = start_plan(k, seed)
     solved: dict[str, Solution] = {}  # by start (a worker returns its own solution)
+    tally = Tally(len(plan) + len(extra))
 
     def done(name: str, sol: Solution) -> None:
         solved[name] = sol
+        tally.done += 1
+
+    def report() -> None:
+        if progress is not None:
+            progress(tally, _certificate(solved))
 
     todo = []
     for start in plan:  # finished starts are read, not solved again
@@ -242,33 +253,31 @@ def multistart(
             todo.append(start)
         else:
             done(start.name, sol)
-    total = len(plan) + len(extra)
-
-    def report() -> None:
-        if progress is not None:
-            progress(len(solved), total, _certificate(solved))
-
     report()
-    jobs = max(1, min(jobs or os.cpu_count() or 1, len(todo) or 1))
-    if jobs == 1:
-        for start in todo:
-            done(*_worker((start, scenario, params, starts)))
+    tasks = [(s, scenario, params, starts) for s in todo]
+    serial = address is None and (jobs == 1 or len(tasks) <= 1)
+    if not serial and address is None and not sweep.available():
+        warnings.warn(
+            'Ray is not installed (pip install -e ".[ray]"): one start at a time', stacklevel=2
+        )
+        serial = True
+    if serial:
+        for task in tasks:
+            done(*_worker(task))
             report()
-    elif todo:
-        os.environ.setdefault("OMP_NUM_THREADS", "1")  # one thread per worker
-        import multiprocessing
-
-        with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
-            futures = [pool.submit(_worker, (s, scenario, params, starts)) for s in todo]
-            for fut in as_completed(futures):
-                done(*fut.result())
-                report()
+    elif tasks:
+        for outcome in sweep.run(_worker, tasks, address=address, cpus=jobs, tally=tally):
+            if outcome.result is not None:
+                solved[outcome.result[0]] = outcome.result[1]
+            else:
+                warnings.warn(f"start {outcome.item[0].name} failed: {outcome.error}", stacklevel=2)
+            report()
     for start, x0 in extra:
         done(start.name, solve_start(start, scenario, params, starts, x0=x0))
         report()
     single = single_path_jstar(scenario, params, folder, solve=False)
     if single is not None and single.stats.success:  # the J* known before: one more start
-        done("single-path", single)
+        solved["single-path"] = single
     cert = _certificate(solved)
     best = None
     if cert.best_start:

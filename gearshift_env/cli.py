@@ -194,11 +194,44 @@ def cmd_train(args: argparse.Namespace) -> int:
             if v is not None
         },
     )
-    out = args.out or f"runs/{args.algo}-seed{args.seed}"
-    path = train(config, out, command=["gearshift", *sys.argv[1:]])
-    card = json.loads((Path(out) / "run_card.json").read_text())
+    command = ["gearshift", *sys.argv[1:]]
+    if args.seeds is None:
+        out = args.out or f"runs/{args.algo}-seed{args.seed}"
+        path = train(config, out, command=command)
+        return _report_run(Path(out), path)
+    return _train_seeds(args, config, command)
+
+
+def _report_run(out: Path, path: Any) -> int:
+    card = json.loads((out / "run_card.json").read_text())
     print(f"{card['status']}: {card['timesteps_done']} steps, {card['wall_time_s']:.0f} s; {path}")
     return 0 if card["status"] == "finished" else 130
+
+
+def _train_seeds(args: argparse.Namespace, config: Any, command: list[str]) -> int:
+    """One Ray task per seed, one run folder each (``--out``/seedS, default runs/ALGO-seedS)."""
+    from agents.train import train_task
+    from gearshift_env import sweep
+
+    if len(set(args.seeds)) != len(args.seeds):
+        raise ValueError(f"invalid --seeds {args.seeds}: each seed once")
+    items = []
+    for seed in args.seeds:
+        out = f"{args.out}/seed{seed}" if args.out else f"runs/{args.algo}-seed{seed}"
+        cfg = dataclasses.replace(config, seed=seed, progress_bar=False)
+        items.append((cfg, out, command))
+    tally = sweep.Tally(len(items))
+    worst = 0
+    for outcome in sweep.run(train_task, items, address=args.address, tally=tally):
+        folder = Path(outcome.item[1])
+        if outcome.error is not None:
+            print(f"seed {outcome.item[0].seed} ({folder}) failed: {outcome.error}", flush=True)
+            worst = 1
+            continue
+        print(f"seed {outcome.item[0].seed} ({folder}): ", end="")
+        worst = max(worst, _report_run(folder, outcome.result))
+        print(f"  {tally.done}/{tally.total} seeds done, {tally.retried} retried", flush=True)
+    return worst
 
 
 def cmd_tune(args: argparse.Namespace) -> int:
@@ -225,7 +258,9 @@ def cmd_demonstrations(args: argparse.Namespace) -> int:
     )
 
     scenarios = demonstration_scenarios(args.n, args.pool_seed)
-    demos, failed = record_demonstrations(scenarios, solve=not args.no_solve)
+    demos, failed = record_demonstrations(
+        scenarios, solve=not args.no_solve, jobs=args.jobs, address=args.address
+    )
     for sc, status in failed:
         print(f"J* not solved ({status}), left out: {sc}")
     dataset = export_minari(demos, args.out)
@@ -240,49 +275,101 @@ def cmd_jstar(args: argparse.Namespace) -> int:
     """Multistart J* of protocol scenarios: every start solved and kept, a certificate each."""
     from agents.evaluate import load_policy, run_episode, scenarios
     from baselines.multistart import multistart, trajectory_start
+    from gearshift_env import sweep
 
     chosen = scenarios(args.scenarios)
     if args.starts < 1:
         raise ValueError(f"invalid --starts {args.starts}: must be >= 1")
+    if args.jobs is not None and args.jobs < 1:
+        raise ValueError(f"invalid --jobs {args.jobs}: must be >= 1")
     spec = load_policy(args.from_policy) if args.from_policy else None
+    started = False  # one Ray session for every scenario's starts
+    if args.address is not None or (args.jobs != 1 and sweep.available()):
+        started = sweep.connect(args.address, args.jobs)
+    bar = _SweepBar(len(chosen) * (args.starts + (spec is not None)), args.quiet)
     failed = 0
-    for name, sc in chosen:
-        extra = []
-        if spec is not None:
-            import gymnasium as gym
+    try:
+        for name, sc in chosen:
+            extra = []
+            if spec is not None:
+                import gymnasium as gym
 
-            from baselines.expert import jstar, jstar_options
-            from baselines.ocp import ShiftOcp
+                from baselines.expert import jstar, jstar_options
+                from baselines.ocp import ShiftOcp
 
-            env = gym.make("Gearshift-v0", scenario=dataclasses.asdict(sc))
-            ep = run_episode(env, spec.make(env, jstar(sc, args.jstar_cache, solve=False)))
-            ocp = ShiftOcp(scenario=sc, options=jstar_options())
-            extra.append(trajectory_start(spec.name, ocp, ep.t, ep.z, ep.u, ep.phase))
+                env = gym.make("Gearshift-v0", scenario=dataclasses.asdict(sc))
+                ep = run_episode(env, spec.make(env, jstar(sc, args.jstar_cache, solve=False)))
+                ocp = ShiftOcp(scenario=sc, options=jstar_options())
+                extra.append(trajectory_start(spec.name, ocp, ep.t, ep.z, ep.u, ep.phase))
 
-        def progress(done: int, total: int, cert: Any, name: str = name) -> None:
-            if not args.quiet:
-                best = (
-                    f"{cert.best:.6g} ({cert.within_0p1} within 0.1 %)" if cert.succeeded else "–"
-                )
-                print(f"  {name}: {done}/{total} starts, best {best}", flush=True)
+            def progress(tally: Any, cert: Any, name: str = name) -> None:
+                bar.update(name, tally, cert)
 
-        cert, _ = multistart(
-            sc,
-            args.starts,
-            args.jobs,
-            args.jstar_cache,
-            seed=args.seed,
-            extra=extra,
-            progress=progress,
-        )
-        label = "certified" if cert.certified else "best known (not certified)"
-        print(
-            f"{name}: J* {cert.best:.6g} {label}: {cert.succeeded}/{cert.starts} starts "
-            f"succeeded, {cert.within_0p1} within 0.1 %, {cert.within_1} within 1 %, spread "
-            f"{100 * cert.spread:.2f} % (best from {cert.best_start})"
-        )
-        failed += int(cert.succeeded == 0)
+            cert, _ = multistart(
+                sc,
+                args.starts,
+                args.jobs,
+                args.jstar_cache,
+                seed=args.seed,
+                extra=extra,
+                progress=progress,
+                address=args.address,
+            )
+            bar.finish_scenario()
+            label = "certified" if cert.certified else "best known (not certified)"
+            bar.write(
+                f"{name}: J* {cert.best:.6g} {label}: {cert.succeeded}/{cert.starts} starts "
+                f"succeeded, {cert.within_0p1} within 0.1 %, {cert.within_1} within 1 %, spread "
+                f"{100 * cert.spread:.2f} % (best from {cert.best_start})"
+            )
+            failed += int(cert.succeeded == 0)
+    finally:
+        bar.close()
+        if started:
+            import ray
+
+            ray.shutdown()
     return 1 if failed else 0
+
+
+class _SweepBar:
+    """One progress bar for a sweep of several scenarios' starts: done/total, failed,
+    resubmitted, and the current scenario's best J* (tqdm; lines where tqdm is missing)."""
+
+    def __init__(self, total: int, quiet: bool) -> None:
+        self.total, self.quiet, self.offset, self.last = total, quiet, 0, 0
+        self.bar: Any = None
+        if not quiet:
+            try:
+                from tqdm import tqdm
+
+                self.bar = tqdm(total=total, unit="start", dynamic_ncols=True)
+            except ImportError:
+                pass
+
+    def update(self, name: str, tally: Any, cert: Any) -> None:
+        best = f"{cert.best:.6g}" if cert.succeeded else "-"
+        self.last = tally.done + tally.failed
+        info = f"{name}: best {best}, failed {tally.failed}, retried {tally.retried}"
+        if self.bar is not None:
+            self.bar.n = self.offset + self.last
+            self.bar.set_postfix_str(info)
+        elif not self.quiet:
+            print(f"  {self.offset + self.last}/{self.total} starts, {info}", flush=True)
+
+    def finish_scenario(self) -> None:
+        self.offset += self.last
+        self.last = 0
+
+    def write(self, line: str) -> None:
+        if self.bar is not None:
+            self.bar.write(line)
+        else:
+            print(line, flush=True)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
@@ -361,6 +448,10 @@ def main(argv: list[str] | None = None) -> int:
     tr.add_argument("--algo", choices=["ppo", "sac"], default="ppo")
     tr.add_argument("--timesteps", type=int, default=1_000_000)
     tr.add_argument("--seed", type=int, default=0)
+    tr.add_argument(
+        "--seeds", type=int, nargs="+", default=None, help="several seeds at once, as Ray tasks"
+    )
+    tr.add_argument("--address", default=None, help="Ray cluster for --seeds: auto or HOST:PORT")
     tr.add_argument("--out", default=None, help="run folder (default runs/ALGO-seedS)")
     tr.add_argument("--env", default="GearshiftRandom-v0", help="env id")
     tr.add_argument("--num-envs", type=int, default=None, help="batched envs (per-algo default)")
@@ -389,11 +480,20 @@ def main(argv: list[str] | None = None) -> int:
     demo.add_argument("--pool-seed", type=int, default=0)
     demo.add_argument("--out", default="out/expert", help="dataset folder")
     demo.add_argument("--no-solve", action="store_true", help="use only the J* cached so far")
+    demo.add_argument(
+        "--jobs", type=int, default=None, help="CPUs of the embedded Ray (default: all; 1: serial)"
+    )
+    demo.add_argument("--address", default=None, help="Ray cluster: auto or HOST:PORT")
     demo.set_defaults(func=cmd_demonstrations)
     js = sub.add_parser("jstar", help="certify J* by a multistart (every start kept, resumable)")
     js.add_argument("--scenarios", default="default", help="all, default, held-out or a name")
     js.add_argument("--starts", type=int, default=16, help="starts per scenario")
-    js.add_argument("--jobs", type=int, default=None, help="parallel processes (default: CPUs)")
+    js.add_argument(
+        "--jobs", type=int, default=None, help="CPUs of the embedded Ray (default: all; 1: serial)"
+    )
+    js.add_argument(
+        "--address", default=None, help="Ray cluster to run on: auto or HOST:PORT (default: local)"
+    )
     js.add_argument("--jstar-cache", default=None, help="solution folder (default ~/.cache)")
     js.add_argument("--from-policy", default=None, help="also start from this policy's rollout")
     js.add_argument("--seed", type=int, default=0, help="seed of the drawn starts")
@@ -417,7 +517,13 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(args.func(args))
-    except (ValueError, FileNotFoundError, IsADirectoryError, PermissionError) as exc:
+    except (
+        ValueError,
+        FileNotFoundError,
+        IsADirectoryError,
+        PermissionError,
+        ConnectionError,
+    ) as exc:
         print(f"gearshift: error: {_one_line(exc)}", file=sys.stderr)
         return 2
     except RuntimeError as exc:  # a build that failed: the compiler's own message follows

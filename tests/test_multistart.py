@@ -100,7 +100,7 @@ def test_a_multistart_keeps_every_start_resumes_and_stores_its_best(tmp_path, mo
     monkeypatch.setattr(expert, "_solve_robust", fake_solve)
     seen = []
     kw = {"k": 4, "jobs": 1, "folder": tmp_path / "jstar", "starts_folder": tmp_path / "starts"}
-    cert, best = multistart(**kw, progress=lambda d, t, c: seen.append(d))
+    cert, best = multistart(**kw, progress=lambda tally, c: seen.append(tally.done))
     assert len(calls) == 4 and seen == [0, 1, 2, 3, 4]
     assert cert.starts == 4 and cert.succeeded == 4 and best is not None
     assert best.objective == cert.best == min(calls)
@@ -125,6 +125,9 @@ def test_a_multistart_keeps_every_start_resumes_and_stores_its_best(tmp_path, mo
         (["--starts", "0"], "must be >= 1"),
         (["--scenarios", "nowhere"], "unknown scenario"),
         (["--from-policy", "no-such-policy.zip"], "unknown policy"),
+        (["--jobs", "0"], "must be >= 1"),
+        (["--scenarios", "default", "--address", "127.0.0.1:9"], "no Ray cluster at 127.0.0.1:9"),
+        (["--scenarios", "default", "--address", "head"], "invalid Ray address 'head'"),
     ],
 )
 def test_gearshift_jstar_refuses_bad_input_with_one_line(args, message, capsys):
