@@ -96,6 +96,7 @@ def bench_batched(shift: np.ndarray, sizes: tuple[int, ...], repeat: int) -> dic
         actions = (shift[:, None, :] + noise).astype(np.float32)
         vec = gym.make_vec("Gearshift-v0", n, vectorization_mode="vector_entry_point")
         batched = _best(partial(_time_vector, vec, actions, len(shift)), repeat)
+        scalar = _scalar_kernel_rate(n, actions, len(shift), repeat)
         sync = gym.make_vec("Gearshift-v0", n, vectorization_mode="sync")
         sync_steps = max(5, 20_000 // n)
         sync_rate = _time_vector(sync, actions, sync_steps)
@@ -105,12 +106,42 @@ def bench_batched(shift: np.ndarray, sizes: tuple[int, ...], repeat: int) -> dic
         cart_rate = _best(partial(_time_vector, cart, cart_actions, 200), repeat)
         rows[str(n)] = {
             "gearshift_batched": batched,
+            "gearshift_batched_scalar_kernel": scalar,
+            "ratio_to_scalar_kernel": batched / scalar,
             "gearshift_sync": sync_rate,
             "cartpole_vector": cart_rate,
             "ratio_to_sync": batched / sync_rate,
             "ratio_to_cartpole": batched / cart_rate,
         }
     return rows
+
+
+def _scalar_kernel_rate(n: int, actions: np.ndarray, steps: int, repeat: int) -> float:
+    """Env-steps/s of the batched env on the scalar build of its kernel (same C, loops left
+    scalar: ``GEARSHIFT_KERNEL=scalar``)."""
+    before = os.environ.get("GEARSHIFT_KERNEL")
+    os.environ["GEARSHIFT_KERNEL"] = "scalar"
+    try:
+        vec = gym.make_vec("Gearshift-v0", n, vectorization_mode="vector_entry_point")
+        return _best(partial(_time_vector, vec, actions, steps), repeat)
+    finally:
+        if before is None:
+            os.environ.pop("GEARSHIFT_KERNEL")
+        else:
+            os.environ["GEARSHIFT_KERNEL"] = before
+
+
+def kernel_build() -> dict[str, Any]:
+    """What the env's kernel was built for and which vector maths its loops call."""
+    from .kernel import build_target, step_kernel, vector_maths
+
+    sim = gym.make("Gearshift-v0").unwrapped.sim  # type: ignore[attr-defined]
+    kernel = step_kernel(sim.params, sim.dt, sim.h_max, sim.h_lash, sim.scenario.backlash_side)
+    return {
+        "cpu": cpu_model(),
+        "target": build_target(),
+        "vector_maths": vector_maths(kernel.path),
+    }
 
 
 def bench_memory(n: int) -> dict[str, float]:
@@ -208,6 +239,7 @@ def run(
     """All the benchmarks; the returned dict is what ``--out`` writes."""
     shift = shift_actions()
     result: dict[str, Any] = {"versions": versions(), "steps_per_shift": len(shift)}
+    result["kernel"] = kernel_build()
     result["single"] = bench_single(shift, shifts, repeat)
     result["batched"] = bench_batched(shift, sizes, repeat)
     result["memory"] = bench_memory(max(sizes))
@@ -234,13 +266,15 @@ def table(result: dict[str, Any]) -> str:
         )
     lines += [
         "",
-        "| N | batched Gearshift-v0, env-steps/s | SyncVectorEnv | ratio | CartPole-v1 vector "
-        "| ratio |",
-        "|---:|---:|---:|---:|---:|---:|",
+        "| N | batched Gearshift-v0, env-steps/s | scalar kernel | ratio | SyncVectorEnv | "
+        "ratio | CartPole-v1 vector | ratio |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for n, r in result["batched"].items():
         lines.append(
-            f"| {n} | {r['gearshift_batched']:,.0f} | {r['gearshift_sync']:,.0f} | "
+            f"| {n} | {r['gearshift_batched']:,.0f} | "
+            f"{r['gearshift_batched_scalar_kernel']:,.0f} | {r['ratio_to_scalar_kernel']:.2f} | "
+            f"{r['gearshift_sync']:,.0f} | "
             f"{r['ratio_to_sync']:.0f} | {r['cartpole_vector']:,.0f} | "
             f"{r['ratio_to_cartpole']:.2f} |"
         )
@@ -264,6 +298,10 @@ def table(result: dict[str, Any]) -> str:
                 f"| {algo} | {r['steps']} | {r['pendulum_fps']:.0f} | {r['gearshift_fps']:.0f} | "
                 f"{r['ratio']:.2f} |"
             )
+    k = result.get("kernel")
+    if k is not None:
+        maths = "; ".join(f"{u}: {', '.join(f)}" for u, f in k["vector_maths"].items()) or "none"
+        lines += ["", f"Kernel: {k['cpu']}, built for {k['target']}, vector maths: {maths}."]
     v = result["versions"]
     lines += ["", "Versions: " + ", ".join(f"{k} {v[k]}" for k in v)]
     return "\n".join(lines)

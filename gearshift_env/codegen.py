@@ -82,8 +82,8 @@ def compile_cached(source: Path, name: str, cflags: Sequence[str], kind: str) ->
 
 
 # seconds of one core per MB of C, measured with gcc 12 on an AMD EPYC (the NLP's 52 MB: -O0
-# 49 s, -O1 4.6 min; -O2 and -O3 taken as -O1)
-_SECONDS_PER_MB = {"-O0": 1.0, "-Og": 1.0}
+# 49 s, -O1 4.6 min; -O2 taken as -O1; the env kernel's 0.6 MB at -O3, vectorised, 47 s)
+_SECONDS_PER_MB = {"-O0": 1.0, "-Og": 1.0, "-O3": 80.0}  # -O3: the vectorised env kernel
 _SECONDS_PER_MB_OPTIMISED = 5.3
 
 
@@ -107,10 +107,15 @@ def _cpu_identity() -> str:
     return "\n".join(sorted(set(keep)))
 
 
-def native_cflags() -> tuple[str, ...]:
-    """Flags of the vectorised batch code: the host's vector units, no errno from maths, and
-    sin/cos kept apart (fused into sincos they would have no vector version)."""
-    flags = ["-O3", "-fno-math-errno", "-fopenmp-simd", "-fno-builtin-sin", "-fno-builtin-cos"]
+def native_cflags(vectorise: bool = True) -> tuple[str, ...]:
+    """Flags of the vectorised batch code: the host's vector units, no errno from maths, no
+    trapping maths (the results are the same; without it GCC will not compute both arms of a
+    branch, and a loop with a branch does not vectorise), and sin/cos kept apart (fused into
+    sincos they would have no vector version). ``vectorise=False``: the same build with its
+    loops left scalar (the measured fallback of ``gearshift bench``)."""
+    flags = ["-O3", "-fno-math-errno", "-fno-trapping-math"]
+    flags += ["-fopenmp-simd"] if vectorise else ["-fno-tree-vectorize", "-fno-openmp-simd"]
+    flags += ["-fno-builtin-sin", "-fno-builtin-cos"]
     if platform.machine() in ("x86_64", "AMD64"):
         flags += ["-march=native", "-mprefer-vector-width=512"]
     return (*flags, "-fPIC", "-shared")
@@ -159,6 +164,7 @@ _UNARY = {
     "FABS": "fabs({0})",
 }
 _OP_NAMES = {getattr(ca, k): k[3:] for k in dir(ca) if k.startswith("OP_")}
+SOA_BLOCK = 32  # columns a vectorised block of soa_loop computes before it stores them
 
 
 def _literal(v: float) -> str:
@@ -175,36 +181,50 @@ def soa_loop(f: ca.Function, name: str) -> str:
     ``static void name(long m, const long long* idx, long n, const double* in, double* out)``
     evaluates ``f`` for the columns ``idx[0..m)`` of the structure-of-arrays ``in`` (element k
     of column i at ``in[k n + i]``) into ``out`` likewise, one instruction of ``f``'s algorithm
-    per C statement.
+    per C statement. The columns go in blocks of ``SOA_BLOCK``: a block's results are written
+    to a local buffer contiguously, then copied to their columns, because a vector unit without
+    scatter stores (AVX2) cannot vectorise a loop that stores to ``out[k n + idx[j]]``.
     """
     if not f.is_a("SXFunction") or f.n_in() != 1 or f.n_out() != 1:
         raise ValueError(f"{f.name()}: soa_loop needs an SX Function of one input and one output")
+    n_out = f.nnz_out(0)
     work = ", ".join(f"w{k}" for k in range(f.sz_w()))
     lines = [
         f"static void {name}(long m, const long long* restrict idx, long n,",
         "                    const double* restrict in, double* restrict out) {",
-        "  long j;",
+        f"  double buf[{n_out} * {SOA_BLOCK}];",
+        "  long j0, b, k;",
+        f"  for (j0 = 0; j0 < m; j0 += {SOA_BLOCK}) {{",
+        f"    const long len = m - j0 < {SOA_BLOCK} ? m - j0 : {SOA_BLOCK};",
         "#pragma omp simd",
-        "  for (j = 0; j < m; ++j) {",
-        "    const long long i = idx[j];",
-        f"    double {work};",
+        "    for (b = 0; b < len; ++b) {",
+        "      const long long i = idx[j0 + b];",
+        f"      double {work};",
     ]
     for k in range(f.n_instructions()):
         op = _OP_NAMES[f.instruction_id(k)]
         args, res = f.instruction_input(k), f.instruction_output(k)
         if op == "INPUT":
-            lines.append(f"    w{res[0]} = in[{args[1]} * n + i];")
+            lines.append(f"      w{res[0]} = in[{args[1]} * n + i];")
         elif op == "OUTPUT":
-            lines.append(f"    out[{res[1]} * n + i] = w{args[0]};")
+            lines.append(f"      buf[{res[1]} * {SOA_BLOCK} + b] = w{args[0]};")
         elif op == "CONST":
-            lines.append(f"    w{res[0]} = {_literal(f.instruction_constant(k))};")
+            lines.append(f"      w{res[0]} = {_literal(f.instruction_constant(k))};")
         elif op in _BINARY:
-            lines.append(f"    w{res[0]} = {_BINARY[op].format(f'w{args[0]}', f'w{args[1]}')};")
+            lines.append(f"      w{res[0]} = {_BINARY[op].format(f'w{args[0]}', f'w{args[1]}')};")
         elif op in _UNARY:
-            lines.append(f"    w{res[0]} = {_UNARY[op].format(f'w{args[0]}')};")
+            lines.append(f"      w{res[0]} = {_UNARY[op].format(f'w{args[0]}')};")
         else:
             raise ValueError(f"{f.name()}: operation {op} has no C form in soa_loop")
-    lines += ["  }", "}", ""]
+    lines += [
+        "    }",
+        f"    for (k = 0; k < {n_out}; ++k)",
+        "      for (b = 0; b < len; ++b)",
+        f"        out[k * n + idx[j0 + b]] = buf[k * {SOA_BLOCK} + b];",
+        "  }",
+        "}",
+        "",
+    ]
     return "\n".join(lines)
 
 

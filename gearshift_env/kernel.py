@@ -25,6 +25,10 @@ vector maths is within a few ulp of the scalar maths of the Python reference.
 from __future__ import annotations
 
 import ctypes
+import os
+import re
+import subprocess
+from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
 
@@ -32,7 +36,7 @@ import casadi as ca
 import numpy as np
 
 from .casadi_ops import CASADI
-from .codegen import cache_root, compile_cached, native_cflags, soa_header, soa_loop
+from .codegen import cache_root, compile_cached, compiler, native_cflags, soa_header, soa_loop
 from .files import build_folder
 from .model import state as S
 from .model.actuators import limit_controls, limited_flags
@@ -164,16 +168,28 @@ def phase_function(
 
 
 class StepKernel:
-    """The compiled env step of one model, step length and substep rule (shared per process)."""
+    """The compiled env step of one model, step length and substep rule (shared per process);
+    ``vectorise=False`` builds the same C with its loops left scalar."""
 
-    def __init__(self, params: Params, dt: float, h_max: float, h_lash: float, side: str):
+    def __init__(
+        self,
+        params: Params,
+        dt: float,
+        h_max: float,
+        h_lash: float,
+        side: str,
+        vectorise: bool = True,
+    ):
         self.substeps = tuple(substeps(spec, dt, h_max, h_lash) for spec in PHASES)
         fns = [phase_function(k, params, dt, h_max, h_lash, side) for k in range(len(PHASES))]
         code = soa_header() + "".join(soa_loop(f, f.name()) for f in fns) + _DRIVER
         with build_folder(cache_root() / "kernels") as tmp:
             source = tmp / "gearshift_step.c"
             source.write_text(code)
-            self.path = compile_cached(source, "gearshift_step", native_cflags(), "kernels")
+            flags = native_cflags(vectorise)
+            name = "gearshift_step" if vectorise else "gearshift_step_scalar"
+            self.path = compile_cached(source, name, flags, "kernels")
+        self.vectorise = vectorise
         self._lib = ctypes.CDLL(self.path)
         self._batch = self._lib.gearshift_step_batch
         self._batch.restype = ctypes.c_int
@@ -219,18 +235,60 @@ class StepKernel:
 
 
 _KERNELS: dict[Any, StepKernel | Exception] = {}
+# the kernel's build: vectorised loops (default) or scalar ones, GEARSHIFT_KERNEL=scalar
+KERNEL_BUILDS = ("vector", "scalar")
 
 
 def step_kernel(params: Params, dt: float, h_max: float, h_lash: float, side: str) -> StepKernel:
-    """The kernel of a model (built, compiled or loaded once per process). A build that failed
-    (no working compiler, a read-only cache) raises its error again without a second try."""
-    key = (params, float(dt), float(h_max), float(h_lash), side)
+    """The kernel of a model (built, compiled or loaded once per process), vectorised unless
+    ``GEARSHIFT_KERNEL=scalar``. A build that failed (no working compiler, a read-only cache)
+    raises its error again without a second try."""
+    build = os.environ.get("GEARSHIFT_KERNEL", "vector")
+    if build not in KERNEL_BUILDS:
+        raise ValueError(f"GEARSHIFT_KERNEL = {build!r}: one of {KERNEL_BUILDS}")
+    key = (params, float(dt), float(h_max), float(h_lash), side, build)
     if key not in _KERNELS:
         try:
-            _KERNELS[key] = StepKernel(params, dt, h_max, h_lash, side)
+            _KERNELS[key] = StepKernel(params, dt, h_max, h_lash, side, build == "vector")
         except (RuntimeError, OSError) as exc:
             _KERNELS[key] = exc
     found = _KERNELS[key]
     if isinstance(found, Exception):
         raise found
     return found
+
+
+_VECTOR_SYMBOL = re.compile(rb"_ZGV([bcde])N(\d+)v_([a-z0-9]+)")
+_VECTOR_UNITS = {"b": "SSE4", "c": "AVX", "d": "AVX2", "e": "AVX-512"}  # the x86_64 vector ABI
+
+
+def vector_maths(path: str | Path) -> dict[str, list[str]]:
+    """The vector-maths functions a compiled library calls (glibc's libmvec, named by the
+    x86_64 vector ABI, ``_ZGV<unit>N<lanes>v_<function>``): unit and lanes -> functions."""
+    found: dict[str, set[str]] = {}
+    for unit, lanes, fn in _VECTOR_SYMBOL.findall(Path(path).read_bytes()):
+        label = f"{_VECTOR_UNITS[unit.decode()]} x{lanes.decode()}"
+        found.setdefault(label, set()).add(fn.decode())
+    return {k: sorted(v) for k, v in sorted(found.items())}
+
+
+def build_target() -> str:
+    """The instruction set ``-march=native`` builds the kernel for (the compiler's answer)."""
+    cc = compiler()
+    if cc is None:
+        return "no compiler"
+    try:
+        out = subprocess.run(
+            [cc, "-march=native", "-Q", "--help=target"],
+            capture_output=True,
+            text=True,
+            timeout=30,
+            check=False,
+        ).stdout
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    for line in out.splitlines():
+        parts = line.split()
+        if len(parts) >= 2 and parts[0] == "-march=":
+            return parts[1]
+    return "unknown"

@@ -111,11 +111,14 @@ def test_kernel_layouts_are_consistent():
         assert all(a[1] == b[0] for a, b in itertools.pairwise(stops))  # no gaps
 
 
-@pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
-def test_vector_env_matches_sync_vector_env(shift_actions, mode):
+@pytest.mark.parametrize(
+    "mode, n",
+    [(AutoresetMode.NEXT_STEP, 4), (AutoresetMode.SAME_STEP, 4), (AutoresetMode.NEXT_STEP, 75)],
+)
+def test_vector_env_matches_sync_vector_env(shift_actions, mode, n):
     """The batched env steps like SyncVectorEnv of the single env: the same observations,
-    rewards, ends, autoresets and end-of-shift KPIs, with envs in different phases."""
-    n = 4
+    rewards, ends, autoresets and end-of-shift KPIs, with envs in different phases (75 envs:
+    the kernel's blocks of SOA_BLOCK columns, full and partial, in several phases at once)."""
     actions = _perturbed(np.concatenate([shift_actions, shift_actions[:150]]), n, 0)
     actions[:, 3] = actions[::-1, 3]  # env 3 runs the shift backwards: an early failure
     vec = gym.make_vec(
@@ -270,3 +273,30 @@ def test_gymnasium_vector_wrappers_accept_the_batched_env():
             assert np.all(info["episode"]["l"][m] == 250)
             returns[m], seen = 0.0, seen + int(m.sum())
     assert seen >= n
+
+
+def _vector_unit() -> bool:
+    """An x86_64 CPU with AVX2 or AVX-512 (the vector units glibc's libmvec serves)."""
+    import platform
+    from pathlib import Path
+
+    if platform.machine() != "x86_64" or platform.libc_ver()[0] != "glibc":
+        return False
+    flags = Path("/proc/cpuinfo").read_text().split()
+    return "avx2" in flags or "avx512f" in flags
+
+
+@pytest.mark.skipif(not _vector_unit(), reason="no vector unit the kernel build supports")
+def test_the_kernel_loops_call_vector_maths_and_the_scalar_build_does_not(monkeypatch):
+    """The batched step's loops vectorise: the library calls libmvec's AVX2 or AVX-512
+    versions of exp, log and tanh; the scalar build (GEARSHIFT_KERNEL=scalar) calls none."""
+    from gearshift_env.kernel import step_kernel, vector_maths
+
+    sim = gym.make("Gearshift-v0").unwrapped.sim
+    args = (sim.params, sim.dt, sim.h_max, sim.h_lash, sim.scenario.backlash_side)
+    maths = vector_maths(step_kernel(*args).path)
+    wide = {u: f for u, f in maths.items() if u.startswith(("AVX2", "AVX-512"))}
+    assert wide and all({"exp", "log", "tanh"} <= set(f) for f in wide.values()), maths
+    monkeypatch.setenv("GEARSHIFT_KERNEL", "scalar")
+    scalar = step_kernel(*args)
+    assert not scalar.vectorise and vector_maths(scalar.path) == {}
