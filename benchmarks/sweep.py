@@ -47,8 +47,8 @@ def _solve_all(starts: int, jobs: int, folder: Path) -> tuple[float, dict[str, n
     wall = time.perf_counter() - t0
     from baselines.ocp import load_solution
 
-    points = {
-        f.name: np.concatenate([p.z.ravel() for p in load_solution(f).phases])
+    points = {  # by start name: start-NAME-<generator digest>-<scenario key>.npz
+        f.name.rsplit("-", 2)[0]: np.concatenate([p.z.ravel() for p in load_solution(f).phases])
         for f in sorted((folder / "starts").glob("start-*.npz"))
     }
     print(f"  jobs={jobs}: {wall:.0f} s, best {cert.best:.6g}, {cert.succeeded} succeeded")
