@@ -88,11 +88,11 @@ def connect(address: str | None = None, cpus: int | None = None) -> bool:
         "log_to_driver": False,
         "configure_logging": False,
     }
-    if address is None:
+    if address is None:  # a Ray of its own, even where a cluster runs on this machine
         kwargs.update(num_cpus=cpus or os.cpu_count() or 1, include_dashboard=False)
     elif address != "auto":
         _check_address(address)
-    ray.init(address=address, **kwargs)
+    ray.init(address=address or "local", **kwargs)
     return True
 
 

@@ -116,6 +116,12 @@ def test_a_rerun_after_an_interrupt_solves_nothing_twice(cluster, tmp_path):
     assert not list(folder.rglob("*.tmp"))
 
 
+def test_the_local_default_starts_its_own_ray_beside_a_running_cluster(cluster):
+    """Without an address a sweep runs on a Ray of its own, even where a cluster runs on this
+    machine (Ray would otherwise join it and refuse the CPU count)."""
+    assert [o.result for o in sweep.run(sweep_tasks.threads, [0], cpus=1)] == ["1"]
+
+
 def test_an_address_without_a_cluster_is_a_clear_error():
     with pytest.raises(ConnectionError, match="no Ray cluster at 127.0.0.1:9"):
         sweep.connect("127.0.0.1:9")
