@@ -162,8 +162,8 @@ def test_a_gearshift_multistart_on_the_cluster_is_the_serial_one(cluster, tmp_pa
     for mode, address in (("serial", None), ("ray", cluster.address)):
         folder = tmp_path / mode
         multistart(None, 2, 1, folder / "jstar", starts_folder=folder / "starts", address=address)
-        runs[mode] = {
-            f.name: np.concatenate([p.z.ravel() for p in load_solution(f).phases])
+        runs[mode] = {  # by start: start-NAME-<generator digest>-<scenario key>.npz
+            f.name.rsplit("-", 2)[0]: np.concatenate([p.z.ravel() for p in load_solution(f).phases])
             for f in sorted((folder / "starts").glob("start-*.npz"))
         }
     assert runs["serial"].keys() == runs["ray"].keys() and len(runs["serial"]) == 2
