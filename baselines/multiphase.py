@@ -28,7 +28,7 @@ import io
 import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import casadi as ca
@@ -91,6 +91,27 @@ class _IterationReport(ca.Callback):
         self.report(PROGRESS_EVERY * self.calls, float(arg[1]), float(viol))
         self.calls += 1
         return [0]
+
+
+@dataclass
+class ConstraintRows:
+    """The constraint rows of an NLP as they are added: expressions, bounds, and the kind and
+    count of each addition (``violations`` groups by kind)."""
+
+    g: list[ca.MX] = field(default_factory=list)
+    lbg: list[float] = field(default_factory=list)
+    ubg: list[float] = field(default_factory=list)
+    kinds: list[tuple[str, int]] = field(default_factory=list)
+
+    def add(self, expr: ca.MX, lo: float, hi: float, kind: str) -> None:
+        """Rows ``lo <= expr <= hi`` (an empty ``expr`` adds nothing)."""
+        size = expr.numel()
+        if size == 0:
+            return
+        self.g.append(ca.vec(expr))
+        self.lbg.extend([lo] * size)
+        self.ubg.extend([hi] * size)
+        self.kinds.append((kind, size))
 
 
 @dataclass(frozen=True)
@@ -206,21 +227,11 @@ class MultiPhaseNlp:
         self.p = ca.MX.sym("p", self.n_p)
         self.T = ca.MX.sym("T", len(self.blocks))
         w: list[ca.MX] = []
-        g: list[ca.MX] = []
-        lbg: list[float] = []
-        ubg: list[float] = []
-        self.rows: list[tuple[str, int]] = []
+        rows = ConstraintRows()
+        add = rows.add
         self.layout, self.lbw, self.ubw = self._phase_layout(u_bounds)
         outs_z, outs_u, costs, extras = [], [], [], []
         objective: ca.MX = ca.MX(0)
-
-        def add(expr: ca.MX, lo: float, hi: float, kind: str) -> None:
-            n = expr.numel()
-            g.append(ca.vec(expr))
-            lbg.extend([lo] * n)
-            ubg.extend([hi] * n)
-            self.rows.append((kind, n))
-
         prev: tuple[ca.MX, ca.MX] | None = None
         for k, b in enumerate(self.blocks):
             n = b.intervals
@@ -262,19 +273,24 @@ class MultiPhaseNlp:
         if final is not None:
             add(final(prev[0], prev[1], self.p), -np.inf, 0.0, "final node")
         w.append(self.T)  # bounded per solve (``bounds``)
+        self._assemble(w, rows, objective, [*outs_z, *outs_u, ca.vertcat(*costs), *extras])
+
+    def _assemble(
+        self, w: list[ca.MX], rows: ConstraintRows, objective: ca.MX, outputs: list[ca.MX]
+    ) -> None:
+        """The NLP of the variables ``w``, the constraint rows and the objective, and the
+        functions that evaluate it: constraints, objective, and ``outputs`` with the durations
+        (``unpack``)."""
         self.x = ca.vertcat(*w)
         self.n_x = self.x.numel()
-        self.g = ca.vertcat(*g)
-        self.lbg, self.ubg = np.array(lbg), np.array(ubg)
+        self.g = ca.vertcat(*rows.g)
+        self.lbg, self.ubg = np.array(rows.lbg), np.array(rows.ubg)
+        self.rows = rows.kinds
         self.objective = objective
         self.nlp = {"x": self.x, "p": self.p, "f": objective, "g": self.g}
         self._g_fn = ca.Function("g", [self.x, self.p], [self.g])
         self._f_fn = ca.Function("f", [self.x, self.p], [objective])
-        self._outputs = ca.Function(
-            "outputs",
-            [self.x, self.p],
-            [*outs_z, *outs_u, ca.vertcat(*costs), *extras, self.T],
-        )
+        self._outputs = ca.Function("outputs", [self.x, self.p], [*outputs, self.T])
 
     # -- solving -------------------------------------------------------------------------
     def solver(self, extra: dict[str, Any] | None = None) -> ca.Function:

@@ -51,7 +51,7 @@ from .expert import (
     store_best,
 )
 from .heuristic import Gains
-from .ocp import ENV_DT, ShiftOcp, Solution, simulate_heuristic
+from .ocp import ENV_DT, ShiftOcp, Solution, load_solution, simulate_heuristic
 
 CERTIFY_MIN = 3  # starts within CERTIFY_TOL of the best that make J* certified
 CERTIFY_TOL = 1e-3
@@ -161,6 +161,16 @@ def cached_start(
 ) -> Solution | None:
     """A start's solve if it is cached (nothing is built or solved)."""
     return cached_solution(params, scenario, jstar_options(), folder, _start_name(start))
+
+
+def stored_starts(folder: str | Path) -> dict[str, Solution]:
+    """The starts' solutions kept in ``folder``, by start name (the file names' generator
+    digest and scenario key left off: ``start-NAME-<digest>-<key>.npz``), for a folder of one
+    multistart's starts (a name kept under several digests gives the last in file order)."""
+    return {
+        f.name[len("start-") :].rsplit("-", 2)[0]: load_solution(f)
+        for f in sorted(Path(folder).glob("start-*.npz"))
+    }
 
 
 def _worker(args: tuple[Start, Scenario, Params, str]) -> tuple[str, Solution]:
@@ -310,5 +320,6 @@ __all__ = [
     "multistart",
     "perturbed",
     "start_plan",
+    "stored_starts",
     "trajectory_start",
 ]

@@ -30,7 +30,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from .multiphase import MultiPhaseNlp
+from .multiphase import ConstraintRows, MultiPhaseNlp
 
 # IPOPT options that have a fatrop counterpart of the same meaning
 _FATROP_OPTIONS = {
@@ -113,19 +113,8 @@ class StageNlp(MultiPhaseNlp):
         self.lbw, self.ubw = self._canon_lo[self._index], self._canon_hi[self._index]
 
         w: list[ca.MX] = []
-        g: list[ca.MX] = []
-        lbg: list[float] = []
-        ubg: list[float] = []
-        self.rows = []
-
-        def add(expr: ca.MX, lo: float, hi: float, kind: str) -> None:
-            size = expr.numel()
-            if size == 0:
-                return
-            g.append(ca.vec(expr))
-            lbg.extend([lo] * size)
-            ubg.extend([hi] * size)
-            self.rows.append((kind, size))
+        rows = ConstraintRows()
+        add = rows.add
 
         # the mapped interval and node functions of each phase, on the stage variables
         first_of_phase = [i for i, st in enumerate(stages) if st["node"] == 0]
@@ -185,27 +174,10 @@ class StageNlp(MultiPhaseNlp):
                 if j + 1 == len(self.blocks) and final is not None:
                     add(final(z_phys, u_phys, self.p), -np.inf, 0.0, "final node")
 
-        self.n_x = len(self._index)
-        self.x = ca.vertcat(*w)
-        assert self.x.numel() == self.n_x
-        self.g = ca.vertcat(*g)
-        self.lbg, self.ubg = np.array(lbg), np.array(ubg)
-        self.objective = objective
         self.T = stages[0]["T"]
-        self.nlp = {"x": self.x, "p": self.p, "f": objective, "g": self.g}
-        self._g_fn = ca.Function("g", [self.x, self.p], [self.g])
-        self._f_fn = ca.Function("f", [self.x, self.p], [objective])
-        self._outputs = ca.Function(
-            "outputs",
-            [self.x, self.p],
-            [
-                *[ca.vertcat(*zz) for zz in outs_z],
-                *[ca.vertcat(*uu) for uu in outs_u],
-                ca.vertcat(*costs),
-                *extras,
-                self.T,
-            ],
-        )
+        outputs = [*[ca.vertcat(*zz) for zz in outs_z], *[ca.vertcat(*uu) for uu in outs_u]]
+        self._assemble(w, rows, objective, [*outputs, ca.vertcat(*costs), *extras])
+        assert self.n_x == len(self._index)
 
     # -- layout --------------------------------------------------------------------------
     def bounds(

@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from baselines.multistart import multistart
+from baselines.multistart import multistart, stored_starts
 from gearshift_env import sweep
 from gearshift_env.bench import cpu_model
 from gearshift_env.files import write_json
@@ -45,11 +45,9 @@ def _solve_all(starts: int, jobs: int, folder: Path) -> tuple[float, dict[str, n
         None, starts, jobs, folder / "jstar", starts_folder=folder / "starts", progress=None
     )
     wall = time.perf_counter() - t0
-    from baselines.ocp import load_solution
-
-    points = {  # by start name: start-NAME-<generator digest>-<scenario key>.npz
-        f.name.rsplit("-", 2)[0]: np.concatenate([p.z.ravel() for p in load_solution(f).phases])
-        for f in sorted((folder / "starts").glob("start-*.npz"))
+    points = {
+        name: np.concatenate([p.z.ravel() for p in sol.phases])
+        for name, sol in stored_starts(folder / "starts").items()
     }
     print(f"  jobs={jobs}: {wall:.0f} s, best {cert.best:.6g}, {cert.succeeded} succeeded")
     return wall, points
@@ -72,7 +70,6 @@ def main(argv: list[str] | None = None) -> int:
         print(f"Ray, {args.cpus} CPUs", flush=True)
         started = sweep.connect(None, args.cpus)
         try:
-            t0 = time.perf_counter()
             parallel, b = _solve_all(args.starts, args.cpus, Path(tmp) / "ray")
             t0 = time.perf_counter()
             list(sweep.run(nothing, list(range(args.probe))))

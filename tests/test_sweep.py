@@ -155,16 +155,15 @@ def test_training_seeds_run_as_tasks_with_a_run_folder_each(cluster, tmp_path):
 def test_a_gearshift_multistart_on_the_cluster_is_the_serial_one(cluster, tmp_path):
     """Two starts of the default J* multistart, serially and on the cluster: the same
     solutions to the bit."""
-    from baselines.multistart import multistart
-    from baselines.ocp import load_solution
+    from baselines.multistart import multistart, stored_starts
 
     runs = {}
     for mode, address in (("serial", None), ("ray", cluster.address)):
         folder = tmp_path / mode
         multistart(None, 2, 1, folder / "jstar", starts_folder=folder / "starts", address=address)
-        runs[mode] = {  # by start: start-NAME-<generator digest>-<scenario key>.npz
-            f.name.rsplit("-", 2)[0]: np.concatenate([p.z.ravel() for p in load_solution(f).phases])
-            for f in sorted((folder / "starts").glob("start-*.npz"))
+        runs[mode] = {
+            name: np.concatenate([p.z.ravel() for p in sol.phases])
+            for name, sol in stored_starts(folder / "starts").items()
         }
     assert runs["serial"].keys() == runs["ray"].keys() and len(runs["serial"]) == 2
     for name, z in runs["serial"].items():
