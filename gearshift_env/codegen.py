@@ -121,17 +121,26 @@ def native_cflags(vectorise: bool = True) -> tuple[str, ...]:
     return (*flags, "-fPIC", "-shared")
 
 
-# glibc's libmvec has vector versions of these; declared so, a loop that calls them vectorises
+# glibc's libmvec has vector versions of these (expm1 and tanh since glibc 2.35); declared so,
+# a loop that calls them vectorises. tanh is computed from one expm1 (gs_tanh): libmvec's tanh
+# costs about twice its expm1 here, and the result is as accurate (a few ulp, every argument).
 _SIMD_HEADER = """#include <math.h>
 #if defined(__GLIBC__) && defined(__x86_64__)
 #define GS_SIMD __attribute__((simd("notinbranch"), const))
 double exp(double) GS_SIMD;
 double log(double) GS_SIMD;
 double pow(double, double) GS_SIMD;
-double tanh(double) GS_SIMD;
 double sin(double) GS_SIMD;
 double cos(double) GS_SIMD;
+#if __GLIBC_PREREQ(2, 35)
+double expm1(double) GS_SIMD;
 #endif
+#endif
+/* tanh x = -e / (2 + e) with e = expm1(-2 |x|), the sign of x */
+static inline double gs_tanh(double x) {
+  const double e = expm1(-2.0 * fabs(x));
+  return copysign(-e / (2.0 + e), x);
+}
 """
 
 _BINARY = {
@@ -140,7 +149,6 @@ _BINARY = {
     "MUL": "{0} * {1}",
     "DIV": "{0} / {1}",
     "POW": "pow({0}, {1})",
-    "CONSTPOW": "exp({1} * log({0}))",  # every exponent is a constant; log x is shared
     "LT": "(double) ({0} < {1})",
     "LE": "(double) ({0} <= {1})",
     "EQ": "(double) ({0} == {1})",
@@ -160,7 +168,8 @@ _UNARY = {
     "SQ": "{0} * {0}",
     "INV": "1.0 / {0}",
     "NOT": "(double) ({0} == 0)",
-    **{op: f"{op.lower()}({{0}})" for op in ("EXP", "LOG", "SQRT", "SIN", "COS", "TAN", "TANH")},
+    **{op: f"{op.lower()}({{0}})" for op in ("EXP", "LOG", "SQRT", "SIN", "COS", "TAN")},
+    "TANH": "gs_tanh({0})",
     "FABS": "fabs({0})",
 }
 _OP_NAMES = {getattr(ca, k): k[3:] for k in dir(ca) if k.startswith("OP_")}
@@ -175,19 +184,25 @@ def _literal(v: float) -> str:
     return repr(float(v))
 
 
-def soa_loop(f: ca.Function, name: str) -> str:
+def soa_loop(f: ca.Function, name: str, rows_from: int | None = None) -> str:
     """C of ``f`` (SX, one dense input vector, one dense output vector) over selected columns.
 
     ``static void name(long m, const long long* idx, long n, const double* in, double* out)``
     evaluates ``f`` for the columns ``idx[0..m)`` of the structure-of-arrays ``in`` (element k
     of column i at ``in[k n + i]``) into ``out`` likewise, one instruction of ``f``'s algorithm
-    per C statement. The columns go in blocks of ``SOA_BLOCK``: a block's results are written
-    to a local buffer contiguously, then copied to their columns, because a vector unit without
-    scatter stores (AVX2) cannot vectorise a loop that stores to ``out[k n + idx[j]]``.
+    per C statement; outputs ``k >= rows_from`` are stored column by column instead (element k
+    of column i at ``out[r n + i (n_out - r) + k - r]``, r = ``rows_from``: a contiguous row of
+    them per column; with n = 1 both layouts are the same). The columns go in blocks of
+    ``SOA_BLOCK``: a block's results are written to a local buffer contiguously, then copied
+    to their columns, because a vector unit without scatter stores (AVX2) cannot vectorise a
+    loop that stores to ``out[k n + idx[j]]``.
     """
     if not f.is_a("SXFunction") or f.n_in() != 1 or f.n_out() != 1:
         raise ValueError(f"{f.name()}: soa_loop needs an SX Function of one input and one output")
     n_out = f.nnz_out(0)
+    r = n_out if rows_from is None else rows_from
+    if not 0 <= r <= n_out:
+        raise ValueError(f"{f.name()}: rows_from = {rows_from} outside 0..{n_out}")
     work = ", ".join(f"w{k}" for k in range(f.sz_w()))
     lines = [
         f"static void {name}(long m, const long long* restrict idx, long n,",
@@ -201,6 +216,7 @@ def soa_loop(f: ca.Function, name: str) -> str:
         "      const long long i = idx[j0 + b];",
         f"      double {work};",
     ]
+    logs: dict[int, str] = {}  # work variable -> the variable holding its current log
     for k in range(f.n_instructions()):
         op = _OP_NAMES[f.instruction_id(k)]
         args, res = f.instruction_input(k), f.instruction_output(k)
@@ -210,17 +226,34 @@ def soa_loop(f: ca.Function, name: str) -> str:
             lines.append(f"      buf[{res[1]} * {SOA_BLOCK} + b] = w{args[0]};")
         elif op == "CONST":
             lines.append(f"      w{res[0]} = {_literal(f.instruction_constant(k))};")
+        elif op == "CONSTPOW":
+            if args[0] not in logs:
+                logs[args[0]] = f"lg{k}"
+                lines.append(f"      const double lg{k} = log(w{args[0]});")
+            lines.append(f"      w{res[0]} = exp(w{args[1]} * {logs[args[0]]});")
         elif op in _BINARY:
             lines.append(f"      w{res[0]} = {_BINARY[op].format(f'w{args[0]}', f'w{args[1]}')};")
         elif op in _UNARY:
             lines.append(f"      w{res[0]} = {_UNARY[op].format(f'w{args[0]}')};")
         else:
             raise ValueError(f"{f.name()}: operation {op} has no C form in soa_loop")
+        if op != "OUTPUT":
+            logs.pop(res[0], None)  # w{res[0]} overwritten: its log is stale
     lines += [
         "    }",
-        f"    for (k = 0; k < {n_out}; ++k)",
+        f"    for (k = 0; k < {r}; ++k)",
         "      for (b = 0; b < len; ++b)",
         f"        out[k * n + idx[j0 + b]] = buf[k * {SOA_BLOCK} + b];",
+        *(
+            [
+                "    for (b = 0; b < len; ++b)",
+                f"      for (k = {r}; k < {n_out}; ++k)",
+                f"        out[{r} * n + idx[j0 + b] * {n_out - r} + k - {r}]"
+                f" = buf[k * {SOA_BLOCK} + b];",
+            ]
+            if r < n_out
+            else []
+        ),
         "  }",
         "}",
         "",

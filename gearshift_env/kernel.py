@@ -87,6 +87,7 @@ OUT, N_OUT = _layout(
     ("obs", N_OBS),  # observation after the step if the phase goes on
     ("obs_next", N_OBS),  # observation after the step if the next phase starts
 )
+OBS_ROWS = OUT["obs"].start  # the batch stores OUT[OBS_ROWS:] env by env (observation_rows)
 
 _DRIVER = """
 /* n envs in structure-of-arrays layout (element k of env i at in[k n + i]); env i is in phase
@@ -182,7 +183,8 @@ class StepKernel:
     ):
         self.substeps = tuple(substeps(spec, dt, h_max, h_lash) for spec in PHASES)
         fns = [phase_function(k, params, dt, h_max, h_lash, side) for k in range(len(PHASES))]
-        code = soa_header() + "".join(soa_loop(f, f.name()) for f in fns) + _DRIVER
+        loops = (soa_loop(f, f.name(), rows_from=OBS_ROWS) for f in fns)
+        code = soa_header() + "".join(loops) + _DRIVER
         with build_folder(cache_root() / "kernels") as tmp:
             source = tmp / "gearshift_step.c"
             source.write_text(code)
@@ -215,7 +217,8 @@ class StepKernel:
     def step_batch(self, phases: np.ndarray, cols_in: np.ndarray, cols_out: np.ndarray) -> None:
         """Step every env i with ``phases[i] >= 0``: columns of ``IN`` -> columns of ``OUT``.
 
-        ``cols_in`` (N_IN, n) and ``cols_out`` (N_OUT, n): one column per env, C order.
+        ``cols_in`` (N_IN, n) and ``cols_out`` (N_OUT, n): one column per env, C order, except
+        the observations (``OUT[OBS_ROWS:]``), stored env by env: ``observation_rows(cols_out)``.
         """
         n = len(phases)
         if (
@@ -232,6 +235,13 @@ class StepKernel:
             n, phases.ctypes.data, idx.ctypes.data, cols_in.ctypes.data, cols_out.ctypes.data
         ):
             raise ValueError("step_batch: a phase index is out of range")
+
+
+def observation_rows(cols_out: np.ndarray) -> np.ndarray:
+    """The observations in ``step_batch``'s output, a view of shape (n, 2, N_OBS): after the
+    step if the phase goes on ([:, 0]) and if the next phase starts ([:, 1])."""
+    n = cols_out.shape[1]
+    return cols_out[OBS_ROWS:].reshape(n, 2, N_OBS)
 
 
 _KERNELS: dict[Any, StepKernel | Exception] = {}

@@ -30,7 +30,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from .env import GearshiftEnv, draw_feasible, observe
-from .kernel import IN, N_DYNAMIC, N_IN, N_OUT, OUT, WEIGHT_FIELDS, step_kernel
+from .kernel import IN, N_DYNAMIC, N_IN, N_OUT, OUT, WEIGHT_FIELDS, observation_rows, step_kernel
 from .model import state as S
 from .model.constraints import STATE_CHECKS
 from .model.cost import boundary_cost
@@ -108,7 +108,7 @@ class GearshiftVectorEnv(VectorEnv):
         n = num_envs
         # one column per env (the kernel's layout); the _rows views index them env by env
         self._cols_in, self._cols_out = np.zeros((N_IN, n)), np.zeros((N_OUT, n))
-        self._rows_in, self._rows_out = self._cols_in.T, self._cols_out.T
+        self._rows_in = self._cols_in.T
         self._rows_in[:, IN["w"]] = [getattr(self.weights, k) for k in WEIGHT_FIELDS]
         self._rows_in[:, IN["t_end"]] = self.schedule.total
         self._phase = np.zeros(n, np.int64)
@@ -206,29 +206,31 @@ class GearshiftVectorEnv(VectorEnv):
     def _advance(self, active: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
         """Book the kernel's step of the active envs (``Simulator._step_compiled``'s rules).
 
+        Works on the kernel's column layout (one contiguous row of n envs per quantity).
         Returns the rewards, the terminations and the step's jerk, fuel, path violation and
         limiter flags.
         """
-        rows, out, w, dt = self._rows_in, self._rows_out, self.weights, self.dt
+        cin, out, w, dt = self._cols_in, self._cols_out, self.weights, self.dt
         phase = self._phase
-        finite = active & np.isfinite(out[:, OUT["finite"].start])
-        cost = np.where(finite, out[:, OUT["cost"].start], 0.0)
-        t_phase = rows[:, IN["t_phase"].start] + dt
+        finite = active & np.isfinite(out[OUT["finite"].start])
+        cost = np.where(finite, out[OUT["cost"].start], 0.0)
+        t_phase = cin[IN["t_phase"].start] + dt
         ends = finite & (t_phase >= self._phase_end[phase])
         gross = np.zeros(self.num_envs, np.int64)  # reason code of a gross miss, 0 if none
-        for spec in PHASES:
-            at = ends & (phase == spec.phase)
-            if not at.any():
-                continue
-            values = out[at, OUT["residuals"].start :]
-            scaled, code = [], np.zeros(int(at.sum()), np.int64)
-            for j, cond in enumerate(spec.end_conditions):
-                v = cond.violation(values[:, j], NUMPY)
-                scaled.append(v / cond.tol)
-                self._within[at] &= v <= cond.tol
-                code[(code == 0) & cond.gross(v)] = _GROSS0 + _gross_index(spec.phase, j)
-            cost[at] += boundary_cost(scaled, w)
-            gross[at] = code
+        if ends.any():
+            for spec in PHASES:
+                at = ends & (phase == spec.phase)
+                if not at.any():
+                    continue
+                values = out[OUT["residuals"].start :, at]
+                scaled, code = [], np.zeros(int(at.sum()), np.int64)
+                for j, cond in enumerate(spec.end_conditions):
+                    v = cond.violation(values[j], NUMPY)
+                    scaled.append(v / cond.tol)
+                    self._within[at] &= v <= cond.tol
+                    code[(code == 0) & cond.gross(v)] = _GROSS0 + _gross_index(spec.phase, j)
+                cost[at] += boundary_cost(scaled, w)
+                gross[at] = code
         blown = active & ~finite
         self._reason[blown] = _BLOW_UP
         self._reason[gross > 0] = gross[gross > 0]
@@ -236,31 +238,36 @@ class GearshiftVectorEnv(VectorEnv):
         advance = ends & ~failed & (phase < Phase.ACCEL)
         success = ends & ~failed & (phase == Phase.ACCEL)
         # the entered state where the next phase starts, the step-end state elsewhere
-        z = np.where(advance[:, None], out[:, OUT["z_next"]], out[:, OUT["z"]])
-        rows[finite, IN["z"]] = z[finite]
-        rows[active, IN["u"]] = out[active, OUT["u"]]
-        rows[finite, IN["t"].start] += dt
-        rows[finite, IN["t_phase"].start] = np.where(advance, 0.0, t_phase)[finite]
-        self._phase[advance] += 1
-        obs = np.where(advance[:, None], out[:, OUT["obs_next"]], out[:, OUT["obs"]])
-        self._obs[finite] = obs[finite]
+        entered = advance.any()
+        z = np.where(advance, out[OUT["z_next"]], out[OUT["z"]]) if entered else out[OUT["z"]]
+        np.copyto(cin[IN["z"]], z, where=finite)
+        np.copyto(cin[IN["u"]], out[OUT["u"]], where=active)
+        cin[IN["t"].start] += np.where(finite, dt, 0.0)
+        np.copyto(cin[IN["t_phase"].start], np.where(advance, 0.0, t_phase), where=finite)
+        self._phase += advance
+        both = observation_rows(out)
+        obs = np.where(advance[:, None], both[:, 1], both[:, 0]) if entered else both[:, 0]
+        if finite.all():
+            self._obs[:] = obs
+        else:
+            self._obs[finite] = obs[finite]
         for i in np.flatnonzero(blown):  # the old state with the new controls, as the env does
             self._obs[i] = self._observe(int(i))
-        viol = np.where(finite, out[:, OUT["violation"].start], 0.0)
+        viol = np.where(finite, out[OUT["violation"].start], 0.0)
         cost += w.path * viol * dt
-        margins = out[:, OUT["margins"]]
-        broken = finite & ~failed & ~success & (margins > 0).any(axis=1)
-        self._reason[broken] = _CHECK0 + np.argmax(margins[broken] > 0, axis=1)
+        broken = finite & ~failed & ~success & (out[OUT["margins"]] > 0).any(axis=0)
+        if broken.any():
+            self._reason[broken] = _CHECK0 + np.argmax(out[OUT["margins"], broken] > 0, axis=0)
         failed |= broken
         cost += np.where(failed, w.failure, 0.0)
-        jerk = np.where(finite, out[:, OUT["jerk"].start], 0.0)
-        fuel = np.where(finite, out[:, OUT["fuel"].start], 0.0)
+        jerk = np.where(finite, out[OUT["jerk"].start], 0.0)
+        fuel = np.where(finite, out[OUT["fuel"].start], 0.0)
         self._totals += np.stack([cost, jerk, fuel], axis=1)
         step_info = {
             "jerk": jerk,
             "fuel": fuel,
             "cost": viol,
-            "limited": active[:, None] & (out[:, OUT["limited"]] > 0),
+            "limited": active[:, None] & (out[OUT["limited"]].T > 0),
         }
         return -cost, failed | success, step_info
 

@@ -289,14 +289,61 @@ def _vector_unit() -> bool:
 @pytest.mark.skipif(not _vector_unit(), reason="no vector unit the kernel build supports")
 def test_the_kernel_loops_call_vector_maths_and_the_scalar_build_does_not(monkeypatch):
     """The batched step's loops vectorise: the library calls libmvec's AVX2 or AVX-512
-    versions of exp, log and tanh; the scalar build (GEARSHIFT_KERNEL=scalar) calls none."""
+    versions of exp, log and expm1 (tanh's); the scalar build (GEARSHIFT_KERNEL=scalar) calls
+    none."""
     from gearshift_env.kernel import step_kernel, vector_maths
 
     sim = gym.make("Gearshift-v0").unwrapped.sim
     args = (sim.params, sim.dt, sim.h_max, sim.h_lash, sim.scenario.backlash_side)
     maths = vector_maths(step_kernel(*args).path)
     wide = {u: f for u, f in maths.items() if u.startswith(("AVX2", "AVX-512"))}
-    assert wide and all({"exp", "log", "tanh"} <= set(f) for f in wide.values()), maths
+    assert wide and all({"exp", "log", "expm1"} <= set(f) for f in wide.values()), maths
     monkeypatch.setenv("GEARSHIFT_KERNEL", "scalar")
     scalar = step_kernel(*args)
     assert not scalar.vectorise and vector_maths(scalar.path) == {}
+
+
+def test_generated_loops_share_logs_compute_tanh_from_expm1_and_store_rows(tmp_path, monkeypatch):
+    """``soa_loop``'s C: the three powers of one base take one log; tanh from one expm1 is as
+    accurate as NumPy's for tiny, moderate and huge arguments; outputs from ``rows_from`` on are
+    stored env by env; a selection of columns leaves the others untouched."""
+    import ctypes
+
+    import casadi as ca
+
+    from gearshift_env.codegen import compile_cached, native_cflags, soa_header, soa_loop
+
+    x = ca.SX.sym("x", 2)
+    base = 1.0 + x[0] * x[0]
+    outs = [base**0.2838, base**2.3633, base**5.3517, ca.tanh(x[1]), x[0] + x[1]]
+    f = ca.Function("f", [x], [ca.vertcat(*outs)], {"cse": True})
+    code = soa_loop(f, "f_loop", rows_from=3)
+    assert code.count("log(") == 1 and code.count("gs_tanh(") == code.count("tanh(") == 1
+    driver = (
+        "void run(long m, const long long* idx, long n, const double* in, double* out)"
+        " { f_loop(m, idx, n, in, out); }\n"
+    )
+    source = tmp_path / "f.c"
+    source.write_text(soa_header() + code + driver)
+    monkeypatch.setenv("GEARSHIFT_CACHE", str(tmp_path / "cache"))
+    lib = ctypes.CDLL(compile_cached(source, "f", native_cflags(), "test"))
+    t = np.concatenate([[0.0, -0.0, 1e-300, -1e-12, 1e-8], np.linspace(-30, 30, 90), [400, -800]])
+    n = len(t) + 3  # three columns left out
+    cols = np.stack([np.linspace(-3, 3, n), np.concatenate([t, [0.5, 0.5, 0.5]])])
+    idx = np.arange(len(t), dtype=np.int64)
+    out = np.full((5, n), -7.0)
+    lib.run(
+        ctypes.c_long(len(t)),
+        ctypes.c_void_p(idx.ctypes.data),
+        ctypes.c_long(n),
+        ctypes.c_void_p(cols.ctypes.data),
+        ctypes.c_void_p(out.ctypes.data),
+    )
+    c, m = cols[:, : len(t)], len(t)
+    b = 1.0 + c[0] ** 2
+    np.testing.assert_allclose(out[:3, :m], [b**0.2838, b**2.3633, b**5.3517], rtol=1e-14)
+    rows = out[3:].reshape(n, 2)  # outputs 3 and 4, env by env
+    np.testing.assert_allclose(rows[:m, 0], np.tanh(c[1]), rtol=4e-16, atol=0)
+    assert np.signbit(rows[1, 0]) and rows[2, 0] == 1e-300
+    np.testing.assert_allclose(rows[:m, 1], c[0] + c[1], rtol=1e-15)
+    assert (out[:3, m:] == -7.0).all() and (rows[m:] == -7.0).all()
