@@ -36,14 +36,14 @@ import gymnasium as gym
 import numpy as np
 
 import gearshift_env  # noqa: F401  (registers the envs)
-from baselines.reproduce import series
+from gearshift_env.analysis import series
 from gearshift_env.env import RANDOM_RANGES, draw_feasible
 from gearshift_env.files import atomic, write_json, write_text
 from gearshift_env.model import state as S
 from gearshift_env.model.cost import Weights, boundary_cost, running_cost
 from gearshift_env.model.driveline import road_load
 from gearshift_env.model.params import Params
-from gearshift_env.model.phases import PHASES, Phase
+from gearshift_env.model.phases import PHASES, Phase, phase_of_label
 from gearshift_env.model.scenario import Scenario
 from gearshift_env.ops import FLOAT
 from gearshift_env.steady import shift_boundary
@@ -51,7 +51,6 @@ from gearshift_env.steady import shift_boundary
 PROTOCOL = "1"
 N_HELD_OUT = 8
 _HELD_OUT_SEED = 20_261_214
-_LABELS = [spec.label for spec in PHASES]
 
 Policy = Callable[[np.ndarray, dict[str, Any]], np.ndarray]
 
@@ -197,14 +196,14 @@ class Episode:
 def run_episode(env: gym.Env, policy: Policy) -> Episode:
     """Drive one shift; record the trajectory and the KPIs."""
     obs, info = env.reset(seed=0)
-    rows = [(info["time"], _LABELS.index(info["phase"]), info["state"], info["controls"])]
+    rows = [(info["time"], phase_of_label(info["phase"]), info["state"], info["controls"])]
     fuel = [0.0]  # kg used so far (the state's fuel integral, which info does not carry)
     violation = 0.0
     inner: Any = env.unwrapped
     dt = inner.dt
     while True:
         obs, _, terminated, truncated, info = env.step(policy(obs, info))
-        rows.append((info["time"], _LABELS.index(info["phase"]), info["state"], info["controls"]))
+        rows.append((info["time"], phase_of_label(info["phase"]), info["state"], info["controls"]))
         fuel.append(fuel[-1] + info["fuel"])
         violation += info["cost"] * dt
         if terminated or truncated:
@@ -416,6 +415,8 @@ def table(rows: list[dict[str, Any]], summary: dict[str, Any]) -> str:
         )
     for key in ("default", "held_out"):
         g = summary[key]
+        if not g["scenarios"]:
+            continue  # that group was not asked for
         lines.append(
             f"\n{key}: {g['scored']}/{g['scenarios']} scored, success rate "
             f"{100 * g['success_rate']:.0f} %, mean gap {100 * g['mean_gap']:+.1f} %"

@@ -5,8 +5,9 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from baselines.reproduce import pyplot, save_figure, series, solution_series
-from gearshift_env.model.phases import PHASES
+from baselines.reproduce import solution_series
+from gearshift_env.analysis import pyplot, save_figure, series
+from gearshift_env.model.phases import LABELS
 
 PANELS = (
     ("w_e", "engine speed [rad/s]"),
@@ -38,6 +39,6 @@ def overlay(episode: Any, jstar: Any | None, path: Path, title: str) -> None:
     for ax in axes[-1]:
         ax.set_xlabel("t [s]")
     axes[0, 0].legend(fontsize=8)
-    phases = " / ".join(spec.label for spec in PHASES)
+    phases = " / ".join(LABELS)
     fig.suptitle(f"{title}: the policy against the optimum ({phases})")
     save_figure(fig, path)

@@ -25,17 +25,16 @@ from gearshift_env.files import Store
 from gearshift_env.model import state as S
 from gearshift_env.model.cost import Weights
 from gearshift_env.model.params import Params, validate
-from gearshift_env.model.phases import PHASES, Phase
+from gearshift_env.model.phases import PHASES, Phase, phase_of_label
 from gearshift_env.model.scenario import Scenario, validate_scenario
-from gearshift_env.simulator import Schedule
+from gearshift_env.model.schedule import DT, Schedule
+from gearshift_env.observation import physical_to_action
 
 from .codegen import cache_root
-from .heuristic import physical_to_action
-from .ocp import ENV_DT, Grid, OcpOptions, ShiftOcp, Solution, load_solution, save_solution
+from .ocp import Grid, OcpOptions, ShiftOcp, Solution, load_solution, save_solution
 from .ocp import solve_robust as _solve_robust
 
 RESCUE_MAX_ITER = 2000  # IPOPT iterations per rung of the J* rescue
-_PHASE_OF_LABEL = {s.label: int(s.phase) for s in PHASES}
 # what an optimum depends on: the transcription and, through its imports, the model, the
 # steady start and target, the heuristic guess (gearshift_env.codekey finds the closure)
 _TRANSCRIPTION = "baselines.ocp"
@@ -290,7 +289,7 @@ class OcpReplayPolicy:
         self.first_phase = int(sol.phases[0].phase)
         self.plan = {int(p.phase): (p.t - p.t[0], p.u) for p in sol.phases}
 
-    def control(self, phase: int, time_in_phase: float, dt: float = ENV_DT) -> np.ndarray:
+    def control(self, phase: int, time_in_phase: float, dt: float = DT) -> np.ndarray:
         """The physical control [u_mf, u_wg, P_gen] commanded for the step ending at
         ``time_in_phase + dt`` (held at the phase's last node beyond its end)."""
         t, u = self.plan[phase]
@@ -299,7 +298,7 @@ class OcpReplayPolicy:
 
     def __call__(self, info: dict[str, Any]) -> np.ndarray:
         """The env action (in [-1, 1]) from the env's ``info`` of the previous step."""
-        u = self.control(_PHASE_OF_LABEL[info["phase"]], float(info["time_in_phase"]))
+        u = self.control(phase_of_label(info["phase"]), float(info["time_in_phase"]))
         return np.asarray(physical_to_action(u, self.params), dtype=np.float32)
 
 
@@ -318,7 +317,7 @@ class ShrinkingHorizonPolicy(OcpReplayPolicy):
         every: int = 25,
         max_iter: int = 100,
         feasible_tol: float = 1e-4,
-        dt: float = ENV_DT,
+        dt: float = DT,
     ) -> None:
         if sol.options.problem == "min-time":
             raise ValueError("the shrinking horizon needs fixed phase durations")
@@ -332,7 +331,7 @@ class ShrinkingHorizonPolicy(OcpReplayPolicy):
         self._last_phase = -1
 
     def __call__(self, info: dict[str, Any]) -> np.ndarray:
-        phase, tau = _PHASE_OF_LABEL[info["phase"]], float(info["time_in_phase"])
+        phase, tau = phase_of_label(info["phase"]), float(info["time_in_phase"])
         if phase != self._last_phase or self.steps % self.every == 0:
             # the fuel state only offsets the fuel integral: its start value does not matter
             z = np.array([*(info["state"][k] for k in S.STATE_NAMES), 0.0])

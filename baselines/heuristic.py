@@ -34,11 +34,11 @@ from gearshift_env.model.actuators import fuel_cap
 from gearshift_env.model.driveline import road_load, shaft_torque
 from gearshift_env.model.engine import engine_torque, generator_shaft_power
 from gearshift_env.model.params import Params
-from gearshift_env.model.phases import PHASES, Phase, rhs, shaft_torque_at
+from gearshift_env.model.phases import PHASES, Phase, phase_of_label, rhs, shaft_torque_at
 from gearshift_env.model.scenario import Scenario
-from gearshift_env.observation import action_of, control_box
+from gearshift_env.model.schedule import Schedule
+from gearshift_env.observation import physical_to_action
 from gearshift_env.ops import FLOAT
-from gearshift_env.simulator import Schedule
 from gearshift_env.steady import shift_boundary
 
 
@@ -336,11 +336,6 @@ class HeuristicController:
         )
 
 
-def physical_to_action(u: Any, p: Params) -> np.ndarray:
-    """Map physical controls to the env's action in [-1, 1]^3 (clipped, float32)."""
-    return np.clip(action_of(u, control_box(p)), -1.0, 1.0).astype(np.float32)
-
-
 def action_from(
     controller: HeuristicController, info: dict[str, Any], dt: float, i: int | None = None
 ) -> np.ndarray:
@@ -354,13 +349,10 @@ def action_from(
 
     z = [float(at(info["state"][name])) for name in S.STATE_NAMES] + [0.0]
     u_prev = [float(at(info["controls"][name])) for name in S.CONTROL_NAMES]
-    phase = Phase(_PHASE_LABELS.index(at(info["phase"])))
+    phase = phase_of_label(at(info["phase"]))
     t, t_phase = float(at(info["time"])), float(at(info["time_in_phase"]))
     u = controller.command(phase, t, t_phase, z, u_prev, dt)
     return physical_to_action(u, controller.p)
-
-
-_PHASE_LABELS = [spec.label for spec in PHASES]
 
 
 class HeuristicPolicy:

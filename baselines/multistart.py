@@ -40,6 +40,7 @@ from gearshift_env import sweep
 from gearshift_env.codekey import code_digest
 from gearshift_env.model.params import Params, validate
 from gearshift_env.model.scenario import Scenario, validate_scenario
+from gearshift_env.model.schedule import DT
 from gearshift_env.sweep import Tally
 
 from .expert import (
@@ -51,7 +52,7 @@ from .expert import (
     store_best,
 )
 from .heuristic import Gains
-from .ocp import ENV_DT, ShiftOcp, Solution, load_solution, simulate_heuristic
+from .ocp import ShiftOcp, Solution, load_solution, simulate_heuristic
 
 CERTIFY_MIN = 3  # starts within CERTIFY_TOL of the best that make J* certified
 CERTIFY_TOL = 1e-3
@@ -124,7 +125,7 @@ def guess(ocp: ShiftOcp, start: Start) -> np.ndarray:
         gains = drawn_gains(tuned_gains(), start.seed)
     elif start.kind not in ("heuristic", "noise"):
         raise ValueError(f"unknown start kind {start.kind!r}")
-    t, z, u, ph = simulate_heuristic(ocp.params, ocp.scenario, ocp.schedule, ENV_DT, gains=gains)
+    t, z, u, ph = simulate_heuristic(ocp.params, ocp.scenario, ocp.schedule, DT, gains=gains)
     x0 = ocp.guess_from_trajectory(t, z, u, ph)
     return perturbed(x0, start.scale, start.seed) if start.kind == "noise" else x0
 

@@ -56,7 +56,7 @@ from gearshift_env.model.scenario import (
     scenario_of,
     validate_scenario,
 )
-from gearshift_env.simulator import Schedule
+from gearshift_env.model.schedule import DT, Schedule
 from gearshift_env.steady import shift_boundary
 
 from .multiphase import MultiPhaseNlp, NlpResult, PhaseBlock, Progress
@@ -84,7 +84,6 @@ U_SCALE = np.array([100.0, 1.0, 1e5])
 WEIGHT_PARAMS = ("jerk", "fuel", "time")
 SCENARIO_PARAMS = NUMERIC_FIELDS
 N_PARAMS = len(WEIGHT_PARAMS) + len(SCENARIO_PARAMS) + S.N_Z + S.N_U
-ENV_DT = 0.004  # s, the env's step: the default grid's interval at the default durations
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -96,7 +95,7 @@ class Grid:
     """
 
     # default: the env's step grid over the schedule's fixed durations (175/75/50/100)
-    intervals: tuple[int, ...] = tuple(round(d / ENV_DT) for d in Schedule().durations)
+    intervals: tuple[int, ...] = tuple(round(d / DT) for d in Schedule().durations)
     max_durations: tuple[float, ...] = Schedule().durations  # s
     first_phase: int = Phase.TORQUE
     h_max: float = H_MAX
@@ -334,7 +333,7 @@ def _phase_block(spec: PhaseSpec, n: int, n_sub: int, prm: Params, side: str) ->
     ]
     wg_room, gen_room = rate_room(z, h, prm)
     d_wg, d_gen = un[S.U_WG] - ua[S.U_WG], un[S.P_GEN] - ua[S.P_GEN]
-    wg_scale, gen_scale = lim.c_wg * ENV_DT, lim.c_gen * 100.0 * ENV_DT
+    wg_scale, gen_scale = lim.c_wg * DT, lim.c_gen * 100.0 * DT
     node = ca.Function(
         f"node_{name}",
         [z, ua, un, h, p],
@@ -816,7 +815,7 @@ def _load_solution(path: str | Path) -> Solution:
 # -- robust solving --------------------------------------------------------------------------
 def heuristic_guess(ocp: ShiftOcp) -> np.ndarray:
     """Initial guess of an OCP from a simulation of the heuristic controller."""
-    t, z, u, ph = simulate_heuristic(ocp.params, ocp.scenario, ocp.schedule, ENV_DT)
+    t, z, u, ph = simulate_heuristic(ocp.params, ocp.scenario, ocp.schedule, DT)
     return ocp.guess_from_trajectory(t, z, u, ph)
 
 
@@ -844,7 +843,7 @@ def solve_robust(
     jerk + fuel step then starts at that optimum, not at ``guess``); the guess with IPOPT's
     adaptive barrier update; a primal-dual warm restart from where the previous rung stopped (an
     "acceptable" or iteration-limited end is usually close); the guess with the monotone update
-    and its warm restart; the guess perturbed by 1 % (numerics-and-benchmarks.md 4.4). A rung
+    and its warm restart; the guess perturbed by 1 % (docs/numerics.md). A rung
     from a guess is a continuation in the precision: it solves at IPOPT's own objective scale of
     the guess and, where that is looser than ``options.scale``, polishes the result by a warm
     start at the fixed scale (from the guess directly at the fixed scale, IPOPT's path to the

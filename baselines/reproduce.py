@@ -16,15 +16,14 @@ from typing import Any
 
 import numpy as np
 
-from gearshift_env.files import atomic, write_json, write_with
-from gearshift_env.model import state as S
+from gearshift_env.analysis import pyplot, save_figure, series
+from gearshift_env.files import atomic, write_json
 from gearshift_env.model.cost import Weights
 from gearshift_env.model.driveline import kappa
 from gearshift_env.model.params import Params
-from gearshift_env.model.phases import PHASES, genset_out, rhs, shaft_torque_at
-from gearshift_env.model.scenario import Scenario
+from gearshift_env.model.phases import PHASES
+from gearshift_env.model.schedule import Schedule
 from gearshift_env.ops import NUMPY
-from gearshift_env.simulator import Schedule
 
 from .expert import cached_solve
 from .ocp import OcpOptions, ShiftOcp, Solution
@@ -110,48 +109,9 @@ def _write_csv(path: Path, header: Sequence[str], rows: Sequence[Sequence[Any]])
             w.writerow([f"{v:.10g}" if isinstance(v, float) else v for v in r])
 
 
-def save_figure(fig: Any, path: Path) -> None:
-    fmt = path.suffix.lstrip(".") or "png"  # the temporary's name says nothing of the format
-    write_with(path, lambda f: fig.savefig(f, format=fmt, dpi=110, bbox_inches="tight"))
-    import matplotlib.pyplot as plt
-
-    plt.close(fig)
-
-
-def pyplot() -> Any:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
 def _mark_phases(ax: Any, sol: Solution, color: str = "0.6") -> None:
     for p in sol.phases[:-1]:
         ax.axvline(p.t[-1], color=color, lw=0.7, ls=":")
-
-
-def series(
-    t: np.ndarray, phase: np.ndarray, z: np.ndarray, u: np.ndarray, p: Params, sc: Scenario
-) -> dict[str, np.ndarray]:
-    """Named trajectories (physical units) of samples (t, phase, z, u), with the driveshaft
-    torque M_ds (eq. 12) and the genset torque M_gs (eq. 5) derived from the model."""
-    m_ds, m_gs = np.zeros(len(t)), np.zeros(len(t))
-    for spec in PHASES:
-        at = phase == spec.phase
-        if at.any():
-            zk, uk = z[at].T, u[at].T
-            zdot = rhs(spec, zk, uk, p, sc, NUMPY)
-            m_ds[at] = shaft_torque_at(spec, zk, zdot, p)
-            m_gs[at] = genset_out(zk, uk, p, NUMPY)[1]
-    out = {"t": np.asarray(t), "phase": np.asarray(phase), "M_ds": m_ds, "M_gs": m_gs}
-    for i, name in enumerate(S.STATE_NAMES):
-        out[name] = z[:, i]
-    out["m_fuel"] = z[:, S.M_FUEL]
-    for i, name in enumerate(S.CONTROL_NAMES):
-        out[name] = u[:, i]
-    return out
 
 
 def solution_series(sol: Solution) -> dict[str, np.ndarray]:

@@ -281,7 +281,7 @@ def solve_out_suffixes(work: Path) -> Row:
     for name in ("min-time.sol", "min-time"):
         out = work / "out" / name
         proc = subprocess.run(
-            [PYTHON, "-m", "gearshift_env.cli", *_SOLVE_CMD, "--out", str(out)],
+            [PYTHON, "-m", "gearshift_cli", *_SOLVE_CMD, "--out", str(out)],
             env=_env(cache),
             capture_output=True,
             text=True,
@@ -352,7 +352,7 @@ _TRAIN = [
 
 
 def _train(work: Path, cache: Path, out: Path, steps: int, every: int) -> subprocess.Popen:
-    cmd = [PYTHON, "-m", "gearshift_env.cli", *_TRAIN]
+    cmd = [PYTHON, "-m", "gearshift_cli", *_TRAIN]
     cmd += ["--timesteps", str(steps), "--checkpoint-every", str(every), "--out", str(out)]
     return subprocess.Popen(
         cmd, env=_env(cache), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
@@ -507,7 +507,7 @@ print(r["rows"][0]["jstar"])
 
 
 def no_solve_compiles_nothing(work: Path) -> Row:
-    """``evaluate --no-solve`` on a cold cache with every J* shipped."""
+    """``evaluate`` (no solving) on a cold cache with every J* shipped."""
     cache = work / "cache"
     cc, log = _counting_compiler(work)
     proc = _py(
@@ -521,7 +521,7 @@ def no_solve_compiles_nothing(work: Path) -> Row:
     # the env's kernel is compiled to drive the policy; the NLP must not be
     ok = proc.returncode == 0 and not nlp and len(calls) <= 1
     return Row(
-        "evaluate --no-solve on a cold cache",
+        "evaluate (no solving) on a cold cache",
         ok,
         0,
         f"exit {proc.returncode}; NLP files: {len(nlp)}; compiler calls: {len(calls)} (kernel)",

@@ -17,7 +17,7 @@ import time
 from typing import Any
 
 from baselines.ocp import OcpOptions, ShiftOcp, heuristic_guess
-from gearshift_env.bench import cpu_model
+from gearshift_cli.bench import cpu_model
 from gearshift_env.files import write_json
 
 SOLVERS = ("ipopt", "ipopt-stages", "fatrop")

@@ -27,8 +27,8 @@ from typing import Any
 import numpy as np
 
 from baselines.multistart import multistart, stored_starts
+from gearshift_cli.bench import cpu_model
 from gearshift_env import sweep
-from gearshift_env.bench import cpu_model
 from gearshift_env.files import write_json
 
 POOL, POOL_STARTS, NODES = 1000, 16, (1, 8, 64)

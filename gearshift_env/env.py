@@ -15,11 +15,12 @@ from .model import state as S
 from .model.cost import MIN_TIME, Weights
 from .model.integrate import H_LASH, H_MAX
 from .model.params import Params, replace_nested
-from .model.phases import PHASES
+from .model.phases import LABELS
 from .model.scenario import Scenario, scenario_from
+from .model.schedule import DT, Schedule
 from .observation import N_OBS, OBS_LIMIT, control_box, observation
 from .ops import FLOAT
-from .simulator import Schedule, Simulator
+from .simulator import Simulator
 
 RANDOM_RANGES: dict[str, tuple[float, float]] = {
     "m_veh": (30_000.0, 45_000.0),  # kg
@@ -128,7 +129,7 @@ class GearshiftEnv(gym.Env[np.ndarray, np.ndarray]):
         timing: str = "fixed",
         schedule: Schedule | dict[str, Any] | None = None,
         weights: Weights | dict[str, Any] | None = None,
-        dt: float = 0.004,
+        dt: float = DT,
         h_max: float = H_MAX,
         h_lash: float = H_LASH,
         randomize: bool | dict[str, tuple[float, float]] = False,
@@ -255,7 +256,7 @@ class GearshiftEnv(gym.Env[np.ndarray, np.ndarray]):
     def _info(self, report: Any) -> dict[str, Any]:
         st = self.sim.state
         return {
-            "phase": _LABELS[st.phase],
+            "phase": LABELS[st.phase],
             "time": st.t,
             "time_in_phase": st.t_phase,
             "state": dict(zip(S.STATE_NAMES, st.z, strict=False)),  # z[9] is the fuel integral
@@ -265,6 +266,3 @@ class GearshiftEnv(gym.Env[np.ndarray, np.ndarray]):
             "cost": report.path_violation if report else 0.0,
             "limited": report.limited if report else dict.fromkeys(S.CONTROL_NAMES, False),
         }
-
-
-_LABELS = tuple(spec.label for spec in PHASES)

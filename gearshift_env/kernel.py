@@ -1,4 +1,4 @@
-"""The env step as compiled C, generated from the shared model (the fast path of issue 4).
+"""The env step as compiled C, generated from the shared model (the fast path).
 
 For each phase one CasADi Function composes what ``Simulator.step`` does in a step that stays
 inside that phase, from the same model functions: the action map (``observation.command``), the

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
+
 from .model import state as S
 from .model.params import Params
 from .model.phases import PHASES, genset_out
@@ -47,6 +49,11 @@ def action_of(u: Any, box: tuple[tuple[float, ...], tuple[float, ...]]) -> list[
     """The action whose ``command`` is the physical control ``u`` (unclipped inverse map)."""
     lo, hi = box
     return [2.0 * (float(u[i]) - lo[i]) / (hi[i] - lo[i]) - 1.0 for i in range(S.N_U)]
+
+
+def physical_to_action(u: Any, p: Params) -> np.ndarray:
+    """Map physical controls to the env's action in [-1, 1]^3 (clipped, float32)."""
+    return np.clip(action_of(u, control_box(p)), -1.0, 1.0).astype(np.float32)
 
 
 def observation(

@@ -4,7 +4,7 @@ Step size: ``gearshift_env.model.integrate.substeps`` (2 ms, 0.5 ms while the la
 its docstring gives the stiffness argument). The step-halving test of the suite shows that a full
 shift's end state and totals do not move beyond its stated tolerance.
 
-Timing (``Schedule``): ``"fixed"``: the phase durations of the jerk problems (params.md 2.8);
+Timing (``Schedule``): ``"fixed"``: the phase durations of the jerk problems (docs/model.md);
 each phase ends at its scheduled time and its boundary conditions are scored there.
 ``"event"``: the minimum-time problem: the torque phase ends when M_gs reaches zero, the
 backlash traverse when theta_bl reaches 0.99 beta/2 (both after their minimum durations, located
@@ -18,21 +18,24 @@ import copy
 import dataclasses
 import math
 import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from .codegen import compiler
+from .episode import BLOW_UP, REASONS, completion, score_phase_end, state_check_failure
 from .kernel import IN, N_DYNAMIC, N_IN, N_OUT, OUT, WEIGHT_FIELDS, step_kernel
 from .model import state as S
 from .model.actuators import limit_controls, limited_flags
 from .model.constraints import STATE_CHECKS, path_constraints
-from .model.cost import Weights, boundary_cost, path_cost, running_cost
+from .model.cost import Weights, path_cost, running_cost
 from .model.integrate import H_LASH, H_MAX, rk4_interval, substeps
 from .model.params import Params, validate
 from .model.phases import PHASES, Condition, Phase, PhaseSpec, enter, rhs
 from .model.scenario import Scenario, scenario_numbers, validate_scenario
+from .model.schedule import DT, Schedule
 from .observation import action_of, command, control_box
 from .ops import FLOAT
 from .steady import Boundary, shift_boundary
@@ -46,37 +49,6 @@ _Z_OUT, _Z_NEXT, _U_OUT = OUT["z"], OUT["z_next"], OUT["u"]
 _RESIDUALS, _MARGINS = OUT["residuals"], OUT["margins"]
 _LIM = OUT["limited"].start
 assert S.CONTROL_NAMES == ("u_mf", "u_wg", "P_gen")
-
-
-@dataclass(frozen=True, slots=True, kw_only=True)
-class Schedule:
-    """Phase timing of a shift (params.md 2.8, assumption A7)."""
-
-    mode: str = "fixed"  # "fixed" (jerk problems) or "event" (minimum-time problem)
-    durations: tuple[float, float, float, float] = (0.7, 0.3, 0.2, 0.4)  # s, fixed mode
-    min_durations: tuple[float, float, float, float] = (0.2, 0.3, 0.05, 0.05)  # s, event mode
-    t_max: float = 4.0  # s, time limit of an event-mode shift
-
-    def __post_init__(self) -> None:
-        if self.mode not in ("fixed", "event"):
-            raise ValueError(f"invalid schedule mode = {self.mode!r}: 'fixed' or 'event'")
-        for name in ("durations", "min_durations"):
-            values = getattr(self, name)
-            if len(values) != 4 or not all(isinstance(v, int | float) and v > 0 for v in values):
-                raise ValueError(f"invalid schedule {name} = {values!r}: four durations > 0")
-        if not self.t_max > sum(self.min_durations):
-            raise ValueError(f"invalid schedule t_max = {self.t_max!r}: below the minimums")
-
-    @property
-    def total(self) -> float:
-        """Nominal shift duration (fixed mode) [s]."""
-        return float(sum(self.durations))
-
-    def fixed_duration(self, phase: Phase) -> float | None:
-        """Duration a phase must last, or None if it ends on its conditions (event mode)."""
-        if self.mode == "fixed" or not PHASES[phase].free_duration:
-            return self.durations[phase] if self.mode == "fixed" else self.min_durations[phase]
-        return None
 
 
 @dataclass(slots=True)
@@ -144,9 +116,16 @@ def _finite(z: Any) -> bool:
         return False
 
 
+def _check_margins(margins: Sequence[float]) -> str | None:
+    """The state check that failed first (margins > 0: failed), or None."""
+    code = int(state_check_failure(np.asarray(margins, float)[:, None])[0])
+    return REASONS[code] if code else None
+
+
 def _check_state(z: list[float]) -> str | None:
     """A physical reason to end the shift, or None."""
-    return next((reason for reason, margin in STATE_CHECKS if margin(z, FLOAT) > 0), None)
+    margins = [margin(z, FLOAT) for _, margin in STATE_CHECKS]
+    return _check_margins(margins) if max(margins) > 0 else None
 
 
 class Simulator:
@@ -158,7 +137,7 @@ class Simulator:
         scenario: Scenario | None = None,
         schedule: Schedule | None = None,
         weights: Weights | None = None,
-        dt: float = 0.004,
+        dt: float = DT,
         h_max: float = H_MAX,
         h_lash: float = H_LASH,
         backend: str = "auto",
@@ -382,7 +361,7 @@ class Simulator:
         obs = None
         if out[_FINITE] - out[_FINITE] != 0.0:  # NaN or inf
             jerk = fuel = viol = 0.0
-            cost = self._fail("numerical blow-up (non-finite state)")
+            cost = self._fail(BLOW_UP)
         else:
             jerk, fuel, cost, viol = out[_JERK], out[_FUEL], out[_COST], out[_VIOL]
             self._advance(out[_Z_OUT], self.dt, jerk, fuel, cost)
@@ -395,9 +374,7 @@ class Simulator:
                 obs = self._obs_views[1]
         st.u = u1
         margins = out[_MARGINS]
-        reason = None
-        if max(margins) > 0:
-            reason = next(r for (r, _), m in zip(STATE_CHECKS, margins, strict=True) if m > 0)
+        reason = _check_margins(margins) if max(margins) > 0 else None
         cost += self._step_end(viol, reason)
         return StepReport(
             u1,
@@ -479,18 +456,14 @@ class Simulator:
         """
         st = self.state
         st.phase_end_states.append(list(st.z))
-        scaled = []
         if values is None:
-            residuals = self._residuals(spec, st.z, u)
-        else:
-            residuals = list(zip(spec.end_conditions, values, strict=True))
-        for cond, value in residuals:
+            values = [v for _, v in self._residuals(spec, st.z, u)]
+        for cond, value in zip(spec.end_conditions, values, strict=True):
             st.residuals[f"{spec.phase.name.lower()}.{cond.name}"] = value
-            v = cond.violation(value)
-            scaled.append(v / cond.tol)
-            if cond.gross(v) and st.failure is None:
-                st.failure = f"{cond.name} missed at the end of the {spec.label} phase"
-        penalty = boundary_cost(scaled, self.weights)
+        end = score_phase_end(spec, values, self.weights)
+        if end.failure and st.failure is None:
+            st.failure = REASONS[int(end.failure)]
+        penalty = float(end.penalty)
         st.totals[spec.phase].boundary += penalty
         st.totals[spec.phase].cost += penalty
         if st.failure is not None:
@@ -522,11 +495,7 @@ class Simulator:
         st = self.state
         success = st.done and st.failure is None
         met = success and all(_within_tol(k, v) for k, v in st.residuals.items())
-        reason = st.failure or (
-            ("completed" if met else "completed, boundary conditions missed")
-            if success
-            else "not finished"
-        )
+        reason = st.failure or completion(success, met)
         per_phase = {spec.label: dataclasses.asdict(st.totals[spec.phase]) for spec in PHASES}
         return {
             "success": bool(success),

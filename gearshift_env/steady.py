@@ -1,4 +1,4 @@
-"""Steady operating points: the computed start and target states of a scenario (issue 2, item 3).
+"""Steady operating points: the computed start and target states of a scenario.
 
 A shift starts and ends stationary ([P] eq. 28, xdot(t0) = xdot(tf) = 0) with u_wg = 0 and
 P_gen = 0 (charge sustaining). For a given engine speed and engaged gear, Newton's method on the

@@ -1,10 +1,9 @@
-"""``Gearshift-v0`` natively batched: N shifts stepped by one compiled call per step (issue 4).
+"""``Gearshift-v0`` natively batched: N shifts stepped by one compiled call per step.
 
 ``gym.make_vec("Gearshift-v0", num_envs=N, vectorization_mode="vector_entry_point")`` builds a
 ``GearshiftVectorEnv``. Each env is the single env's problem: the same compiled step
 (``kernel``) advances every env in its own phase and scenario in one C loop; what a step costs
-and when a phase ends follow the same rules as ``Simulator`` (the boundary conditions scored by
-``Condition.violation`` / ``Condition.gross`` and ``cost.boundary_cost``, here over arrays), so
+and when a phase ends follow ``episode``'s rules, the same ``Simulator`` applies to one env, so
 a batch of envs gives the single env's trajectories (a test checks it against
 ``SyncVectorEnv``).
 
@@ -30,30 +29,17 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from .env import GearshiftEnv, draw_feasible, observe
+from .episode import BLOW_UP_CODE, REASONS, completion, score_phase_end, state_check_failure
 from .kernel import IN, N_DYNAMIC, N_IN, N_OUT, OUT, WEIGHT_FIELDS, observation_rows, step_kernel
 from .model import state as S
-from .model.constraints import STATE_CHECKS
-from .model.cost import boundary_cost
-from .model.phases import PHASES, Phase
+from .model.cost import path_cost
+from .model.phases import LABELS, PHASES, Phase
 from .model.scenario import Scenario, scenario_numbers, scenario_of
 from .observation import N_OBS, observation
-from .ops import FLOAT, NUMPY
+from .ops import FLOAT
 from .simulator import Simulator, whole_step_phase_ends
 
-_LABELS = np.array([spec.label for spec in PHASES], dtype=object)
-# failure reasons by code (0: none): blow-up, the state checks, then the gross misses per phase
-_REASONS = (
-    "",
-    "numerical blow-up (non-finite state)",
-    *(reason for reason, _ in STATE_CHECKS),
-    *(
-        f"{c.name} missed at the end of the {spec.label} phase"
-        for spec in PHASES
-        for c in spec.end_conditions
-    ),
-)
-_BLOW_UP, _CHECK0 = 1, 2
-_GROSS0 = 2 + len(STATE_CHECKS)
+_LABELS = np.array(LABELS, dtype=object)
 
 
 class GearshiftVectorEnv(VectorEnv):
@@ -222,17 +208,13 @@ class GearshiftVectorEnv(VectorEnv):
                 at = ends & (phase == spec.phase)
                 if not at.any():
                     continue
-                values = out[OUT["residuals"].start :, at]
-                scaled, code = [], np.zeros(int(at.sum()), np.int64)
-                for j, cond in enumerate(spec.end_conditions):
-                    v = cond.violation(values[j], NUMPY)
-                    scaled.append(v / cond.tol)
-                    self._within[at] &= v <= cond.tol
-                    code[(code == 0) & cond.gross(v)] = _GROSS0 + _gross_index(spec.phase, j)
-                cost[at] += boundary_cost(scaled, w)
-                gross[at] = code
+                values = out[OUT["residuals"].start :, at][: len(spec.end_conditions)]
+                end = score_phase_end(spec, values, w)
+                self._within[at] &= end.within
+                cost[at] += end.penalty
+                gross[at] = end.failure
         blown = active & ~finite
-        self._reason[blown] = _BLOW_UP
+        self._reason[blown] = BLOW_UP_CODE
         self._reason[gross > 0] = gross[gross > 0]
         failed = blown | (gross > 0)
         advance = ends & ~failed & (phase < Phase.ACCEL)
@@ -254,10 +236,10 @@ class GearshiftVectorEnv(VectorEnv):
         for i in np.flatnonzero(blown):  # the old state with the new controls, as the env does
             self._obs[i] = self._observe(int(i))
         viol = np.where(finite, out[OUT["violation"].start], 0.0)
-        cost += w.path * viol * dt
-        broken = finite & ~failed & ~success & (out[OUT["margins"]] > 0).any(axis=0)
-        if broken.any():
-            self._reason[broken] = _CHECK0 + np.argmax(out[OUT["margins"], broken] > 0, axis=0)
+        cost += path_cost(viol, dt, w)
+        check = state_check_failure(out[OUT["margins"]])
+        broken = finite & ~failed & ~success & (check > 0)
+        self._reason[broken] = check[broken]
         failed |= broken
         cost += np.where(failed, w.failure, 0.0)
         jerk = np.where(finite, out[OUT["jerk"].start], 0.0)
@@ -332,9 +314,9 @@ class GearshiftVectorEnv(VectorEnv):
         info.update({f"_{k}": every for k in list(info)})
         if done is not None and done.any():
             success = done & (self._reason == 0)
-            reason = np.array([_REASONS[r] for r in self._reason], dtype=object)
+            reason = np.array([REASONS[r] for r in self._reason], dtype=object)
             reason[success] = np.where(
-                self._within[success], "completed", "completed, boundary conditions missed"
+                self._within[success], completion(True, True), completion(True, False)
             )
             info["shift"] = {
                 "success": success,
@@ -367,7 +349,3 @@ def training_pool(n: int, pool_seed: int = 0) -> list[Scenario]:
 def _rows(mask: np.ndarray, like: np.ndarray) -> np.ndarray:
     """``mask`` over envs, shaped to broadcast against ``like`` (N, ...)."""
     return mask.reshape(mask.shape + (1,) * (like.ndim - 1))
-
-
-def _gross_index(phase: int, j: int) -> int:
-    return sum(len(spec.end_conditions) for spec in PHASES[:phase]) + j

@@ -3,9 +3,8 @@
 # (results/agents/*) on evaluation protocol 1 and
 # print the overview the README shows. J* comes from results/jstar/, the protocol's optima as
 # shipped (valid while the model and OCP sources are those they were solved with: the file names
-# carry that hash); a J* missing there is solved into it first (up to 6 minutes for each
-# scenario). Extra arguments go to every `gearshift evaluate` (--no-solve: flag a missing J*
-# instead of solving it).
+# carry that hash); a J* missing there is flagged, not solved. Extra arguments go to every
+# `gearshift evaluate` (--solve: solve a missing J* into results/jstar, up to 6 min each).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export MPLBACKEND=Agg OMP_NUM_THREADS=1

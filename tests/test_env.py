@@ -153,7 +153,7 @@ def test_min_time_mode_truncates_at_the_time_limit():
     env = gym.make("GearshiftMinTime-v0", schedule={"t_max": 1.2})
     env.reset(seed=0)
     hold = env.unwrapped.sim.boundary.start.u
-    from baselines.heuristic import physical_to_action
+    from gearshift_env.observation import physical_to_action
 
     action = physical_to_action(hold, env.unwrapped.params)
     for _ in range(400):

@@ -1,4 +1,4 @@
-"""The compiled env step and the batched vector env against the Python reference (issue 4)."""
+"""The compiled env step and the batched vector env against the Python reference."""
 
 from __future__ import annotations
 
@@ -13,7 +13,8 @@ from gymnasium.vector import AutoresetMode
 import gearshift_env  # noqa: F401
 from baselines.heuristic import HeuristicPolicy, record_actions
 from gearshift_env.kernel import IN, OUT
-from gearshift_env.simulator import Schedule, Simulator
+from gearshift_env.model.schedule import Schedule
+from gearshift_env.simulator import Simulator
 
 RANDOMISED = {"m_veh": 35_000.0, "grade": 0.008, "backlash_deg": 33.0, "w_e0": 150.0}
 
@@ -221,7 +222,7 @@ def test_vector_env_seeding_spaces_and_bad_input():
 def test_bench_command_runs_and_reports_every_peer(tmp_path):
     """``gearshift bench`` end to end at a tiny size (no timing is asserted: speed is measured
     by the benchmark itself, against peers in the same run)."""
-    from gearshift_env.cli import main
+    from gearshift_cli.main import main
 
     out = tmp_path / "bench.json"
     assert (

@@ -1,5 +1,5 @@
 """The store: atomic writes, checked entries, locks, builds that die with their parent, and
-keys that follow the code (issue 20)."""
+keys that follow the code."""
 
 from __future__ import annotations
 
@@ -134,4 +134,4 @@ def test_the_key_of_an_optimum_covers_the_modules_it_imports():
 
     closure = set(import_closure("baselines.ocp"))
     assert {"gearshift_env.steady", "gearshift_env.model.engine", "baselines.heuristic"} <= closure
-    assert "agents.train" not in closure and "gearshift_env.cli" not in closure
+    assert "agents.train" not in closure and "gearshift_cli.main" not in closure

@@ -1,4 +1,5 @@
-"""The model: steady states against params.md, backend agreement, RK4 order, bad parameters."""
+"""The model: steady states against the reference values, backend agreement, RK4 order, bad
+parameters."""
 
 from __future__ import annotations
 
@@ -21,7 +22,7 @@ from gearshift_env.model.scenario import Scenario, scenario_from
 from gearshift_env.ops import FLOAT, NUMPY
 from gearshift_env.steady import shift_boundary, steady_state
 
-# params.md 2.6: the [S2] start state [w_e, p_im, p_em, w_tc, w_tr, net twist, w_w].
+# the public truck up-shift example's start state [w_e, p_im, p_em, w_tc, w_tr, net twist, w_w].
 S2_START = (
     146.6246256369727,
     154632.4273348582,
@@ -38,7 +39,7 @@ def test_start_state_reproduces_s2(params, scenario):
     z = start.z
     got = (z[S.W_E], z[S.P_IM], z[S.P_EM], z[S.W_TC], z[S.W_TR], z[S.TH_TW] - z[S.TH_BL], z[S.W_W])
     np.testing.assert_allclose(got, S2_START, rtol=2e-7)
-    # params.md 4.3: the equilibrium controls u_f = 53.433 mg/cycle, u_wg = 0, P_gen = 0.
+    # its equilibrium controls u_f = 53.433 mg/cycle, u_wg = 0, P_gen = 0.
     assert start.u[S.U_MF] == pytest.approx(53.433, abs=1e-3)
     assert start.u[S.U_WG] == 0.0 and start.u[S.P_GEN] == 0.0
     # the backlash rests at the right contact

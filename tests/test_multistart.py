@@ -131,7 +131,7 @@ def test_a_multistart_keeps_every_start_resumes_and_stores_its_best(tmp_path, mo
     ],
 )
 def test_gearshift_jstar_refuses_bad_input_with_one_line(args, message, capsys):
-    from gearshift_env.cli import main
+    from gearshift_cli.main import main
 
     assert main(["jstar", *args]) == 2
     err = capsys.readouterr().err

@@ -10,7 +10,7 @@ import pytest
 from baselines.heuristic import HeuristicController
 from baselines.multiphase import NlpResult
 from baselines.ocp import (
-    ENV_DT,
+    DT,
     Z_SCALE,
     OcpOptions,
     ShiftOcp,
@@ -50,13 +50,13 @@ def test_env_rollout_is_a_feasible_point_of_the_transcription(min_jerk_ocp):
     constraint to round-off, and the OCP objective equals the env's running cost: the NumPy
     simulator and the CasADi transcription integrate the same equations on the same grid."""
     ocp = min_jerk_ocp
-    t, z, u, phase = simulate_heuristic(ocp.params, ocp.scenario, ocp.schedule, ENV_DT)
+    t, z, u, phase = simulate_heuristic(ocp.params, ocp.scenario, ocp.schedule, DT)
     x = ocp.guess_from_trajectory(t, z, u, phase)
     f, rows = ocp.evaluate(x)
     for kind, viol in rows.items():
         if "shooting" in kind or "linkage" in kind or kind.startswith("start"):
             assert viol.max(initial=0.0) < 1e-8, kind
-    sim = Simulator(ocp.params, ocp.scenario, ocp.schedule, weights=MIN_JERK, dt=ENV_DT)
+    sim = Simulator(ocp.params, ocp.scenario, ocp.schedule, weights=MIN_JERK, dt=DT)
     ctl = HeuristicController(ocp.params, ocp.scenario, ocp.schedule)
     running = 0.0
     while not sim.state.done:
@@ -72,7 +72,7 @@ def test_the_stage_wise_nlp_is_the_same_problem(min_jerk_ocp):
     and duration link met to round-off, and the same trajectories read back."""
     ocp = min_jerk_ocp
     staged = ShiftOcp(options=dataclasses.replace(ocp.options, solver="ipopt-stages"))
-    t, z, u, phase = simulate_heuristic(ocp.params, ocp.scenario, ocp.schedule, ENV_DT)
+    t, z, u, phase = simulate_heuristic(ocp.params, ocp.scenario, ocp.schedule, DT)
     x, xs = (o.guess_from_trajectory(t, z, u, phase) for o in (ocp, staged))
     (f, rows), (fs, rows_s) = ocp.evaluate(x), staged.evaluate(xs)
     assert fs == pytest.approx(f, rel=1e-12) and len(xs) > len(x)
@@ -136,7 +136,7 @@ def test_refined_grid_embeds_the_coarse_one(min_jerk_ocp):
     coarse = min_jerk_ocp
     grid = coarse.options.grid.refined()
     fine = ShiftOcp(options=OcpOptions(problem="min-jerk", compiled=False, grid=grid))
-    t, z, u, phase = simulate_heuristic(coarse.params, coarse.scenario, coarse.schedule, ENV_DT)
+    t, z, u, phase = simulate_heuristic(coarse.params, coarse.scenario, coarse.schedule, DT)
     x = coarse.guess_from_trajectory(t, z, u, phase)
     zs, us, durations = [], [], []
     for ph, block in zip(coarse.nlp.unpack(x, coarse.p), fine.nlp.blocks, strict=True):
@@ -159,7 +159,7 @@ def test_refined_grid_embeds_the_coarse_one(min_jerk_ocp):
 
 def test_solution_file_round_trip(min_jerk_ocp, tmp_path):
     ocp = min_jerk_ocp
-    t, z, u, phase = simulate_heuristic(ocp.params, ocp.scenario, ocp.schedule, ENV_DT)
+    t, z, u, phase = simulate_heuristic(ocp.params, ocp.scenario, ocp.schedule, DT)
     x = ocp.guess_from_trajectory(t, z, u, phase)
     sol = ocp._solution(_result_at(ocp, x, "not solved (a guess)"))
     path = tmp_path / "guess.npz"
@@ -304,7 +304,7 @@ def test_cached_solve_resumes_without_solving_again(min_jerk_ocp, tmp_path, monk
 
     def fake_solve(ocp, guess=None, warm=None):
         calls.append(ocp.options)
-        t, z, u, phase = simulate_heuristic(ocp.params, ocp.scenario, ocp.schedule, ENV_DT)
+        t, z, u, phase = simulate_heuristic(ocp.params, ocp.scenario, ocp.schedule, DT)
         x = ocp.guess_from_trajectory(t, z, u, phase)
         res = _result_at(ocp, x, "Maximum_Iterations_Exceeded", iterations=400)
         return ocp._solution(res)
@@ -395,7 +395,7 @@ def test_a_failed_optimal_cost_is_rescued_at_a_larger_budget(tmp_path, monkeypat
 
     def fake_solve(ocp, guess=None, warm=None):
         budgets.append(ocp.options.max_iter)
-        t, z, u, phase = simulate_heuristic(ocp.params, ocp.scenario, ocp.schedule, ENV_DT)
+        t, z, u, phase = simulate_heuristic(ocp.params, ocp.scenario, ocp.schedule, DT)
         x = ocp.guess_from_trajectory(t, z, u, phase)
         rescued = ocp.options.max_iter == expert.RESCUE_MAX_ITER
         status = "Solve_Succeeded" if rescued else "Maximum_Iterations_Exceeded"

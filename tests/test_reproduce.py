@@ -10,13 +10,13 @@ import pytest
 
 from baselines import reproduce as R
 from baselines.multiphase import NlpResult
-from baselines.ocp import ENV_DT, OcpOptions, ShiftOcp, Solution, simulate_heuristic
+from baselines.ocp import DT, OcpOptions, ShiftOcp, Solution, simulate_heuristic
 
 
 def _stand_in(problem: str, fuel_scale: float = 1.0) -> Solution:
     """A 'solution' read from a heuristic rollout (the writers only need its data)."""
     ocp = ShiftOcp(options=OcpOptions(problem=problem, compiled=False))
-    t, z, u, phase = simulate_heuristic(ocp.params, ocp.scenario, ocp.schedule, ENV_DT)
+    t, z, u, phase = simulate_heuristic(ocp.params, ocp.scenario, ocp.schedule, DT)
     x = ocp.guess_from_trajectory(t, z, u, phase)
     res = NlpResult(
         x, np.zeros(len(ocp.nlp.lbg)), np.zeros_like(x), 1.0, "Solve_Succeeded", True, 1, 0.0, 0.0

@@ -135,7 +135,7 @@ def test_training_seeds_run_as_tasks_with_a_run_folder_each(cluster, tmp_path):
     pytest.importorskip("stable_baselines3")
     import json
 
-    from gearshift_env.cli import main
+    from gearshift_cli.main import main
 
     args = ["train", "--algo", "ppo", "--env", "Gearshift-v0", "--num-envs", "2"]
     args += ["--hyperparameters", '{"n_steps": 64, "batch_size": 64, "n_epochs": 1}']

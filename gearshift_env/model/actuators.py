@@ -1,4 +1,4 @@
-"""What an engine controller enforces on the commanded controls ([P] eq. 29, params.md 2.8).
+"""What an engine controller enforces on the commanded controls ([P] eq. 29).
 
 The env applies, and the OCP constrains, the same map from a command to the applied control:
 the wastegate and the generator torque are rate limited (|du_wg/dt| <= c_wg,

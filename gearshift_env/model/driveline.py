@@ -1,4 +1,4 @@
-"""Driveline with a smooth backlash: [P] eqs. (7)-(23), params.md 2.5 and 2.7."""
+"""Driveline with a smooth backlash: [P] eqs. (7)-(23); the switch location: docs/model.md."""
 
 from __future__ import annotations
 

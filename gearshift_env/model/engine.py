@@ -1,4 +1,4 @@
-"""Mean-value diesel engine and generator: [P] eqs. (1)-(5) and (27), params.md 2.2.
+"""Mean-value diesel engine and generator: [P] eqs. (1)-(5) and (27).
 
 Backend-agnostic: every function takes an ``ops`` namespace (see ``gearshift_env.ops``). Three
 numerical floors keep the model total outside its physical range (they are inactive on every
@@ -197,7 +197,7 @@ def engine(
 
 
 def generator_shaft_power(p_gen: Any, w_e: Any, g: Generator, ops: Any) -> Any:
-    """Mechanical shaft power P_mech [W] of the bidirectional loss model (params.md 2.2)."""
+    """Mechanical shaft power P_mech [W] of the bidirectional loss model ([P] eq. 5)."""
     g1, g2, g3, g4, g5, g6, g7 = g.g
     a1 = g1 * w_e**2 + g2 * w_e + g3
     a2 = g4 * w_e**2 + g5 * w_e + g6

@@ -25,11 +25,11 @@ H_LASH = 0.00025  # s, RK4 substep of the backlash traverse
 def substeps(spec: PhaseSpec, length: float, h_max: float = H_MAX, h_lash: float = H_LASH) -> int:
     """Number of RK4 substeps for a stretch of a phase (the step-size rule of env and OCP).
 
-    h_max = 2 ms keeps h |lambda| <= 0.6 for the genset and driveline eigenvalues (params.md
-    4.3: |lambda| <= 275 1/s). Crossing the lash, theta_bl hits the contact edge at up to
-    ~5 rad/s, where kappa falls from 1 to 0 within ~1e-3 rad: the local eigenvalue
+    h_max = 2 ms keeps h |lambda| <= 0.6 for the genset and driveline eigenvalues
+    (|lambda| <= 275 1/s, docs/numerics.md). Crossing the lash, theta_bl hits the contact edge at
+    up to ~5 rad/s, where kappa falls from 1 to 0 within ~1e-3 rad: the local eigenvalue
     (dkappa/dtheta) * drive reaches ~3e3 1/s, and at h = 2 ms RK4 lands on a false, deeply
-    penetrated contact (numerics-and-benchmarks.md 4.4). At h_lash = 0.5 ms a given shift is
+    penetrated contact (docs/numerics.md). At h_lash = 0.5 ms a given shift is
     converged, but an optimum solved at that step is not (its J* is 4.8 % below the same controls
     replayed at finer steps: the OCP finds the step's error); h_lash = 0.25 ms.
     """

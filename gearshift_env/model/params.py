@@ -1,9 +1,10 @@
-"""Model parameters as frozen, typed dataclasses (params.md sections 2.3, 2.4, 2.6 to 2.8).
+"""Model parameters as frozen, typed dataclasses (every field and its source: docs/parameters.md).
 
-The default values are the rounded [S2] set of params.md (the one whose up-shift start state is an
-exact steady state); ``full_precision_engine()`` gives the [S3] LiU-D-El set. Units are SI unless a
-comment says otherwise. Variants are made with :func:`dataclasses.replace`; :func:`validate`
-checks a parameter set and raises ``ValueError`` naming the offending field.
+The default values are the rounded set of the public truck up-shift example (the one whose
+up-shift start state is an exact steady state); ``full_precision_engine()`` gives the LiU-D-El
+set. Units are SI unless a comment says otherwise. Variants are made with
+:func:`dataclasses.replace`; :func:`validate` checks a parameter set and raises ``ValueError``
+naming the offending field.
 """
 
 from __future__ import annotations
@@ -68,7 +69,7 @@ class Engine:
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class Generator:
-    """Bidirectional generator loss model (params.md 2.2)."""
+    """Bidirectional generator loss model ([P] eq. 5)."""
 
     g: tuple[float, float, float, float, float, float, float] = (
         2.1584e-6,
@@ -79,13 +80,13 @@ class Generator:
         0.8229,
         360.3522,
     )
-    subtract_no_load_loss: bool = True  # [S2]: P_mech(0) = 0 (assumption A9)
+    subtract_no_load_loss: bool = True  # as the public example: P_mech(0) = 0
     switch_gain: float = 0.005  # 1/W, tanh gain of the generating/motoring switch
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class Driveline:
-    """Transmission, final drive and driveshaft ([P] eqs. 12-23, params.md 2.6)."""
+    """Transmission, final drive and driveshaft ([P] eqs. 12-23)."""
 
     i_fd: float = 2.7  # -, final drive
     k_ds: float = 110_000.0  # N m/rad, driveshaft stiffness
@@ -98,7 +99,7 @@ class Driveline:
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class Vehicle:
-    """Wheel and road load ([P] eqs. 15, 16 with the rolling term added, params.md 2.6)."""
+    """Wheel and road load ([P] eqs. 15, 16 with the rolling term added)."""
 
     r_w: float = 0.5715  # m
     j_w: float = 13_140.0 - 40_000.0 * 0.5715**2  # kg m^2, so that J_veh = 13 140 at 40 t
@@ -111,7 +112,7 @@ class Vehicle:
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class Backlash:
-    """Smooth backlash switch kappa ([P] eqs. 10, 11; params.md 2.7)."""
+    """Smooth backlash switch kappa ([P] eqs. 10, 11)."""
 
     psi1: float = 1000.0  # 1/rad
     psi2: float = 10.0  # -
@@ -120,7 +121,7 @@ class Backlash:
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class Limits:
-    """Box, path and rate limits ([P] eq. 29; params.md 2.4, 2.8)."""
+    """Box, path and rate limits ([P] eq. 29)."""
 
     u_mf: tuple[float, float] = (0.0, 150.0)  # mg/cycle
     u_wg: tuple[float, float] = (0.0, 1.0)  # -
@@ -130,7 +131,7 @@ class Limits:
     p_em: tuple[float, float] = (88_000.0, 4.0e5)  # Pa
     w_tc: tuple[float, float] = (495.0, 15_000.0)  # rad/s
     theta_net: tuple[float, float] = (-0.7854, 0.7854)  # rad, net driveshaft twist
-    w_w_rel: tuple[float, float] = (0.6, 1.05)  # x omega_w(t0); [S2]: 6 ... 10 rad/s
+    w_w_rel: tuple[float, float] = (0.6, 1.05)  # x omega_w(t0); the public example: 6 ... 10 rad/s
     bsr: tuple[float, float] = (0.15, 1.1)  # -
     p_ice_max: float = 205_000.0  # W
     c: tuple[float, float, float, float, float, float] = (
@@ -158,7 +159,7 @@ class Params:
 
 
 def full_precision_engine() -> Engine:
-    """The [S3] LiU-D-El full-precision engine set (params.md 2.3, PUBLIC)."""
+    """The LiU-D-El package's full-precision engine set (docs/parameters.md)."""
     return Engine(
         j_tc=1.869540430286112e-4,
         v_im=0.014327560284128137,

@@ -2,8 +2,9 @@
 
 One state vector in every phase (``state.py``). The table ``PHASES`` says, per phase, which gear
 couples the genset to the driveline (or none, in neutral), whether the backlash moves, which
-boundary conditions hold at the phase end (eq. 28, corrected in params.md 5) and what happens to
-the state when the phase starts. The simulator, the env and the OCP all read this one table.
+boundary conditions hold at the phase end (eq. 28, as corrected in docs/model.md) and what
+happens to the state when the phase starts. The simulator, the env and the OCP all read this
+one table.
 """
 
 from __future__ import annotations
@@ -185,10 +186,16 @@ PHASES: tuple[PhaseSpec, ...] = (
         True,
     ),
 )
+LABELS: tuple[str, ...] = tuple(spec.label for spec in PHASES)  # the env's info["phase"]
+
+
+def phase_of_label(label: str) -> Phase:
+    """The phase an env's ``info["phase"]`` names."""
+    return Phase(LABELS.index(label))
 
 
 def enter(spec: PhaseSpec, z: Any, p: Params, sc: Scenario, ops: Any) -> Any:
-    """The state map at the start of a phase (params.md 5).
+    """The state map at the start of a phase (docs/model.md).
 
     At the start of 3a the backlash jumps to -0.6 beta/2 ([P] eq. 28) and theta_tw moves by the
     same amount, so that the net shaft twist theta_tw - theta_bl stays continuous.

@@ -10,10 +10,10 @@ from .params import PI, Params
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class Scenario:
-    """One up-shift to solve or to drive (params.md 2.6 defaults: the [S2] 20 km/h shift).
+    """One up-shift to solve or to drive (the defaults: the 20 km/h shift of docs/parameters.md).
 
     ``backlash_deg`` is the lash size in degrees on the side named by ``backlash_side``:
-    ``"crank"`` (default, params.md 2.7 option B: referred to the wheel side by i_g2 i_fd) or
+    ``"crank"`` (default, docs/model.md: referred to the wheel side by i_g2 i_fd) or
     ``"wheel"`` (option A: the value of [P] Fig. 4 used directly as beta).
     """
 
@@ -35,7 +35,7 @@ class Scenario:
         return self.w_e0 / (self.i_g1 * p.driveline.i_fd)
 
     def w_e_final(self) -> float:
-        """Engine speed after the shift [rad/s]: omega_e0 i_g2 / i_g1 (params.md 2.6)."""
+        """Engine speed after the shift [rad/s]: omega_e0 i_g2 / i_g1."""
         return self.w_e0 * self.i_g2 / self.i_g1
 
     def j_veh(self, p: Params) -> float:

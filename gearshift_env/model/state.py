@@ -1,7 +1,7 @@
-"""One state vector for every phase (design.md): names, indices and units.
+"""One state vector for every phase: names, indices and units.
 
 x = [w_e, p_im, p_em, w_tc, w_tr, theta_tw, theta_bl, w_w, E_gen, m_fuel]. The first nine are the
-physical states of params.md 2.1 (E_gen is the integral (6)); ``m_fuel`` is the fuel-mass
+physical states of [P] (E_gen is the integral (6)); ``m_fuel`` is the fuel-mass
 quadrature of eq. (26), carried in the same vector so that one RK4 integrates all of them.
 """
 

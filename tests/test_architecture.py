@@ -1,0 +1,60 @@
+"""The import graph runs one way: gearshift_env -> baselines -> agents -> gearshift_cli.
+
+Read from the source (every import statement, also those inside functions): the env never
+imports the training or optimal-control code, and nothing imports the command line.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+LAYERS = ("gearshift_env", "baselines", "agents", "gearshift_cli")  # bottom to top
+
+
+def _imports(path: Path, package: str | None = None) -> set[str]:
+    """The top-level packages of the project a module of ``package`` (default: the folder
+    under the repository it lies in) imports, relative imports resolved."""
+    package = package or path.relative_to(ROOT).parts[0]
+    found: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            found.update(alias.name.split(".")[0] for alias in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            found.add(package if node.level else (node.module or "").split(".")[0])
+    return found & set(LAYERS)
+
+
+def _modules(package: str) -> list[Path]:
+    return sorted((ROOT / package).rglob("*.py"))
+
+
+@pytest.mark.parametrize("package", LAYERS)
+def test_each_package_imports_only_the_packages_below_it(package):
+    allowed = set(LAYERS[: LAYERS.index(package) + 1])
+    wrong = {
+        str(p.relative_to(ROOT)): sorted(_imports(p) - allowed)
+        for p in _modules(package)
+        if _imports(p) - allowed
+    }
+    assert not wrong, f"imports against the data flow: {wrong}"
+
+
+def test_nothing_imports_the_command_line():
+    users = [
+        str(p.relative_to(ROOT))
+        for package in LAYERS[:-1]
+        for p in _modules(package)
+        if "gearshift_cli" in _imports(p)
+    ]
+    assert not users and _modules("gearshift_cli"), users
+
+
+def test_the_reader_sees_relative_and_function_level_imports(tmp_path):
+    """The check itself can fail: a relative import and one inside a function are seen."""
+    probe = tmp_path / "probe.py"
+    probe.write_text("from . import ops\n\ndef f():\n    from agents import train\n")
+    assert _imports(probe, "gearshift_env") == {"gearshift_env", "agents"}
