@@ -269,24 +269,31 @@ def evaluate(
     out: str | Path | None = None,
     plots: bool = True,
     solve: bool = True,
+    progress: Callable[[str], None] | None = None,
 ) -> dict[str, Any]:
     """Run the protocol for one policy; write ``results.csv``, ``results.md``, ``summary.json``
     and, with ``plots``, an overlay of each shift on its optimum into ``out``. Without
-    ``solve`` a J* not cached yet is not solved: its scenario is flagged like an unsolved one."""
+    ``solve`` a J* not cached yet is not solved: its scenario is flagged like an unsolved one.
+    ``progress`` is told each scenario's outcome as it is scored."""
     from baselines.expert import jstar as optimum
 
     rows: list[dict[str, Any]] = []
     episodes: dict[str, tuple[Episode, Any]] = {}
-    for name, sc in scenarios(which):
+    chosen = scenarios(which)
+    for k, (name, sc) in enumerate(chosen, 1):
         jstar = optimum(sc, jstar_folder, solve) or _NOT_SOLVED
         solved = bool(jstar.stats.success)
         if spec.needs_jstar and not solved:
             rows.append(_row(name, sc, None, jstar, solved))
-            continue
-        env = gym.make("Gearshift-v0", scenario=_scenario_dict(sc))
-        ep = run_episode(env, spec.make(env, jstar))
-        episodes[name] = (ep, jstar)
-        rows.append(_row(name, sc, ep, jstar, solved))
+        else:
+            env = gym.make("Gearshift-v0", scenario=_scenario_dict(sc))
+            ep = run_episode(env, spec.make(env, jstar))
+            episodes[name] = (ep, jstar)
+            rows.append(_row(name, sc, ep, jstar, solved))
+        if progress is not None:
+            r = rows[-1]
+            scored = f"J {r['J']:.4g}, gap {100 * r['gap']:+.1f} %" if solved else "no J*"
+            progress(f"{k}/{len(chosen)} {name}: {scored}")
     summary = _summarise(spec.name, rows)
     if out is not None:
         folder = Path(out)

@@ -152,7 +152,16 @@ def fig4_kappa(out: Path, params: Params) -> None:
     ax.set(
         xlabel="theta_bl [rad]", ylabel="kappa [-]", title="Fig. 4: backlash switch, psi1 = 1000"
     )
-    ax.legend()
+    ax.legend(loc="upper left")
+    # the two psi2 differ within a few mrad of the contact: an inset at +beta/2
+    zoom = ax.inset_axes((0.62, 0.35, 0.35, 0.5))
+    near = np.abs(theta - beta / 2) <= 0.008
+    for k in curves.values():
+        zoom.plot(theta[near] - beta / 2, k[near])
+    zoom.axvline(0.0, color="0.6", lw=0.7, ls=":")
+    zoom.set_xlabel("theta_bl - beta/2 [rad]", fontsize=7)
+    zoom.tick_params(labelsize=6)
+    zoom.set_title("at the contact", fontsize=7)
     save_figure(fig, out / "fig4_kappa.png")
     _write_csv(
         out / "fig4_kappa.csv",

@@ -235,15 +235,22 @@ def run(
     sb3: bool = True,
     ppo_steps: int = 4096,
     sac_steps: int = 1000,
+    progress: Callable[[str], None] = lambda line: None,
 ) -> dict[str, Any]:
-    """All the benchmarks; the returned dict is what ``--out`` writes."""
+    """All the benchmarks; the returned dict is what ``--out`` writes. ``progress`` is told
+    which part starts."""
+    progress("the heuristic's shift, the kernel's build")
     shift = shift_actions()
     result: dict[str, Any] = {"versions": versions(), "steps_per_shift": len(shift)}
     result["kernel"] = kernel_build()
+    progress(f"single env against Pendulum-v1 (best of {repeat})")
     result["single"] = bench_single(shift, shifts, repeat)
+    progress(f"batched env at N = {', '.join(map(str, sizes))} (best of {repeat})")
     result["batched"] = bench_batched(shift, sizes, repeat)
+    progress("memory")
     result["memory"] = bench_memory(max(sizes))
     if sb3:
+        progress("SB3 PPO and SAC frames/s")
         try:
             result["sb3"] = bench_sb3(ppo_steps, sac_steps)
         except ImportError as exc:

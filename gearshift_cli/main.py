@@ -96,6 +96,11 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _stderr(line: str) -> None:
+    """Progress of a long command, on stderr (stdout keeps the result)."""
+    print(f"  {line}", file=sys.stderr, flush=True)
+
+
 def _outcome(summary: dict[str, Any]) -> str:
     """One line on how a shift ended: failed and why, or completed and how well."""
     if not summary["success"]:
@@ -172,7 +177,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
     from gearshift_cli.bench import run, table
 
     sizes = tuple(int(n) for n in args.sizes.split(","))
-    result = run(sizes=sizes, shifts=args.shifts, repeat=args.repeat, sb3=not args.no_sb3)
+    result = run(
+        sizes=sizes, shifts=args.shifts, repeat=args.repeat, sb3=not args.no_sb3, progress=_stderr
+    )
     print(table(result))
     if args.out:
         out = Path(args.out)
@@ -402,7 +409,15 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     spec = load_policy(args.policy, seed=args.seed)
     out = args.out or f"out/evaluate/{spec.name}"
     folder = args.jstar_cache or (SHIPPED_JSTAR if SHIPPED_JSTAR.is_dir() else None)
-    result = evaluate(spec, args.scenarios, folder, out, plots=not args.no_plots, solve=args.solve)
+    result = evaluate(
+        spec,
+        args.scenarios,
+        folder,
+        out,
+        plots=not args.no_plots,
+        solve=args.solve,
+        progress=_stderr,
+    )
     print(table(result["rows"], result["summary"]))
     print(f"wrote {out}")
     for r in result["rows"]:

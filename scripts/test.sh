@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# The test command: lint, type check, then the default test suite (slow tests opt in with -m slow).
+# The test command: lint, type check, the docs site (a broken link fails), then the default test
+# suite (slow tests opt in with -m slow).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export MPLBACKEND=Agg OMP_NUM_THREADS=1
@@ -8,4 +9,7 @@ export GEARSHIFT_NLP_OPT="${GEARSHIFT_NLP_OPT:--O0}"
 .venv/bin/ruff check .
 .venv/bin/ruff format --check .
 .venv/bin/mypy
+site=$(mktemp -d)
+trap 'rm -rf "$site"' EXIT
+NO_MKDOCS_2_WARNING=1 .venv/bin/mkdocs build --strict --quiet --site-dir "$site"
 .venv/bin/python -m pytest -q -m "not slow" "$@"

@@ -1,0 +1,88 @@
+"""The README is a user's manual whose numbers are the shipped results'; the docs follow the code.
+
+Its headline tables must be what the shipped files give: the agents' overview as
+``agents.evaluate.overview`` prints it from ``results/evaluate``, Table 3 from
+``results/reproduce/table3.csv``, the main job's line from ``results/simulate/summary.json``.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import re
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+README = (ROOT / "README.md").read_text()
+
+
+def test_the_readme_is_a_manual_of_at_most_250_lines_with_every_figure_filled_in():
+    assert len(README.splitlines()) <= 250
+    assert not re.findall(r"\b[A-Z]+(?:_[A-Z]+)*_TIME\b", README), "an unmeasured placeholder"
+
+
+def test_every_file_the_readme_links_exists():
+    targets = re.findall(r"\]\(([^)#\s]+)\)", README)
+    missing = [t for t in targets if "://" not in t and not (ROOT / t).exists()]
+    assert targets and not missing, missing
+
+
+def test_the_agents_table_is_the_overview_of_the_shipped_evaluations():
+    from agents.evaluate import overview
+
+    rows = [line for line in overview(ROOT / "results" / "evaluate").splitlines() if line]
+    assert len(rows) > 6
+    missing = [line for line in rows if line not in README.splitlines()]
+    assert not missing, f"README rows that differ from results/evaluate: {missing}"
+
+
+def test_table_3_is_the_shipped_reproduction():
+    with (ROOT / "results" / "reproduce" / "table3.csv").open() as f:
+        for r in csv.DictReader(f):
+            values = [float(r[k]) for k in ("d_fuel_pct", "d_jerk_pct")]
+            paper = [float(r[k]) for k in ("paper_d_fuel_pct", "paper_d_jerk_pct")]
+            cells = " | ".join(f"{v:+.2f}" for v in [*values, *paper])
+            assert f"| {r['phase']} | {cells} |" in README, r["phase"]
+
+
+def test_the_main_job_prints_what_the_shipped_summary_holds():
+    s = json.loads((ROOT / "results" / "simulate" / "summary.json").read_text())
+    line = (
+        f"  duration {s['duration']:.3f} s, jerk {s['jerk']:.4g}, "
+        f"fuel {s['fuel'] * 1e3:.3f} g, J {s['J']:.4g}"
+    )
+    assert line in README.splitlines()
+
+
+def test_the_parameters_page_is_generated_from_the_code():
+    import subprocess
+    import sys
+
+    script = ROOT / "scripts" / "parameters_page.py"
+    check = subprocess.run([sys.executable, str(script), "--check"], check=False)
+    assert check.returncode == 0, "docs/parameters.md is stale: python scripts/parameters_page.py"
+
+
+def test_the_readme_evaluate_command_gives_the_readme_number(tmp_path, capsys):
+    """``gearshift evaluate heuristic --scenarios default`` scores against the shipped J* by
+    default (no solve, no flag needed) and prints the default gap of the README's table."""
+    from gearshift_cli.main import main
+
+    row = next(line for line in README.splitlines() if line.startswith("| heuristic |"))
+    gap = row.split("|")[4].strip()  # "default: gap"
+    assert (
+        main(
+            [
+                "evaluate",
+                "heuristic",
+                "--scenarios",
+                "default",
+                "--no-plots",
+                "--out",
+                str(tmp_path),
+            ]
+        )
+        == 0
+    )
+    printed = capsys.readouterr().out
+    assert f"| default | yes | {row.split('|')[3].strip()} |" in printed and gap in printed
