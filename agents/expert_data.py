@@ -17,6 +17,7 @@ from __future__ import annotations
 import json
 import os
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -65,20 +66,24 @@ def record_demonstrations(
     solve: bool = True,
     jobs: int | None = None,
     address: str | None = None,
+    progress: Callable[[str], None] = lambda line: None,
 ) -> tuple[list[Demonstration], list[tuple[Scenario, str]]]:
     """Demonstrations of the scenarios whose J* solved, and (scenario, status) of the others
     (without ``solve``, a J* not cached yet counts as not solved). The J* not cached yet are
     solved first as Ray tasks (``gearshift_env.sweep``: an embedded Ray with ``jobs`` CPUs, or
-    the cluster at ``address``), where Ray is installed and ``jobs`` is not 1."""
+    the cluster at ``address``), where Ray is installed and ``jobs`` is not 1. ``progress`` is
+    told each solve and each recorded scenario."""
     from baselines.expert import OcpReplayPolicy, jstar
     from gearshift_env import sweep
 
     if solve and (address is not None or (jobs != 1 and sweep.available())):
         todo = [(sc, jstar_folder) for sc in scenarios if jstar(sc, jstar_folder, False) is None]
-        for _ in sweep.run(_solve_jstar, todo, address=address, cpus=jobs):
-            pass  # each J* is in its cache now; the loop below reads it
+        # each J* is in its cache afterwards; the loop below reads it
+        for k, _ in enumerate(sweep.run(_solve_jstar, todo, address=address, cpus=jobs), 1):
+            progress(f"J* solved {k}/{len(todo)}")
     demos, failed = [], []
-    for sc in scenarios:
+    for k, sc in enumerate(scenarios, 1):
+        progress(f"recording {k}/{len(scenarios)}")
         sol = jstar(sc, jstar_folder, solve)
         if sol is None:
             failed.append((sc, "not solved yet"))

@@ -289,7 +289,11 @@ def cmd_demonstrations(args: argparse.Namespace) -> int:
 
     scenarios = demonstration_scenarios(args.n, args.pool_seed)
     demos, failed = record_demonstrations(
-        scenarios, solve=not args.no_solve, jobs=args.jobs, address=args.address
+        scenarios,
+        solve=not args.no_solve,
+        jobs=args.jobs,
+        address=args.address,
+        progress=_stderr,
     )
     for sc, status in failed:
         print(f"J* not solved ({status}), left out: {sc}")

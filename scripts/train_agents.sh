@@ -1,14 +1,14 @@
 #!/usr/bin/env bash
 # Train the shipped residual PPO agents, each resumable (run the script again after an
 # interruption): on the tuned heuristic (results/heuristic/heuristic-tuned.json, `gearshift
-# tune`) at reach 0.4, results/agents/ppo-residual-tuned-reach0.4-s*, seeds 0 and 1 side by
-# side on the two cores (about 45 minutes for 2.5 M decisions each; the same command with
-# `--timesteps 5000000` or `--timesteps 6800000` continues them to the -long and -2h agents).
-# `--reach R` trains another reach instead (0.1:
-# results/agents/ppo-residual-tuned-s*, folder runs/ppo-residual-tuned-s*; other reaches:
+# tune`) at reach 0.4, runs/ppo-residual-tuned-reach0.4-s0 and -s1 side by side on the two
+# cores (about 45 minutes for 2.5 M decisions each; the same command with
+# `--timesteps 6800000` continues them to the shipped
+# results/agents/ppo-residual-tuned-reach0.4-2h-s*, 1.9 h each in all).
+# `--reach R` trains another reach instead (0.1: runs/ppo-residual-tuned-s*; other reaches:
 # runs/ppo-residual-tuned-reachR-s*). `--hand` trains the earlier agents on the hand-set
-# heuristic (results/agents/ppo-residual-s*: three seeds one after the other, about 33 minutes
-# each). Other arguments go to every `gearshift train`.
+# heuristic (runs/ppo-residual-s*: three seeds one after the other, about 33 minutes each).
+# Other arguments go to every `gearshift train`.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export OMP_NUM_THREADS=1

@@ -18,7 +18,7 @@ README = (ROOT / "README.md").read_text()
 
 def test_the_readme_is_a_manual_of_at_most_250_lines_with_every_figure_filled_in():
     assert len(README.splitlines()) <= 250
-    assert not re.findall(r"\b[A-Z]+(?:_[A-Z]+)*_TIME\b", README), "an unmeasured placeholder"
+    assert not re.findall(r"[A-Z]{3,}_", README), "an unmeasured placeholder"
 
 
 def test_every_file_the_readme_links_exists():
@@ -86,3 +86,10 @@ def test_the_readme_evaluate_command_gives_the_readme_number(tmp_path, capsys):
     )
     printed = capsys.readouterr().out
     assert f"| default | yes | {row.split('|')[3].strip()} |" in printed and gap in printed
+
+
+def test_the_quick_start_prints_what_its_comment_says(capsys):
+    block = README.split("## Quick start", 1)[1].split("```python", 1)[1].split("```", 1)[0]
+    expected = block.strip().splitlines()[-1].split("#", 1)[1].strip()
+    exec(compile(block, "README quick start", "exec"), {})
+    assert capsys.readouterr().out.strip() == expected
