@@ -103,6 +103,8 @@ def _sb3_policy(path: Path) -> PolicySpec:
 
     from baselines.heuristic import Gains
 
+    from .zoo import zoo_run
+
     folder = path if path.is_dir() else path.parent
     model_file = path / "model.zip" if path.is_dir() else path
     norm_file = folder / "vecnormalize.pkl"
@@ -111,6 +113,11 @@ def _sb3_policy(path: Path) -> PolicySpec:
         folder = folder.parent
     card = folder / "run_card.json"
     config = json.loads(card.read_text())["config"] if card.exists() else {}
+    zoo = zoo_run(path)
+    if zoo is not None:  # an rl-zoo3 log folder (agents.zoo)
+        config["algo"], model_file, found = zoo
+        norm_file = found or path / "no-vecnormalize"
+
     gains = config.get("residual_gains")
     base_gains = Gains.from_dict(gains) if gains else None  # a residual agent's base
     algo = config.get("algo")

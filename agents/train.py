@@ -41,36 +41,11 @@ from baselines.heuristic import Gains
 from gearshift_env.files import CorruptEntry, Store, write_json, write_with
 
 from . import residual as residual_agents
+from .zoo import algorithm_kwargs, zoo_entry
 
-# Defaults for this task. PPO: rollouts of 16 envs x 256 steps (ten shifts per env update
-# round), large batches, gamma close to 1 because the shift's costs come at its phase ends,
-# up to 400 steps away. SAC: SB3's defaults with a larger buffer warm-up.
-DEFAULTS: dict[str, dict[str, Any]] = {
-    "ppo": {
-        "n_steps": 256,
-        "batch_size": 512,
-        "n_epochs": 10,
-        "gamma": 0.999,
-        "gae_lambda": 0.95,
-        "learning_rate": 3e-4,
-        "clip_range": 0.2,
-        "ent_coef": 0.0,
-        "use_sde": False,
-        "sde_sample_freq": -1,
-        "policy_kwargs": {"net_arch": [128, 128]},
-    },
-    "sac": {
-        "buffer_size": 1_000_000,
-        "batch_size": 256,
-        "gamma": 0.999,
-        "learning_rate": 3e-4,
-        "learning_starts": 10_000,
-        "train_freq": 1,
-        "gradient_steps": 1,
-        "use_sde": False,
-        "policy_kwargs": {"net_arch": [256, 256]},
-    },
-}
+# Defaults for this task: the rl-zoo3 hyperparameter files agents/hyperparams/{ppo,sac}.yml
+# (their reasons are written there), which rl-zoo3 itself can train from (agents.zoo).
+DEFAULTS: dict[str, dict[str, Any]] = {algo: algorithm_kwargs(algo) for algo in ("ppo", "sac")}
 # A residual learner (agents.residual) starts from shifts that complete, and decides every 10
 # steps, so a shift is 40 decisions: PPO looks 100 decisions ahead and explores with std 0.37
 # of the residual's reach (a sweep of reach, decision interval, exploration and gSDE at 0.6 to
@@ -82,7 +57,7 @@ RESIDUAL_DEFAULTS: dict[str, dict[str, Any]] = {
     },
     "sac": {"gamma": 0.99},
 }
-NUM_ENVS = {"ppo": 16, "sac": 4}
+NUM_ENVS = {algo: int(zoo_entry(algo)["n_envs"]) for algo in DEFAULTS}
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)

@@ -36,6 +36,16 @@ REWARD_CLIP = 1e4  # "scaled": the largest cost of one step (true-cost units)
 REWARD_SCALE = 100.0  # "scaled": costs are divided by this
 
 
+def learning_reward(rewards: np.ndarray, failed: np.ndarray, transform: str | None) -> np.ndarray:
+    """What a learner sees of the env's rewards (``REWARD_TRANSFORMS``; ``failed`` marks the
+    steps that end a shift in failure)."""
+    if transform == "symlog":
+        return symlog(rewards)
+    if transform == "scaled":
+        return (np.maximum(rewards, -REWARD_CLIP) - FAILURE_PENALTY * failed) / REWARD_SCALE
+    return rewards
+
+
 def symlog(r: np.ndarray) -> np.ndarray:
     """sign(r) log(1 + |r|): the identity near zero, logarithmic for the huge costs of wild
     shifts (an optimal shift costs ~0.04 per step, a gross boundary miss 1e3 to 1e6 at once)."""
@@ -98,13 +108,10 @@ class GearshiftSb3VecEnv(VecEnv):
                     "TimeLimit.truncated": bool(truncated[i] and not terminated[i]),
                     "shift": {k: shift[k][i] for k in keys},
                 }
-        if self.reward_transform == "symlog":
-            rewards = symlog(rewards)
-        elif self.reward_transform == "scaled":
-            failed = np.array(
-                [bool(d and not infos[i]["shift"]["success"]) for i, d in enumerate(dones)]
-            )
-            rewards = (np.maximum(rewards, -REWARD_CLIP) - FAILURE_PENALTY * failed) / REWARD_SCALE
+        failed = np.array(
+            [bool(d and not infos[i]["shift"]["success"]) for i, d in enumerate(dones)]
+        )
+        rewards = learning_reward(rewards, failed, self.reward_transform)
         return obs, rewards.astype(np.float32), dones, infos
 
     def close(self) -> None:

@@ -1,0 +1,78 @@
+"""rl-zoo3 support: the project's hyperparameter files, the reward wrapper they name, and a zoo
+run scored by the evaluation protocol.
+
+The defaults of ``gearshift train`` live in ``agents/hyperparams/{ppo,sac}.yml`` in rl-zoo3's
+format, so that the standard tool trains the same from-scratch baseline::
+
+    python -m rl_zoo3.train --algo ppo --env GearshiftRandom-v0 --gym-packages gearshift_env \\
+        --conf-file agents/hyperparams/ppo.yml
+
+and ``gearshift evaluate logs/ppo/GearshiftRandom-v0_1`` scores the run it writes. The files
+name ``LearningReward``: what the learner sees of the reward (``vec_env.learning_reward``, by
+default the ``"scaled"`` cost); the env itself, ``info["shift"]["J"]`` and every evaluation keep
+the true cost.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import yaml
+
+from .vec_env import REWARD_TRANSFORMS, learning_reward
+
+HYPERPARAMS = Path(__file__).resolve().parent / "hyperparams"
+ZOO_ENV = "GearshiftRandom-v0"  # the entry gearshift train reads (the training default)
+# keys of a zoo entry that say how to build the run, not arguments of the algorithm
+ZOO_KEYS = ("n_envs", "n_timesteps", "policy", "normalize", "env_wrapper")
+
+
+class LearningReward(gym.Wrapper):
+    """The learner's reward of one env: ``transform`` ("scaled" or "symlog") of the true step
+    cost, a failed shift charged as ``vec_env.learning_reward`` charges it."""
+
+    def __init__(self, env: gym.Env, transform: str = "scaled") -> None:
+        if transform not in REWARD_TRANSFORMS or transform is None:
+            raise ValueError(f"invalid transform = {transform!r}: 'scaled' or 'symlog'")
+        super().__init__(env)
+        self.transform = transform
+
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        failed = bool((terminated or truncated) and not info["shift"]["success"])
+        shaped = learning_reward(np.array([reward]), np.array([failed]), self.transform)
+        return obs, float(shaped[0]), terminated, truncated, info
+
+
+def zoo_entry(algo: str, env_id: str = ZOO_ENV) -> dict[str, Any]:
+    """The hyperparameter file's entry for ``env_id`` (all of it, zoo keys too)."""
+    path = HYPERPARAMS / f"{algo}.yml"
+    if not path.is_file():
+        raise ValueError(f"invalid algo = {algo!r}: no {path.name} in {HYPERPARAMS}")
+    entries = yaml.safe_load(path.read_text())
+    if env_id not in entries:
+        raise ValueError(f"{path.name} has no entry for {env_id} (it has {sorted(entries)})")
+    return dict(entries[env_id])
+
+
+def algorithm_kwargs(algo: str, env_id: str = ZOO_ENV) -> dict[str, Any]:
+    """The entry's arguments of the algorithm itself (what ``gearshift train`` passes to SB3)."""
+    return {k: v for k, v in zoo_entry(algo, env_id).items() if k not in ZOO_KEYS}
+
+
+def zoo_run(path: Path) -> tuple[str, Path, Path | None] | None:
+    """(algo, model file, VecNormalize file or None) of an rl-zoo3 log folder
+    (``logs/ALGO/ENV_N``: ``ENV.zip`` and ``ENV/args.yml``), or None if ``path`` is not one."""
+    if not path.is_dir():
+        return None
+    for args in path.glob("*/args.yml"):
+        env_id = args.parent.name
+        model = path / f"{env_id}.zip"
+        if model.is_file():  # logs/ALGO/ENV_N; args.yml holds python tags, not read
+            algo = path.parent.name
+            norm = args.parent / "vecnormalize.pkl"
+            return algo, model, norm if norm.is_file() else None
+    return None

@@ -1,0 +1,68 @@
+"""rl-zoo3: the hyperparameter files are gearshift train's defaults, rl-zoo3 trains from them, the
+learner's reward is the scaled cost while the env keeps the true one, a zoo run is evaluated."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import gearshift_env  # noqa: F401
+from agents.vec_env import FAILURE_PENALTY, REWARD_CLIP, REWARD_SCALE
+from agents.zoo import HYPERPARAMS, LearningReward, algorithm_kwargs, zoo_entry, zoo_run
+
+
+def test_train_defaults_are_the_hyperparameter_files():
+    from agents.train import DEFAULTS, NUM_ENVS, TrainConfig
+
+    for algo in ("ppo", "sac"):
+        assert DEFAULTS[algo] == algorithm_kwargs(algo)
+        assert NUM_ENVS[algo] == zoo_entry(algo)["n_envs"]
+        assert TrainConfig(algo=algo).merged() == DEFAULTS[algo]
+        assert zoo_entry(algo, "Gearshift-v0") == zoo_entry(algo)  # one entry, two ids
+    assert DEFAULTS["ppo"]["gamma"] == 0.999 and DEFAULTS["ppo"]["n_steps"] == 256
+
+
+def test_the_learner_sees_the_scaled_cost_and_the_env_keeps_the_true_one():
+    raw = gym.make("Gearshift-v0")
+    wrapped = LearningReward(gym.make("Gearshift-v0"))
+    raw.reset(seed=0)
+    wrapped.reset(seed=0)
+    zero = np.zeros(3, np.float32)  # fails at the end of the torque phase
+    total = 0.0
+    while True:
+        _, r, term, trunc, info = raw.step(zero)
+        _, s, term2, trunc2, info2 = wrapped.step(zero)
+        assert (term, trunc) == (term2, trunc2)
+        total += r
+        failed = (term or trunc) and not info["shift"]["success"]
+        assert s == pytest.approx((max(r, -REWARD_CLIP) - FAILURE_PENALTY * failed) / REWARD_SCALE)
+        if term or trunc:
+            break
+    assert failed and info2["shift"]["J"] == pytest.approx(-total)
+    with pytest.raises(ValueError, match="transform"):
+        LearningReward(gym.make("Gearshift-v0"), transform="log")
+    with pytest.raises(ValueError, match="algo"):
+        zoo_entry("dqn")
+
+
+def test_rl_zoo3_trains_from_the_file_and_the_run_is_evaluated(tmp_path):
+    pytest.importorskip("rl_zoo3")
+    from agents.evaluate import evaluate, load_policy
+
+    cmd = [sys.executable, "-m", "rl_zoo3.train", "--algo", "ppo", "--env", "Gearshift-v0"]
+    cmd += ["--gym-packages", "gearshift_env", "--conf-file", str(HYPERPARAMS / "ppo.yml")]
+    cmd += ["-n", "4096", "-f", str(tmp_path / "logs"), "--seed", "0", "--eval-freq", "-1"]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=600, check=False)
+    assert done.returncode == 0, done.stderr[-2000:]
+    run = tmp_path / "logs" / "ppo" / "Gearshift-v0_1"
+    found = zoo_run(run)
+    assert found is not None and found[0] == "ppo" and found[2] is not None  # VecNormalize
+    shipped = HYPERPARAMS.parents[1] / "results" / "jstar"
+    result = evaluate(load_policy(str(run)), "default", shipped, None, plots=False, solve=False)
+    (row,) = result["rows"]
+    assert row["scenario"] == "default" and np.isfinite(row["J"]) and np.isfinite(row["gap"])
+    assert zoo_run(tmp_path) is None
