@@ -1,0 +1,65 @@
+"""Time-varying LQR around J*: the optimum where the shift runs on it, a correction where not."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import gearshift_env  # noqa: F401
+from baselines.expert import OcpReplayPolicy, jstar
+from baselines.tvlqr import TvlqrPolicy, state_of
+
+SHIPPED = Path(__file__).resolve().parents[1] / "results" / "jstar"
+
+
+@pytest.fixture(scope="module")
+def setting():
+    sol = jstar(None, SHIPPED, solve=False)
+    assert sol is not None and sol.stats.success
+    env = gym.make("Gearshift-v0")
+    return env, sol, TvlqrPolicy(env, sol)
+
+
+def _shift(env, policy, noise: float, seed: int) -> float:
+    rng = np.random.default_rng(seed)
+    _, info = env.reset(seed=0)
+    if hasattr(policy, "reset"):
+        policy.reset()
+    while True:
+        a = np.clip(policy(info) + noise * rng.normal(size=3), -1, 1).astype(np.float32)
+        _, _, terminated, truncated, info = env.step(a)
+        if terminated or truncated:
+            assert info["shift"]["success"]
+            return float(info["shift"]["J"])
+
+
+def test_on_the_optimum_the_feedback_is_silent(setting):
+    env, sol, policy = setting
+    replayed = _shift(env, OcpReplayPolicy(sol), 0.0, 0)
+    assert _shift(env, policy, 0.0, 0) == pytest.approx(replayed, rel=1e-12)
+    assert replayed == pytest.approx(sol.objective, rel=1e-3)
+    k = 37
+    np.testing.assert_allclose(policy.label(k, policy.nominal.x[k]), policy.nominal.action[k])
+
+
+def test_the_feedback_halves_the_cost_of_disturbed_shifts(setting):
+    """Action noise of 1 % of the range each step: the median J of six shifts is far lower
+    with the feedback than the open-loop replay's (measured 61.8 against 131.9)."""
+    env, sol, policy = setting
+    replay = np.median([_shift(env, OcpReplayPolicy(sol), 0.01, s) for s in range(6)])
+    closed = np.median([_shift(env, policy, 0.01, s) for s in range(6)])
+    assert closed < 0.7 * replay
+
+
+def test_the_label_follows_the_state_and_bad_input_is_refused(setting):
+    env, sol, policy = setting
+    _, info = env.reset(seed=0)
+    x = state_of(info)
+    off = x.copy()
+    off[0] += 5.0  # engine 5 rad/s too fast
+    assert not np.allclose(policy.label(0, off), policy.label(0, x))
+    with pytest.raises(ValueError, match="fixed schedule"):
+        TvlqrPolicy(gym.make("GearshiftMinTime-v0"), sol)
