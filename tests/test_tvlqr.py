@@ -63,3 +63,23 @@ def test_the_label_follows_the_state_and_bad_input_is_refused(setting):
     assert not np.allclose(policy.label(0, off), policy.label(0, x))
     with pytest.raises(ValueError, match="fixed schedule"):
         TvlqrPolicy(gym.make("GearshiftMinTime-v0"), sol)
+
+
+def test_a_dagger_round_lowers_the_imitation_loss_on_relabelled_states(setting):
+    """Two rounds on a tiny budget: each refit lowers the loss on the round's new states, the
+    second round's states being the learner's own (relabelled by the expert)."""
+    import torch
+
+    from agents.dagger import DaggerConfig, dagger
+
+    torch.set_num_threads(1)
+    env, _, expert = setting
+    learner, history = dagger(env, expert, DaggerConfig(rounds=2, episodes=1, epochs=100))
+    assert [h["round"] for h in history] == [0, 1] and history[1]["beta"] == 0.5
+    for h in history:
+        assert h["loss_new_after"] < h["loss_new_before"], h
+    assert history[1]["samples"] > history[0]["samples"]
+    obs, _ = env.reset(seed=0)
+    assert learner.act(obs).shape == (3,) and np.all(np.abs(learner.act(obs)) <= 1.0)
+    with pytest.raises(ValueError, match="beta"):
+        DaggerConfig(beta=1.5)
