@@ -440,6 +440,15 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     return 1 if unscored else 0
 
 
+class _Defaults(argparse.ArgumentDefaultsHelpFormatter):
+    """Defaults in ``--help``, except where there is none to show (None, off switches)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        if action.default is None or action.default is False:
+            return action.help
+        return super()._get_help_string(action)
+
+
 def _parser() -> argparse.ArgumentParser:
     from gearshift_env import __version__
 
@@ -454,7 +463,7 @@ def _parser() -> argparse.ArgumentParser:
             name,
             help=text,
             description=text,
-            formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+            formatter_class=_Defaults,
         )
 
     sim = command("simulate", "simulate one shift, write a plot and a JSON summary")
