@@ -22,6 +22,7 @@ lost or repeated (the episodes that were running restart, from freshly drawn sce
 
 from __future__ import annotations
 
+import copy
 import json
 import os
 import pickle
@@ -107,9 +108,10 @@ class TrainConfig:
         return self.num_envs or NUM_ENVS[self.algo]
 
     def merged(self) -> dict[str, Any]:
-        """The hyperparameters used: the defaults (a residual learner's) with the overrides."""
+        """The hyperparameters used: the defaults (a residual learner's) with the overrides; a
+        deep copy (SB3 adds entries to the ``policy_kwargs`` it is given)."""
         residual = RESIDUAL_DEFAULTS[self.algo] if self.residual is not None else {}
-        return {**DEFAULTS[self.algo], **residual, **self.hyperparameters}
+        return copy.deepcopy({**DEFAULTS[self.algo], **residual, **self.hyperparameters})
 
 
 def _versions() -> dict[str, str]:

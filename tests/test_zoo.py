@@ -66,3 +66,19 @@ def test_rl_zoo3_trains_from_the_file_and_the_run_is_evaluated(tmp_path):
     (row,) = result["rows"]
     assert row["scenario"] == "default" and np.isfinite(row["J"]) and np.isfinite(row["gap"])
     assert zoo_run(tmp_path) is None
+
+
+def test_training_leaves_the_defaults_as_the_files_say(tmp_path):
+    """SB3 adds entries to the policy_kwargs it is given; the defaults must not change."""
+    from agents.train import DEFAULTS, TrainConfig, train
+
+    config = TrainConfig(
+        algo="sac",
+        env_id="Gearshift-v0",
+        timesteps=64,
+        num_envs=1,
+        hyperparameters={"learning_starts": 32},
+        progress_bar=False,
+    )
+    train(config, tmp_path / "sac")
+    assert DEFAULTS["sac"] == algorithm_kwargs("sac")
