@@ -21,12 +21,11 @@ import casadi as ca
 import gymnasium as gym
 import numpy as np
 
-from gearshift_env.kernel import IN, OUT, phase_function
+from gearshift_env.kernel import IN, N_IN, OUT, WEIGHT_FIELDS, phase_function
 from gearshift_env.model import state as S
 from gearshift_env.model.phases import PHASES, phase_of_label
 from gearshift_env.model.scenario import scenario_numbers
 from gearshift_env.observation import SCALE, control_box
-from gearshift_env.simulator import whole_step_phase_ends
 
 from .expert import OcpReplayPolicy
 from .ocp import Solution
@@ -73,9 +72,8 @@ def _step_jacobians(inner: Any) -> list[ca.Function]:
     out = []
     for k in range(len(PHASES)):
         f = phase_function(k, sim.params, sim.dt, sim.h_max, sim.h_lash, side)
-        row = ca.SX.sym("row", f.size1_in(0))
+        row = ca.SX.sym("row", N_IN)
         y = f(row)
-        x_in = ca.vertcat(row[IN["z"]][: S.N_X], row[IN["u"]], row[IN["action"]])
         going = ca.vertcat(y[OUT["z"]][: S.N_X], y[OUT["u"]])
         entered = ca.vertcat(y[OUT["z_next"]][: S.N_X], y[OUT["u"]])
         jac = [ca.jacobian(e, row) for e in (going, entered)]
@@ -84,7 +82,6 @@ def _step_jacobians(inner: Any) -> list[ca.Function]:
             np.arange(IN["u"].start, IN["u"].stop),
             np.arange(IN["action"].start, IN["action"].stop),
         ]
-        assert x_in.shape[0] == len(select)
         out.append(ca.Function(f"jac_{k}", [row], [j[:, list(select)] for j in jac]))
     return out
 
@@ -108,29 +105,23 @@ class TvlqrPolicy:
         qm = q * np.diag(1.0 / scale**2)
         rm = r * np.eye(S.N_U)
         jacs = _step_jacobians(inner)
-        ends = whole_step_phase_ends(sim.schedule, sim.dt)
-        assert ends is not None
-        row = np.zeros(IN["t_end"].stop)
+        # the state and the controls after a step do not depend on the times in the row
+        row = np.zeros(N_IN)
         row[IN["scenario"]] = scenario_numbers(sim.scenario)
-        row[IN["w"]] = [sim.weights.jerk, sim.weights.fuel, sim.weights.time]
-        row[IN["t_end"]] = sim.schedule.total
-        n = len(self.nominal.phase)
+        row[IN["w"]] = [getattr(sim.weights, k) for k in WEIGHT_FIELDS]
+        phases = self.nominal.phase
+        n = len(phases)
         a_k, b_k = [], []
-        t_phase = 0.0
         for k in range(n):
-            p = int(self.nominal.phase[k])
-            if k > 0 and p != int(self.nominal.phase[k - 1]):
-                t_phase = 0.0
             x = self.nominal.x[k]
             row[IN["z"]] = [*x[: S.N_X], 0.0]
             row[IN["u"]] = x[S.N_X :]
             row[IN["action"]] = self.nominal.action[k]
-            row[IN["t_phase"].start] = t_phase
-            going, entered = (np.array(j) for j in jacs[p](row))
-            jac = entered if t_phase + sim.dt >= ends[p] else going
+            going, entered = (np.array(j) for j in jacs[phases[k]](row))
+            ends_phase = k + 1 < n and phases[k + 1] != phases[k]  # as the replay did
+            jac = entered if ends_phase else going
             a_k.append(jac[:, :N_X])
             b_k.append(jac[:, N_X:])
-            t_phase += sim.dt
         p_mat: Any = qm.copy()
         gains: list[Any] = [None] * n
         for k in reversed(range(n)):

@@ -49,7 +49,6 @@ class PhaseEnd:
     penalty: np.ndarray
     within: np.ndarray
     failure: np.ndarray
-    scaled: tuple[np.ndarray, ...]  # violation / tol, one per end condition
 
 
 def score_phase_end(spec: PhaseSpec, residuals: Sequence[Any] | np.ndarray, w: Weights) -> PhaseEnd:
@@ -63,7 +62,7 @@ def score_phase_end(spec: PhaseSpec, residuals: Sequence[Any] | np.ndarray, w: W
         scaled.append(v / cond.tol)
         within &= v <= cond.tol
         failure = np.where((failure == 0) & cond.gross(v), _GROSS0[spec.phase] + j, failure)
-    return PhaseEnd(np.asarray(boundary_cost(scaled, w)), within, failure, tuple(scaled))
+    return PhaseEnd(np.asarray(boundary_cost(scaled, w)), within, failure)
 
 
 def state_check_failure(margins: np.ndarray) -> np.ndarray:

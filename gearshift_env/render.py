@@ -8,10 +8,9 @@ from typing import Any
 
 import numpy as np
 
-from .analysis import pyplot, save_figure
+from .analysis import pyplot, save_figure, series
 from .model import state as S
-from .model.phases import LABELS, PHASES, Phase, genset_out, rhs, shaft_torque_at
-from .ops import FLOAT
+from .model.phases import LABELS, Phase
 
 _BAND_COLOURS = ("#f2f2f2", "#ffffff")
 
@@ -48,12 +47,8 @@ def draw_shift(
     z = np.array([h[2] for h in history])
     u = np.array([h[3] for h in history])
     sc, p = sim.scenario, sim.params
-    torques = []
-    for _, k, zk, uk in history:
-        spec = PHASES[min(k, Phase.ACCEL)]
-        zdot = rhs(spec, zk, uk, p, sc, FLOAT)
-        torques.append((shaft_torque_at(spec, zk, zdot, p), genset_out(zk, uk, p, FLOAT)[1]))
-    m_ds, m_gs = np.array(torques).T
+    named = series(t, phase, z, u, p, sc)
+    m_ds, m_gs = named["M_ds"], named["M_gs"]
     half = sc.beta(p) / 2.0
     fig, axes = plt.subplots(5, 1, figsize=(7.0, 9.0), sharex=True, dpi=80)
     rpm = 30 / np.pi

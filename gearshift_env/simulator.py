@@ -77,6 +77,7 @@ class SimState:
     failure: str | None = None
     totals: list[PhaseTotals] = field(default_factory=lambda: [PhaseTotals() for _ in PHASES])
     residuals: dict[str, float] = field(default_factory=dict)
+    within: bool = True  # every end condition scored so far held to its tolerance
     phase_end_states: list[list[float]] = field(default_factory=list)  # before the state map
 
 
@@ -461,6 +462,7 @@ class Simulator:
         for cond, value in zip(spec.end_conditions, values, strict=True):
             st.residuals[f"{spec.phase.name.lower()}.{cond.name}"] = value
         end = score_phase_end(spec, values, self.weights)
+        st.within = st.within and bool(end.within)
         if end.failure and st.failure is None:
             st.failure = REASONS[int(end.failure)]
         penalty = float(end.penalty)
@@ -494,7 +496,7 @@ class Simulator:
         """
         st = self.state
         success = st.done and st.failure is None
-        met = success and all(_within_tol(k, v) for k, v in st.residuals.items())
+        met = success and st.within
         reason = st.failure or completion(success, met)
         per_phase = {spec.label: dataclasses.asdict(st.totals[spec.phase]) for spec in PHASES}
         return {
@@ -522,13 +524,6 @@ def _warn_once(message: str) -> None:
 
 def _first_line(exc: BaseException) -> str:
     return (str(exc).strip().splitlines() or [type(exc).__name__])[0]
-
-
-def _within_tol(key: str, value: float) -> bool:
-    phase_name, cond_name = key.split(".")
-    spec = PHASES[Phase[phase_name.upper()]]
-    cond = next(c for c in spec.end_conditions if c.name == cond_name)
-    return cond.violation(value) <= cond.tol
 
 
 def _lerp(a: list[float], b: list[float], s: float) -> list[float]:

@@ -208,7 +208,8 @@ class GearshiftVectorEnv(VectorEnv):
                 at = ends & (phase == spec.phase)
                 if not at.any():
                     continue
-                values = out[OUT["residuals"].start :, at][: len(spec.end_conditions)]
+                first = OUT["residuals"].start
+                values = out[first : first + len(spec.end_conditions), at]
                 end = score_phase_end(spec, values, w)
                 self._within[at] &= end.within
                 cost[at] += end.penalty
@@ -229,10 +230,7 @@ class GearshiftVectorEnv(VectorEnv):
         self._phase += advance
         both = observation_rows(out)
         obs = np.where(advance[:, None], both[:, 1], both[:, 0]) if entered else both[:, 0]
-        if finite.all():
-            self._obs[:] = obs
-        else:
-            self._obs[finite] = obs[finite]
+        np.copyto(self._obs, obs, where=finite[:, None])
         for i in np.flatnonzero(blown):  # the old state with the new controls, as the env does
             self._obs[i] = self._observe(int(i))
         viol = np.where(finite, out[OUT["violation"].start], 0.0)
