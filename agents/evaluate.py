@@ -37,14 +37,14 @@ import numpy as np
 
 import gearshift_env  # noqa: F401  (registers the envs)
 from gearshift_env.analysis import series
-from gearshift_env.env import RANDOM_RANGES, draw_feasible
+from gearshift_env.env import FAMILY_RANGES, draw_feasible
 from gearshift_env.files import atomic, write_json, write_text
 from gearshift_env.model import state as S
 from gearshift_env.model.cost import Weights, boundary_cost, running_cost
 from gearshift_env.model.driveline import road_load
 from gearshift_env.model.params import Params
 from gearshift_env.model.phases import PHASES, Phase, phase_of_label
-from gearshift_env.model.scenario import Scenario
+from gearshift_env.model.scenario import FAMILIES, Scenario, family_default
 from gearshift_env.ops import FLOAT
 from gearshift_env.steady import shift_boundary
 
@@ -55,8 +55,11 @@ _HELD_OUT_SEED = 20_261_214
 Policy = Callable[[np.ndarray, dict[str, Any]], np.ndarray]
 
 
-def held_out_scenarios(n: int = N_HELD_OUT, params: Params | None = None) -> list[Scenario]:
-    """The protocol's held-out scenarios (feasible draws from ``RANDOM_RANGES``)."""
+def held_out_scenarios(
+    n: int = N_HELD_OUT, params: Params | None = None, family: str = "upshift"
+) -> list[Scenario]:
+    """The protocol's held-out scenarios of a family (feasible draws from its
+    ``FAMILY_RANGES``)."""
     p = params or Params()
     rng = np.random.default_rng(_HELD_OUT_SEED)
 
@@ -64,22 +67,30 @@ def held_out_scenarios(n: int = N_HELD_OUT, params: Params | None = None) -> lis
         shift_boundary(p, sc)  # raises ValueError without a steady start and target
         return sc
 
-    return [draw_feasible(rng, RANDOM_RANGES, Scenario(), feasible) for _ in range(n)]
+    ranges, base = FAMILY_RANGES[family], family_default(family)
+    return [draw_feasible(rng, ranges, base, feasible) for _ in range(n)]
 
 
 def scenarios(which: str = "all") -> list[tuple[str, Scenario]]:
-    """Named scenarios of the protocol: ``default``, ``held-out``, ``all`` or one by name
-    (``held-out-3``)."""
-    every = [("default", Scenario())]
-    every += [(f"held-out-{k}", sc) for k, sc in enumerate(held_out_scenarios())]
-    chosen = {
-        "all": every,
-        "default": every[:1],
-        "held-out": every[1:],
-    }.get(which, [s for s in every if s[0] == which])
+    """Named scenarios of the protocol: ``default``, ``held-out``, ``all`` (the up-shift's, as
+    the protocol's tables) or one by name (``held-out-3``); the other families' under their
+    name: ``downshift`` (its default and held-out), ``downshift-default``,
+    ``downshift-held-out``, ``downshift-held-out-3``, and so for ``coasting-upshift``."""
+    groups: dict[str, list[tuple[str, Scenario]]] = {}
+    every: list[tuple[str, Scenario]] = []
+    for family in FAMILIES:
+        prefix = "" if family == "upshift" else f"{family}-"
+        default = [(f"{prefix}default", family_default(family))]
+        held = [
+            (f"{prefix}held-out-{k}", sc) for k, sc in enumerate(held_out_scenarios(family=family))
+        ]
+        groups[f"{prefix}default"], groups[f"{prefix}held-out"] = default, held
+        groups[family if prefix else "all"] = default + held
+        every += default + held
+    chosen = groups.get(which, [s for s in every if s[0] == which])
     if not chosen:
         names = ", ".join(n for n, _ in every)
-        raise ValueError(f"unknown scenario {which!r}: default, held-out, all or one of {names}")
+        raise ValueError(f"unknown scenario {which!r}: {', '.join(groups)} or one of {names}")
     return chosen
 
 
@@ -237,7 +248,7 @@ def kpis(ep: Episode) -> dict[str, float]:
         phase_name, cond_name = key.split(".")
         spec = PHASES[Phase[phase_name.upper()]]
         cond = next(c for c in spec.end_conditions if c.name == cond_name)
-        misses.append(cond.violation(value) / cond.tol)
+        misses.append(cond.violation(value, sc.form) / cond.tol)
         each[f"residual_{key}"] = float(value)
         each[f"penalty_{key}"] = boundary_cost([misses[-1]], ep.weights)
     return {

@@ -93,7 +93,7 @@ class BatchedHeuristic:
 
     def __init__(self, venv: Any, gains: Gains | None = None) -> None:
         self.venv, self.gains = venv, gains
-        self.side = venv.template.base_scenario.backlash_side
+        self.form = venv.template.base_scenario.form
         self.controllers: list[HeuristicController | None] = [None] * venv.num_envs
 
     def __call__(self, info: dict[str, Any]) -> np.ndarray:
@@ -103,7 +103,7 @@ class BatchedHeuristic:
         for i in range(v.num_envs):
             c = self.controllers[i]
             if info["time"][i] == 0.0 or c is None:  # a new shift: its scenario's controller
-                sc = scenario_of(v.scenarios[i].tolist(), self.side)
+                sc = scenario_of(v.scenarios[i].tolist(), self.form)
                 c = self.controllers[i] = HeuristicController(v.params, sc, v.schedule, self.gains)
             out[i] = action_from(c, info, v.dt, i)
         return out

@@ -1,13 +1,16 @@
-"""A rule-based up-shift, as a production transmission controller does it.
+"""A rule-based shift, as a production transmission controller does it (every family).
 
 1. Torque phase: ramp the genset torque down to zero along a cosine, fuel only.
 2. Synchronisation: track an engine-speed profile to the new gear's synchronous speed with a PD
-   law; the generator brakes the engine (fuel at zero engine torque).
+   law; the generator brakes the engine (fuel at zero engine torque) in an up-shift, fuel and
+   the generator speed it up in a down-shift.
 3a. Backlash traverse: speed the engine just above synchronism to close the lash, slowing down
    as the gap closes so that the contact is soft.
 3b. Acceleration: a flatness feed-forward (wheel-speed profile back to the start speed, the
    shaft torque it needs, the engine speed that makes it) plus PD feedback; the generator
-   motors back the energy banked in phase 2, so that E_gen and P_gen end at zero.
+   motors back the energy banked in phase 2, so that E_gen and P_gen end at zero (coasting, the
+   energy stays banked). The lash is closed toward the drive side: +beta/2 in traction,
+   -beta/2 coasting.
 
 Torque is allocated to fuel and generator by inverting the model's own engine-torque and
 generator-loss functions. The controller is the first baseline of the project and the initial
@@ -141,13 +144,15 @@ class HeuristicController:
     # -- allocation --------------------------------------------------------------------
     def fuel_for_torque(self, m_e: float, z: Any) -> float:
         """u_mf [mg/cycle] giving engine torque m_e at state z (Newton on the model)."""
-        e = self.p.engine
+        e, u_max = self.p.engine, self.p.limits.u_mf[1]
+        if m_e >= engine_torque(u_max, z[S.W_E], z[S.P_IM], z[S.P_EM], e):
+            return u_max  # beyond full fuel (Newton would leave the torque's rising branch)
         u = 40.0
         for _ in range(8):
             f0 = engine_torque(u, z[S.W_E], z[S.P_IM], z[S.P_EM], e) - m_e
             f1 = engine_torque(u + 1e-3, z[S.W_E], z[S.P_IM], z[S.P_EM], e) - m_e
             u -= f0 * 1e-3 / (f1 - f0)
-        return min(max(u, 0.0), self.p.limits.u_mf[1])
+        return min(max(u, 0.0), u_max)
 
     def gen_power_for(self, p_mech: float, w_e: float) -> float:
         """P_gen [W] whose shaft power is p_mech (Newton on the generator loss model)."""
@@ -227,6 +232,9 @@ class HeuristicController:
             m_drag = engine_torque(0.0, w_e, z[S.P_IM], z[S.P_EM], p.engine)
             if m_gs < m_drag:
                 return [0.0, 0.0, self.gen_power_for((m_drag - m_gs) * w_e, w_e)]
+            m_full = engine_torque(fuel_cap(z, p, FLOAT), w_e, z[S.P_IM], z[S.P_EM], p.engine)
+            if m_gs > m_full:  # a down-shift's speed-up beyond the fuel: the generator motors
+                return self._fuel_and_gen(m_gs, 0.0, z)
             return [self.fuel_for_torque(m_gs, z), 0.0, 0.0]
         # Phases 3a and 3b: generator returns the banked energy along a half sine.
         i_tot = sc.i_g2 * d.i_fd
@@ -237,24 +245,27 @@ class HeuristicController:
             plan["t3_start"] = t - t_phase
         t_in3 = t + dt - plan["t3_start"]
         s3 = min(t_in3 / t3, 1.0)
-        e_expected = plan["e0"] * (1.0 - _cosine_step(s3))
-        p_gen = -plan["e0"] * math.pi / (2 * t3) * math.sin(math.pi * s3)
+        # coasting, the banked energy stays banked (nothing could take it back: E_gen >= 0)
+        bank = plan["e0"] if sc.drive > 0 else 0.0
+        e_expected = plan["e0"] - bank * _cosine_step(s3)
+        p_gen = -bank * math.pi / (2 * t3) * math.sin(math.pi * s3)
         p_gen -= 5.0 * (z[S.E_GEN] - e_expected) * (1.0 - s3) if s3 < 1.0 else 0.0
         if s3 >= 1.0:
-            p_gen = -5.0 * z[S.E_GEN]
-        s_half = sc.beta(p) / 2.0
-        gap = max(s_half - z[S.TH_TW], s_half - z[S.TH_BL], 0.0)
+            p_gen = -5.0 * (z[S.E_GEN] - e_expected)
+        s_half, side = sc.beta(p) / 2.0, sc.drive  # the contact at side * beta/2
+        gap = max(s_half - side * z[S.TH_TW], s_half - side * z[S.TH_BL], 0.0)
         if "t_contact" not in plan and (
-            phase == Phase.ACCEL or (z[S.TH_BL] >= 0.98 * s_half and gap <= 0.0)
+            phase == Phase.ACCEL or (side * z[S.TH_BL] >= 0.98 * s_half and gap <= 0.0)
         ):
             plan["t_contact"], plan["ww_c"] = t, z[S.W_W]
         if phase == Phase.ACCEL and plan["t_contact"] > t - t_phase:
             plan["t_contact"] = t - t_phase  # the traverse ended before this controller saw it
         g = self.gains
         if "t_contact" not in plan:
-            # Close twist and gap (beta/2 - theta_tw) with a braking-distance speed law.
+            # Close twist and gap (beta/2 - theta_tw, mirrored coasting) with a braking-distance
+            # speed law.
             v_des = min(g.v_close, math.sqrt(2.0 * g.a_close * gap)) + g.v_land
-            w_ref = i_tot * (z[S.W_W] + v_des)
+            w_ref = i_tot * (z[S.W_W] + side * v_des)
             m_gs = j_e * (g.kp_lash * (w_ref - w_e) + i_tot * dw_w) + m_ds / i_tot
             return self._fuel_and_gen(m_gs, p_gen, z)
         # Traction recovery: flatness feed-forward of a wheel-speed profile back to the start

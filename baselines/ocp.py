@@ -51,6 +51,7 @@ from gearshift_env.model.params import Params, validate
 from gearshift_env.model.phases import PHASES, Phase, PhaseSpec, enter, rhs
 from gearshift_env.model.scenario import (
     NUMERIC_FIELDS,
+    Form,
     Scenario,
     scenario_numbers,
     scenario_of,
@@ -265,11 +266,11 @@ class _SymbolicWeights(NamedTuple):
     time: Any
 
 
-def _symbolic(p: Any, side: str) -> tuple[_SymbolicWeights, Scenario]:
+def _symbolic(p: Any, form: Form) -> tuple[_SymbolicWeights, Scenario]:
     """Cost weights and scenario whose numbers are entries of the parameter vector."""
     nw = len(WEIGHT_PARAMS)
     w = _SymbolicWeights(*(p[i] for i in range(nw)))
-    return w, scenario_of(p[nw:], side)
+    return w, scenario_of(p[nw:], form)
 
 
 def parameter_vector(w: Weights, sc: Scenario, z0: Any, u0: Any) -> np.ndarray:
@@ -289,7 +290,7 @@ def parameter_vector(w: Weights, sc: Scenario, z0: Any, u0: Any) -> np.ndarray:
 _FUEL_SCALES = (10.0, 10.0, 1e4, 1e4, 1e4)
 
 
-def _interval(spec: PhaseSpec, n_sub: int, prm: Params, side: str) -> ca.Function:
+def _interval(spec: PhaseSpec, n_sub: int, prm: Params, form: Form) -> ca.Function:
     """One shooting interval, ``rk4_interval`` with each substep a call of one SX function
     (``rk4_substep``): the C of the interval and of its derivatives holds one substep, not
     ``n_sub`` unrolled (the values are the same to the bit)."""
@@ -297,7 +298,7 @@ def _interval(spec: PhaseSpec, n_sub: int, prm: Params, side: str) -> ca.Functio
     z, k1 = ca.SX.sym("z", S.N_Z), ca.SX.sym("k1", S.N_Z)
     ua, um, ue = (ca.SX.sym(s, S.N_U) for s in ("u_a", "u_m", "u_e"))
     h, p = ca.SX.sym("h"), ca.SX.sym("p", N_PARAMS)
-    _, sc = _symbolic(p, side)
+    _, sc = _symbolic(p, form)
     step = ca.Function(
         f"substep_{name}",
         [z, k1, um, ue, h, p],
@@ -312,20 +313,20 @@ def _interval(spec: PhaseSpec, n_sub: int, prm: Params, side: str) -> ca.Functio
         return z_end, f_end, jerk
 
     z_end, jerk = rk4_chain(Z, Ua, Ub, H, n_sub, lambda z, u: slope(z, u, P), substep, CASADI)
-    w, _ = _symbolic(P, side)
+    w, _ = _symbolic(P, form)
     fuel = z_end[S.M_FUEL] - Z[S.M_FUEL]
     return ca.Function(
         f"interval_{name}", [Z, Ua, Ub, H, P], [z_end, running_cost(jerk, fuel, H, w), jerk]
     )
 
 
-def _phase_block(spec: PhaseSpec, n: int, n_sub: int, prm: Params, side: str) -> PhaseBlock:
+def _phase_block(spec: PhaseSpec, n: int, n_sub: int, prm: Params, form: Form) -> PhaseBlock:
     """The multiple-shooting block of one phase, from the shared model functions."""
     z, ua, un = ca.SX.sym("z", S.N_Z), ca.SX.sym("u_a", S.N_U), ca.SX.sym("u_n", S.N_U)
     h, p = ca.SX.sym("h"), ca.SX.sym("p", N_PARAMS)
-    _, sc = _symbolic(p, side)
+    _, sc = _symbolic(p, form)
     name = spec.phase.name.lower()
-    interval = _interval(spec, n_sub, prm, side)
+    interval = _interval(spec, n_sub, prm, form)
     lim = prm.limits
     g_fuel = [
         r / k
@@ -362,7 +363,7 @@ def _phase_block(spec: PhaseSpec, n: int, n_sub: int, prm: Params, side: str) ->
         interval=interval,
         node=node,
         end=end,
-        end_kinds=tuple(c.kind for c in conditions),
+        end_kinds=tuple(c.kind_in(form) for c in conditions),
         enter=z_in,
         extras=("jerk",),
     )
@@ -374,7 +375,7 @@ _NLPS: dict[Any, MultiPhaseNlp] = {}
 def shift_nlp(
     params: Params,
     grid: Grid,
-    side: str,
+    form: Form,
     compiled: bool,
     solver_options: dict[str, Any],
     solver: str = "ipopt",
@@ -384,17 +385,17 @@ def shift_nlp(
     ``"ipopt-stages"``: the stage-wise NLP solved by IPOPT, the cross-check)."""
     if solver not in SOLVERS:
         raise ValueError(f"invalid solver {solver!r}: one of {SOLVERS}")
-    key = (params, grid, side, compiled, repr(sorted(solver_options.items())), solver)
+    key = (params, grid, form, compiled, repr(sorted(solver_options.items())), solver)
     if key not in _NLPS:
         blocks = [
-            _phase_block(spec, n, k, params, side)
+            _phase_block(spec, n, k, params, form)
             for spec, n, k in zip(grid.specs, grid.intervals, grid.substeps(), strict=True)
         ]
         p, z = ca.SX.sym("p", N_PARAMS), ca.SX.sym("z", S.N_Z)
         u = ca.SX.sym("u", S.N_U)
         i0 = len(WEIGHT_PARAMS) + len(SCENARIO_PARAMS)
         start = ca.Function("start", [p], [p[i0 : i0 + S.N_Z], p[i0 + S.N_Z :]])
-        _, sc = _symbolic(p, side)
+        _, sc = _symbolic(p, form)
         final = ca.Function(
             "final", [z, u, p], [ca.vertcat(*path_constraints(z, u, params, sc, CASADI))]
         )
@@ -466,7 +467,7 @@ class ShiftOcp:
             **dict(o.ipopt),
         }
         self.nlp = shift_nlp(
-            self.params, grid, self.scenario.backlash_side, o.compiled, solver_options, o.solver
+            self.params, grid, self.scenario.form, o.compiled, solver_options, o.solver
         )
         self.build_time = time.perf_counter() - t0
 

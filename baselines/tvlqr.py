@@ -68,10 +68,10 @@ def replay(env: gym.Env, sol: Solution) -> Nominal:
 def _step_jacobians(inner: Any) -> list[ca.Function]:
     """Per phase: (row) -> d(x', for the phase going on and for the next one)/d(x, action)."""
     sim = inner.sim
-    side = sim.scenario.backlash_side
+    form = sim.scenario.form
     out = []
     for k in range(len(PHASES)):
-        f = phase_function(k, sim.params, sim.dt, sim.h_max, sim.h_lash, side)
+        f = phase_function(k, sim.params, sim.dt, sim.h_max, sim.h_lash, form)
         row = ca.SX.sym("row", N_IN)
         y = f(row)
         going = ca.vertcat(y[OUT["z"]][: S.N_X], y[OUT["u"]])

@@ -136,7 +136,7 @@ def kernel_build() -> dict[str, Any]:
     from gearshift_env.kernel import build_target, step_kernel, vector_maths
 
     sim = gym.make("Gearshift-v0").unwrapped.sim  # type: ignore[attr-defined]
-    kernel = step_kernel(sim.params, sim.dt, sim.h_max, sim.h_lash, sim.scenario.backlash_side)
+    kernel = step_kernel(sim.params, sim.dt, sim.h_max, sim.h_lash, sim.scenario.form)
     return {
         "cpu": cpu_model(),
         "target": build_target(),

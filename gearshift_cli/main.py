@@ -560,7 +560,12 @@ def _parser() -> argparse.ArgumentParser:
     demo.add_argument("--address", default=None, help="Ray cluster: auto or HOST:PORT")
     demo.set_defaults(func=cmd_demonstrations)
     js = command("jstar", "J* by a multistart, every start kept (resumable)")
-    js.add_argument("--scenarios", default="default", help="all, default, held-out or a name")
+    js.add_argument(
+        "--scenarios",
+        default="default",
+        help="all, default, held-out (the up-shift's), downshift, coasting-upshift, "
+        "FAMILY-default, FAMILY-held-out or a name",
+    )
     js.add_argument("--starts", type=int, default=16, help="starts per scenario")
     js.add_argument(
         "--jobs", type=int, default=None, help="CPUs of the embedded Ray (default: all; 1: serial)"
@@ -580,7 +585,10 @@ def _parser() -> argparse.ArgumentParser:
         "shrinking-horizon, random",
     )
     ev.add_argument(
-        "--scenarios", choices=["all", "default", "held-out"], default="all", help="protocol part"
+        "--scenarios",
+        default="all",
+        help="protocol part: all, default, held-out (the up-shift's), downshift, "
+        "coasting-upshift, FAMILY-default, FAMILY-held-out or a name",
     )
     ev.add_argument("--out", default=None, help="folder (default out/evaluate/POLICY)")
     ev.add_argument(

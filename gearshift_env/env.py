@@ -16,17 +16,29 @@ from .model.cost import MIN_TIME, Weights
 from .model.integrate import H_LASH, H_MAX
 from .model.params import Params, replace_nested
 from .model.phases import LABELS
-from .model.scenario import Scenario, scenario_from
+from .model.scenario import Scenario, family_default, scenario_from
 from .model.schedule import DT, Schedule
 from .observation import N_OBS, OBS_LIMIT, control_box, observation
 from .ops import FLOAT
 from .simulator import Simulator
 
-RANDOM_RANGES: dict[str, tuple[float, float]] = {
+RANDOM_RANGES: dict[str, tuple[float, float]] = {  # the up-shift's (the paper's family)
     "m_veh": (30_000.0, 45_000.0),  # kg
     "grade": (-0.01, 0.01),  # rad
     "backlash_deg": (20.0, 40.0),  # crankshaft degrees ([P] citing Lagerberg 2004a)
     "w_e0": (1300.0 * math.pi / 30.0, 1500.0 * math.pi / 30.0),  # rad/s
+}
+_DOWN = 4.3982 / 5.5857  # the down-shift starts in the up-shift's target gear
+FAMILY_RANGES: dict[str, dict[str, tuple[float, float]]] = {
+    "upshift": RANDOM_RANGES,
+    # the up-shift's vehicle speeds, the reverse gear pair
+    "downshift": {
+        **RANDOM_RANGES,
+        "w_e0": (RANDOM_RANGES["w_e0"][0] * _DOWN, RANDOM_RANGES["w_e0"][1] * _DOWN),
+    },
+    # the slopes on which the vehicle coasts on fuel >= 0 (draws beyond the engine's drag at
+    # zero fuel are refused by the steady start and drawn again)
+    "coasting-upshift": {**RANDOM_RANGES, "grade": (-0.0325, -0.0300)},
 }
 
 
@@ -63,15 +75,23 @@ def draw_feasible(
 
 
 class GearshiftEnv(gym.Env[np.ndarray, np.ndarray]):
-    """Engine-controlled up-shift of a diesel-electric heavy truck with driveline backlash.
+    """Engine-controlled gearshift of a diesel-electric heavy truck with driveline backlash.
 
     ## Description
     Nezhadali & Eriksson's powertrain (mean-value diesel engine + generator, a lumped/decoupled
-    driveline with a smooth backlash). One episode is one up-shift through four phases: torque
+    driveline with a smooth backlash). One episode is one shift through four phases: torque
     (old gear, drive the genset torque to zero), synchronisation (neutral, engine to the new
     gear's speed), backlash traverse (new gear engaged, lash crossed) and acceleration (torque
     restored, stationary end at the new engine speed and the start wheel speed). The episode is
     the problem the OCP in ``baselines`` solves: same model, phases, boundary conditions, cost.
+
+    ## Families
+    ``family="upshift"`` (the paper's up-shift under traction), ``"downshift"``
+    (``GearshiftDown-v0``: under traction, the engine sped up to the new gear in the
+    synchronisation) or ``"coasting-upshift"`` (``GearshiftCoasting-v0``: the vehicle pushes the
+    engine down a slope, the lash at its other contact, crossed the other way). ``scenario``
+    overrides fields of the family's default scenario. ``family=None`` (``Gearshift-v0``): the
+    scenario's family (a ``Scenario``'s, or a dict's ``"family"`` key), else the up-shift.
 
     ## Timing
     ``timing="fixed"`` (``Gearshift-v0``): the paper's jerk problems; phases last 0.7, 0.3, 0.2
@@ -107,9 +127,9 @@ class GearshiftEnv(gym.Env[np.ndarray, np.ndarray]):
 
     ## Arguments
     ``params`` (Params or {"group.field": value}), ``scenario`` (Scenario or dict),
-    ``timing``, ``schedule`` (Schedule or dict), ``weights`` (Weights or dict), ``dt`` [s],
-    ``h_max``, ``h_lash`` [s] (RK4 substeps, see ``model.integrate.substeps``),
-    ``randomize`` (bool or {field: (lo, hi)}),
+    ``family``, ``timing``, ``schedule`` (Schedule or dict), ``weights`` (Weights or dict),
+    ``dt`` [s], ``h_max``, ``h_lash`` [s] (RK4 substeps, see ``model.integrate.substeps``),
+    ``randomize`` (bool: the family's ``FAMILY_RANGES``, or {field: (lo, hi)}),
     ``render_mode="rgb_array"``, ``backend`` (``"auto"``: the compiled step of ``kernel`` where
     it applies, else the Python reference; ``"compiled"``; ``"reference"``).
 
@@ -126,6 +146,7 @@ class GearshiftEnv(gym.Env[np.ndarray, np.ndarray]):
         self,
         params: Params | dict[str, Any] | None = None,
         scenario: Scenario | dict[str, Any] | None = None,
+        family: str | None = None,
         timing: str = "fixed",
         schedule: Schedule | dict[str, Any] | None = None,
         weights: Weights | dict[str, Any] | None = None,
@@ -142,7 +163,12 @@ class GearshiftEnv(gym.Env[np.ndarray, np.ndarray]):
         self.params = (
             params if isinstance(params, Params) else replace_nested(Params(), params or {})
         )
-        self.base_scenario = scenario_from(scenario)
+        self.base_scenario = scenario_from(scenario, family_default(family or "upshift"))
+        if family is not None and self.base_scenario.family != family:
+            raise ValueError(
+                f"invalid scenario family = {self.base_scenario.family!r}: this env's family is "
+                f"{family!r} (its registered id sets it)"
+            )
         if isinstance(schedule, dict):
             schedule = Schedule(**{"mode": timing, **schedule})
         self.schedule = schedule or Schedule(mode=timing)
@@ -159,7 +185,7 @@ class GearshiftEnv(gym.Env[np.ndarray, np.ndarray]):
         self.weights = weights or default_w
         self.dt, self.h_max, self.h_lash, self.backend = dt, h_max, h_lash, backend
         if randomize is True:
-            randomize = dict(RANDOM_RANGES)
+            randomize = dict(FAMILY_RANGES[self.base_scenario.family])
         if randomize:
             assert isinstance(randomize, dict)
             unknown = set(randomize) - set(RANDOM_RANGES)

@@ -17,6 +17,7 @@ import numpy as np
 from .model.constraints import STATE_CHECKS
 from .model.cost import Weights, boundary_cost
 from .model.phases import PHASES, Condition, PhaseSpec
+from .model.scenario import Form
 from .ops import NUMPY
 
 BLOW_UP = "numerical blow-up (non-finite state)"
@@ -51,14 +52,16 @@ class PhaseEnd:
     failure: np.ndarray
 
 
-def score_phase_end(spec: PhaseSpec, residuals: Sequence[Any] | np.ndarray, w: Weights) -> PhaseEnd:
+def score_phase_end(
+    spec: PhaseSpec, residuals: Sequence[Any] | np.ndarray, w: Weights, form: Form
+) -> PhaseEnd:
     """Score the end conditions of ``spec`` from their residuals (one array of n per
     condition): each violation over its tolerance enters the quadratic boundary penalty; a
     violation beyond the condition's ``fail`` is a gross miss, which fails the shift."""
     scaled, within = [], np.ones(np.shape(residuals[0]), bool)
     failure = np.zeros(np.shape(residuals[0]), np.int64)
     for j, (cond, value) in enumerate(zip(spec.end_conditions, residuals, strict=True)):
-        v = cond.violation(np.asarray(value, float), NUMPY)
+        v = cond.violation(np.asarray(value, float), form, NUMPY)
         scaled.append(v / cond.tol)
         within &= v <= cond.tol
         failure = np.where((failure == 0) & cond.gross(v), _GROSS0[spec.phase] + j, failure)

@@ -45,7 +45,7 @@ from .model.cost import running_cost
 from .model.integrate import rk4_interval, substeps
 from .model.params import Params
 from .model.phases import PHASES, enter, rhs
-from .model.scenario import NUMERIC_FIELDS, scenario_of
+from .model.scenario import NUMERIC_FIELDS, Form, scenario_of
 from .observation import N_OBS, command, control_box, observation
 
 WEIGHT_FIELDS = ("jerk", "fuel", "time")
@@ -127,14 +127,14 @@ int gearshift_step_one(long phase, const double* in, double* out) {
 
 
 def phase_function(
-    k: int, params: Params, dt: float, h_max: float, h_lash: float, side: str
+    k: int, params: Params, dt: float, h_max: float, h_lash: float, form: Form
 ) -> ca.Function:
     """The CasADi Function of one env step inside phase ``k`` (row ``IN`` -> row ``OUT``)."""
     spec = PHASES[k]
     row = ca.SX.sym("in", N_IN)
     z, u0 = row[IN["z"]], row[IN["u"]]
     cmd = command(ca.vertsplit(row[IN["action"]]), control_box(params), CASADI)
-    sc = scenario_of(row[IN["scenario"]], side)
+    sc = scenario_of(row[IN["scenario"]], form)
     t, t_phase, t_end = row[IN["t"].start], row[IN["t_phase"].start], row[IN["t_end"].start]
     t_left = t_end - (t + dt)
     w = SimpleNamespace(**dict(zip(WEIGHT_FIELDS, ca.vertsplit(row[IN["w"]]), strict=True)))
@@ -178,11 +178,11 @@ class StepKernel:
         dt: float,
         h_max: float,
         h_lash: float,
-        side: str,
+        form: Form,
         vectorise: bool = True,
     ):
         self.substeps = tuple(substeps(spec, dt, h_max, h_lash) for spec in PHASES)
-        fns = [phase_function(k, params, dt, h_max, h_lash, side) for k in range(len(PHASES))]
+        fns = [phase_function(k, params, dt, h_max, h_lash, form) for k in range(len(PHASES))]
         loops = (soa_loop(f, f.name(), rows_from=OBS_ROWS) for f in fns)
         code = soa_header() + "".join(loops) + _DRIVER
         with build_folder(cache_root() / "kernels") as tmp:
@@ -249,17 +249,17 @@ _KERNELS: dict[Any, StepKernel | Exception] = {}
 KERNEL_BUILDS = ("vector", "scalar")
 
 
-def step_kernel(params: Params, dt: float, h_max: float, h_lash: float, side: str) -> StepKernel:
+def step_kernel(params: Params, dt: float, h_max: float, h_lash: float, form: Form) -> StepKernel:
     """The kernel of a model (built, compiled or loaded once per process), vectorised unless
     ``GEARSHIFT_KERNEL=scalar``. A build that failed (no working compiler, a read-only cache)
     raises its error again without a second try."""
     build = os.environ.get("GEARSHIFT_KERNEL", "vector")
     if build not in KERNEL_BUILDS:
         raise ValueError(f"GEARSHIFT_KERNEL = {build!r}: one of {KERNEL_BUILDS}")
-    key = (params, float(dt), float(h_max), float(h_lash), side, build)
+    key = (params, float(dt), float(h_max), float(h_lash), form, build)
     if key not in _KERNELS:
         try:
-            _KERNELS[key] = StepKernel(params, dt, h_max, h_lash, side, build == "vector")
+            _KERNELS[key] = StepKernel(params, dt, h_max, h_lash, form, build == "vector")
         except (RuntimeError, OSError) as exc:
             _KERNELS[key] = exc
     found = _KERNELS[key]

@@ -197,9 +197,7 @@ class Simulator:
                 raise ValueError(f"the compiled backend does not apply: {why}")
             return "reference", why
         try:
-            kernel = step_kernel(
-                self.params, self.dt, self.h_max, self.h_lash, self.scenario.backlash_side
-            )
+            kernel = step_kernel(self.params, self.dt, self.h_max, self.h_lash, self.scenario.form)
         except (RuntimeError, OSError) as exc:  # the compiler failed, the cache is read-only
             if backend == "compiled":
                 raise
@@ -269,7 +267,7 @@ class Simulator:
     def _guard(self, spec: PhaseSpec, z: list[float], u: list[float]) -> float:
         """Event-mode guard of a free phase with one condition: <= 0 when it is met."""
         ((cond, value),) = self._residuals(spec, z, u)
-        if cond.kind == "ge":
+        if cond.kind_in(self.scenario.form) == "ge":
             return -value
         return value * self.state.torque_sign
 
@@ -418,7 +416,8 @@ class Simulator:
             return False
         if st.t_phase < self.schedule.min_durations[Phase.ACCEL] - _EPS_T:
             return False
-        return all(c.violation(v) <= c.tol for c, v in self._residuals(self.spec, st.z, u))
+        form = self.scenario.form
+        return all(c.violation(v, form) <= c.tol for c, v in self._residuals(self.spec, st.z, u))
 
     def _locate(
         self,
@@ -461,7 +460,7 @@ class Simulator:
             values = [v for _, v in self._residuals(spec, st.z, u)]
         for cond, value in zip(spec.end_conditions, values, strict=True):
             st.residuals[f"{spec.phase.name.lower()}.{cond.name}"] = value
-        end = score_phase_end(spec, values, self.weights)
+        end = score_phase_end(spec, values, self.weights, self.scenario.form)
         st.within = st.within and bool(end.within)
         if end.failure and st.failure is None:
             st.failure = REASONS[int(end.failure)]

@@ -86,7 +86,7 @@ class GearshiftVectorEnv(VectorEnv):
         self.single_action_space = t.action_space
         self.observation_space = batch_space(t.observation_space, num_envs)
         self.action_space = batch_space(t.action_space, num_envs)
-        self.kernel = step_kernel(t.params, t.dt, t.h_max, t.h_lash, t.base_scenario.backlash_side)
+        self.kernel = step_kernel(t.params, t.dt, t.h_max, t.h_lash, t.base_scenario.form)
         self._phase_end = np.array(whole_step_phase_ends(self.schedule, t.dt))
         if t.randomize and not (isinstance(scenario_pool, int) and scenario_pool >= 1):
             raise ValueError(f"invalid scenario_pool = {scenario_pool!r}: an int >= 1")
@@ -131,8 +131,8 @@ class GearshiftVectorEnv(VectorEnv):
 
     def pool_scenarios(self) -> list[Scenario]:
         """The scenarios of the pool, in draw order."""
-        side = self.template.base_scenario.backlash_side
-        return [scenario_of(row.tolist(), side) for row in self._pool["scenario"]]
+        form = self.template.base_scenario.form
+        return [scenario_of(row.tolist(), form) for row in self._pool["scenario"]]
 
     @property
     def scenarios(self) -> np.ndarray:
@@ -210,7 +210,7 @@ class GearshiftVectorEnv(VectorEnv):
                     continue
                 first = OUT["residuals"].start
                 values = out[first : first + len(spec.end_conditions), at]
-                end = score_phase_end(spec, values, w)
+                end = score_phase_end(spec, values, w, self.template.base_scenario.form)
                 self._within[at] &= end.within
                 cost[at] += end.penalty
                 gross[at] = end.failure
@@ -260,7 +260,7 @@ class GearshiftVectorEnv(VectorEnv):
             int(self._phase[i]),
             float(row[IN["t_phase"].start]),
             self.schedule.total - float(row[IN["t"].start]),
-            scenario_of(row[IN["scenario"]].tolist(), self.template.base_scenario.backlash_side),
+            scenario_of(row[IN["scenario"]].tolist(), self.template.base_scenario.form),
             self.params,
             FLOAT,
         )

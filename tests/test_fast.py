@@ -295,7 +295,7 @@ def test_the_kernel_loops_call_vector_maths_and_the_scalar_build_does_not(monkey
     from gearshift_env.kernel import step_kernel, vector_maths
 
     sim = gym.make("Gearshift-v0").unwrapped.sim
-    args = (sim.params, sim.dt, sim.h_max, sim.h_lash, sim.scenario.backlash_side)
+    args = (sim.params, sim.dt, sim.h_max, sim.h_lash, sim.scenario.form)
     maths = vector_maths(step_kernel(*args).path)
     wide = {u: f for u, f in maths.items() if u.startswith(("AVX2", "AVX-512"))}
     assert wide and all({"exp", "log", "expm1"} <= set(f) for f in wide.values()), maths

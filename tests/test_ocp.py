@@ -109,7 +109,7 @@ def test_a_shooting_interval_is_the_env_interval_to_the_bit():
     p = parameter_vector(Weights(), sc, start.z, start.u)
     z, ua, ub = ca.SX.sym("z", S.N_Z), ca.SX.sym("u_a", S.N_U), ca.SX.sym("u_b", S.N_U)
     h, ps = ca.SX.sym("h"), ca.SX.sym("p", N_PARAMS)
-    w, scs = _symbolic(ps, sc.backlash_side)
+    w, scs = _symbolic(ps, sc.form)
     rng = np.random.default_rng(0)
     for spec, n in zip(PHASES, (2, 3, 16, 2), strict=True):
         z_end, jerk = rk4_interval(spec, z, ua, ub, h, n, prm, scs, CASADI)
@@ -122,7 +122,7 @@ def test_a_shooting_interval_is_the_env_interval_to_the_bit():
             0.004,
             p,
         )
-        got = _interval(spec, n, prm, sc.backlash_side)(*args)
+        got = _interval(spec, n, prm, sc.form)(*args)
         for a, b in zip(got, ref(*args), strict=True):
             np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 

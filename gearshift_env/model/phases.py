@@ -1,4 +1,8 @@
-"""The phase table of an up-shift and the phase dynamics ([P] sections 2.4 and 3.3).
+"""The phase table of a shift and the phase dynamics ([P] sections 2.4 and 3.3).
+
+The table serves every shift family (``scenario.FAMILIES``): the synchronism condition reads
+the new gear whichever way the engine speed moves, and the lash sides come from the scenario's
+drive sign (+beta/2 in traction, -beta/2 coasting).
 
 One state vector in every phase (``state.py``). The table ``PHASES`` says, per phase, which gear
 couples the genset to the driveline (or none, in neutral), whether the backlash moves, which
@@ -18,11 +22,11 @@ from . import state as S
 from .driveline import backlash_rate, road_load, shaft_torque
 from .engine import engine, genset_torque
 from .params import Params
-from .scenario import Scenario
+from .scenario import Form, Scenario
 
 
 class Phase(enum.IntEnum):
-    """The four phases of an engine-controlled up-shift ([P] Figs. 1, 3, 5)."""
+    """The four phases of an engine-controlled shift ([P] Figs. 1, 3, 5)."""
 
     TORQUE = 0  # 1: old gear engaged, genset torque driven to zero
     SYNC = 1  # 2: neutral, engine speed synchronised to the new gear
@@ -39,6 +43,7 @@ class Condition:
     ``implied``: exactly implied by the phase's other conditions when they hold with equality;
     the env still checks it to its tolerance, the OCP leaves it out (a dependent equality makes
     the constraint Jacobian rank deficient, and IPOPT's multipliers diverge).
+    ``coasting_kind``: the kind in a coasting family where it differs (``kind_in``).
     """
 
     name: str
@@ -47,12 +52,18 @@ class Condition:
     tol: float
     fail: float | None = None
     implied: bool = False
+    coasting_kind: str | None = None
 
-    def violation(self, value: Any, ops: Any = None) -> Any:
+    def kind_in(self, form: Form) -> str:
+        """The condition's kind in the family of ``form``."""
+        return self.coasting_kind if self.coasting_kind and form.drive < 0 else self.kind
+
+    def violation(self, value: Any, form: Form, ops: Any = None) -> Any:
         """Non-negative violation of a residual (numbers; arrays with ``ops=NUMPY``)."""
+        eq = self.kind_in(form) == "eq"
         if ops is None:
-            return abs(value) if self.kind == "eq" else max(0.0, -value)
-        return ops.fmax(value, -value) if self.kind == "eq" else ops.fmax(0.0 * value, -value)
+            return abs(value) if eq else max(0.0, -value)
+        return ops.fmax(value, -value) if eq else ops.fmax(0.0 * value, -value)
 
     def gross(self, violation: Any) -> Any:
         """Whether a violation is a gross miss that fails the shift."""
@@ -123,7 +134,7 @@ def _sync(z: Any, u: Any, zdot: Any, p: Params, sc: Scenario, ops: Any) -> Any:
 
 
 def _lash_closed(z: Any, u: Any, zdot: Any, p: Params, sc: Scenario, ops: Any) -> Any:
-    return z[S.TH_BL] / (sc.beta(p) / 2.0) - 0.99  # in units of beta/2
+    return sc.drive * z[S.TH_BL] / (sc.beta(p) / 2.0) - 0.99  # in units of beta/2, drive side
 
 
 def _index(i: int, target: Callable[[Params, Scenario], float] | None = None) -> Any:
@@ -173,7 +184,9 @@ PHASES: tuple[PhaseSpec, ...] = (
         (
             Condition("w_e_final", "eq", _index(S.W_E, lambda p, sc: sc.w_e_final()), tol=2.0),
             Condition("w_w_final", "eq", _index(S.W_W, lambda p, sc: sc.w_w0(p)), tol=0.02),
-            Condition("E_gen_final", "eq", _index(S.E_GEN), tol=2000.0),
+            # charge sustaining; coasting, the energy the sync brakes out of the engine cannot
+            # go back (no fuel left to save, no brake): the battery keeps it (docs/model.md)
+            Condition("E_gen_final", "eq", _index(S.E_GEN), tol=2000.0, coasting_kind="ge"),
             Condition("P_gen_final", "eq", _p_gen, tol=1000.0),
             Condition("dw_e", "eq", _rate(S.W_E), tol=2.0),
             Condition("dp_im", "eq", _rate(S.P_IM), tol=2e4),
@@ -197,12 +210,13 @@ def phase_of_label(label: str) -> Phase:
 def enter(spec: PhaseSpec, z: Any, p: Params, sc: Scenario, ops: Any) -> Any:
     """The state map at the start of a phase (docs/model.md).
 
-    At the start of 3a the backlash jumps to -0.6 beta/2 ([P] eq. 28) and theta_tw moves by the
-    same amount, so that the net shaft twist theta_tw - theta_bl stays continuous.
+    At the start of 3a the backlash jumps to -0.6 beta/2 ([P] eq. 28; +0.6 beta/2 coasting, the
+    gap to cross mirrored) and theta_tw moves by the same amount, so that the net shaft twist
+    theta_tw - theta_bl stays continuous.
     """
     if spec.phase != Phase.BACKLASH:
         return z
-    theta_bl = -0.6 * sc.beta(p) / 2.0 + 0.0 * z[S.TH_BL]
+    theta_bl = -0.6 * sc.drive * sc.beta(p) / 2.0 + 0.0 * z[S.TH_BL]
     jump = theta_bl - z[S.TH_BL]
     mapped = [z[i] + jump if i == S.TH_TW else z[i] for i in range(S.N_Z)]
     mapped[S.TH_BL] = theta_bl

@@ -1,16 +1,41 @@
-"""A gearshift scenario: the gear pair, start speed, vehicle mass, road grade, backlash size."""
+"""A gearshift scenario: its family, the gear pair, start speed, vehicle mass, grade, backlash.
+
+Three shift families share one model ([P] section 1: the method serves down-shifts too):
+
+* ``"upshift"``: an up-shift under traction (the paper's shift; the lash on its drive side);
+* ``"downshift"``: a down-shift under traction (the engine sped up to the new gear in phase 2);
+* ``"coasting-upshift"``: an up-shift while coasting downhill (the vehicle drives the engine,
+  the lash on its coast side, crossed the other way).
+"""
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
 from .params import PI, Params
 
+FAMILIES = ("upshift", "downshift", "coasting-upshift")
+
+
+@dataclass(frozen=True, slots=True)
+class Form:
+    """What a scenario fixes in the compiled functions (env kernel, OCP): not numbers."""
+
+    family: str = "upshift"
+    backlash_side: str = "crank"
+
+    @property
+    def drive(self) -> float:
+        """+1 in traction (the lash at +beta/2), -1 coasting (at -beta/2)."""
+        return -1.0 if self.family == "coasting-upshift" else 1.0
+
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class Scenario:
-    """One up-shift to solve or to drive (the defaults: the 20 km/h shift of docs/parameters.md).
+    """One shift to solve or to drive (the defaults: the 20 km/h up-shift of docs/parameters.md;
+    ``family_default`` gives each family's).
 
     ``backlash_deg`` is the lash size in degrees on the side named by ``backlash_side``:
     ``"crank"`` (default, docs/model.md: referred to the wheel side by i_g2 i_fd) or
@@ -24,6 +49,17 @@ class Scenario:
     grade: float = 0.0  # rad, road slope (positive uphill)
     backlash_deg: float = 20.0  # deg
     backlash_side: str = "crank"  # "crank" or "wheel"
+    family: str = "upshift"  # one of FAMILIES
+
+    @property
+    def form(self) -> Form:
+        """The fields the compiled functions are built for."""
+        return Form(self.family, self.backlash_side)
+
+    @property
+    def drive(self) -> float:
+        """+1 in traction, -1 coasting: the side of the lash the driveshaft torque holds."""
+        return self.form.drive
 
     def beta(self, p: Params) -> float:
         """Full backlash size beta on the wheel side [rad]; contacts at +-beta/2."""
@@ -52,13 +88,39 @@ def scenario_numbers(sc: Scenario) -> list[float]:
     return [float(getattr(sc, k)) for k in NUMERIC_FIELDS]
 
 
-def scenario_of(values: Any, side: str) -> Scenario:
+def scenario_of(values: Any, form: Form) -> Scenario:
     """A scenario whose numbers are ``values[i]`` (symbols of a compiled function; unchecked)."""
-    return Scenario(**{k: values[i] for i, k in enumerate(NUMERIC_FIELDS)}, backlash_side=side)
+    numbers = {k: values[i] for i, k in enumerate(NUMERIC_FIELDS)}
+    return Scenario(**numbers, backlash_side=form.backlash_side, family=form.family)
+
+
+_W_E0_UP = 146.6246256369727  # rad/s, 20 km/h in gear 5.5857 (the paper's shift)
+
+_FAMILY_DEFAULTS = {
+    "upshift": Scenario(),
+    # the reverse shift at the same 20 km/h: 4.3982 -> 5.5857
+    "downshift": Scenario(
+        family="downshift", i_g1=4.3982, i_g2=5.5857, w_e0=_W_E0_UP * 4.3982 / 5.5857
+    ),
+    # the paper's shift coasting down a 3.1 % slope: the vehicle pushes the engine, which holds
+    # it on 4 mg/cycle (its drag at zero fuel holds down to -3.23 % in the new gear)
+    "coasting-upshift": Scenario(family="coasting-upshift", grade=-0.031),
+}
+
+
+def family_default(family: str) -> Scenario:
+    """The default scenario of a shift family."""
+    if not isinstance(family, str) or family not in _FAMILY_DEFAULTS:
+        raise ValueError(f"invalid scenario family = {family!r}: one of {list(FAMILIES)}")
+    return _FAMILY_DEFAULTS[family]
 
 
 def validate_scenario(s: Scenario) -> Scenario:
-    """Raise ``ValueError`` naming the field if ``s`` is not a valid up-shift scenario."""
+    """Raise ``ValueError`` naming the field if ``s`` is not a valid scenario of its family.
+
+    The side of the road load (traction or coasting) needs the vehicle parameters; it is
+    checked with the steady start (``gearshift_env.steady``).
+    """
 
     def bad(name: str, why: str) -> None:
         raise ValueError(f"invalid scenario {name} = {getattr(s, name)!r}: {why}")
@@ -67,8 +129,12 @@ def validate_scenario(s: Scenario) -> Scenario:
         value = getattr(s, name)
         if not isinstance(value, int | float) or not value > 0 or value == float("inf"):
             bad(name, "must be a finite number > 0")
-    if not s.i_g2 < s.i_g1:
-        bad("i_g2", f"an up-shift needs i_g2 < i_g1 = {s.i_g1}")
+    if s.family not in FAMILIES:
+        bad("family", f"must be one of {list(FAMILIES)}")
+    if s.family == "downshift" and not s.i_g2 > s.i_g1:
+        bad("i_g2", f"a down-shift needs i_g2 > i_g1 = {s.i_g1}")
+    if s.family != "downshift" and not s.i_g2 < s.i_g1:
+        bad("i_g2", f"an up-shift (family {s.family!r}) needs i_g2 < i_g1 = {s.i_g1}")
     if not isinstance(s.grade, int | float) or not -0.2 <= s.grade <= 0.2:
         bad("grade", "must be a slope in [-0.2, 0.2] rad")
     if s.backlash_side not in ("crank", "wheel"):
@@ -77,8 +143,13 @@ def validate_scenario(s: Scenario) -> Scenario:
 
 
 def scenario_from(spec: Scenario | dict[str, Any] | None, base: Scenario | None = None) -> Scenario:
-    """Build a validated scenario from a dict of field overrides (unknown keys raise)."""
+    """Build a validated scenario from a dict of field overrides (unknown keys raise).
+
+    A ``"family"`` key other than the base's starts from that family's default scenario.
+    """
     base = base or Scenario()
+    if isinstance(spec, dict) and spec.get("family", base.family) != base.family:
+        base = family_default(spec["family"])
     if spec is None:
         return validate_scenario(base)
     if isinstance(spec, Scenario):
@@ -89,6 +160,4 @@ def scenario_from(spec: Scenario | dict[str, Any] | None, base: Scenario | None 
     unknown = set(spec) - known
     if unknown:
         raise ValueError(f"unknown scenario keys {sorted(unknown)}; known: {sorted(known)}")
-    import dataclasses
-
     return validate_scenario(dataclasses.replace(base, **spec))

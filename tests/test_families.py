@@ -1,0 +1,112 @@
+"""The shift families beyond the paper's up-shift: a down-shift under traction and an up-shift
+while coasting downhill (one model, one phase table; the family is a scenario key)."""
+
+import json
+import warnings
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import gearshift_env  # noqa: F401
+from baselines.heuristic import Gains, HeuristicPolicy
+from gearshift_env.env import FAMILY_RANGES, draw_feasible
+from gearshift_env.model import state as S
+from gearshift_env.model.params import Params
+from gearshift_env.model.phases import PHASES, Phase, rhs
+from gearshift_env.model.scenario import FAMILIES, Scenario, family_default
+from gearshift_env.ops import FLOAT
+from gearshift_env.steady import shift_boundary
+
+IDS = {"upshift": "Gearshift-v0", "downshift": "GearshiftDown-v0"}
+IDS["coasting-upshift"] = "GearshiftCoasting-v0"
+TUNED = Path(__file__).parents[1] / "results" / "heuristic" / "heuristic-tuned.json"
+RATE_SCALE = np.array([1.0, 1e5, 1e5, 1e4, 1.0, 1.0, 1.0, 1.0])  # w_e .. w_w
+
+
+def _scaled_rates(phase, z, u, p, sc):
+    zdot = np.array(rhs(PHASES[phase], z.tolist(), u.tolist(), p, sc, FLOAT))
+    return np.abs(zdot[:8]) / RATE_SCALE
+
+
+@pytest.mark.parametrize("family", FAMILIES)
+def test_start_and_target_are_steady_across_the_family_ranges(family):
+    """Default and six random scenarios of each family: every scaled rate below 1e-8 at the
+    start (old gear) and the target (new gear), the lash at the family's drive-side contact."""
+    p = Params()
+    rng = np.random.default_rng(7)
+    base = family_default(family)
+    boundaries = [(base, shift_boundary(p, base))] + [
+        draw_feasible(rng, FAMILY_RANGES[family], base, lambda sc: (sc, shift_boundary(p, sc)))
+        for _ in range(6)
+    ]
+    for sc, b in boundaries:
+        for phase, point in ((Phase.TORQUE, b.start), (Phase.ACCEL, b.target)):
+            assert np.max(_scaled_rates(phase, point.z, point.u, p, sc)) < 1e-8, (sc, phase)
+            assert sc.drive * point.z[S.TH_BL] >= sc.beta(p) / 2.0
+            assert point.u[S.U_MF] >= 0.0 and point.u[S.P_GEN] == 0.0
+        up = b.target.z[S.W_E] < b.start.z[S.W_E]
+        assert up == (family != "downshift")
+
+
+@pytest.mark.parametrize("family", FAMILIES)
+def test_heuristic_completes_each_family_crossing_the_lash_its_way(family):
+    """The tuned heuristic completes a shift of every family; in the traverse the lash moves
+    from -0.6 drive beta/2 toward the drive side (up in traction, down coasting) and closes."""
+    gains = Gains.from_dict(json.loads(TUNED.read_text())["gains"])
+    env = gym.make(IDS[family], backend="reference")
+    policy = HeuristicPolicy(env, gains)
+    _, info = env.reset()
+    sc, p = env.unwrapped.sim.scenario, env.unwrapped.params
+    assert sc.family == family
+    lash = []
+    while True:
+        _, _, terminated, truncated, info = env.step(policy(info))
+        if info["phase"] == "backlash traverse":
+            lash.append(info["state"]["theta_bl"] / (sc.beta(p) / 2.0))
+        if terminated or truncated:
+            break
+    assert info["shift"]["success"], info["shift"]["reason"]
+    assert info["shift"]["J"] < 500.0  # the untuned rules ring the shaft: J ~ 5e4 .. 5e5
+    side = np.asarray(lash) * sc.drive  # > 0 on the drive side
+    assert side[0] < -0.5 and side[-1] >= 0.98  # from the far side of the gap to the contact
+    assert np.count_nonzero(np.diff(np.sign(side))) == 1  # crossed once, not rattled back
+
+
+@pytest.mark.parametrize("env_id", ["GearshiftDown-v0", "GearshiftCoasting-v0"])
+def test_check_env_is_silent_for_each_family(env_id):
+    from gymnasium.utils.env_checker import check_env
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        env = gym.make(env_id)
+        check_env(env.unwrapped)
+        venv = gym.make_vec(env_id, num_envs=3, vectorization_mode="vector_entry_point")
+        venv.reset(seed=0)
+        venv.step(venv.action_space.sample())
+
+
+@pytest.mark.parametrize(
+    ("env_id", "kwargs", "field"),
+    [
+        ("GearshiftDown-v0", {"scenario": {"i_g1": 5.5857, "i_g2": 4.3982}}, "i_g2"),
+        ("Gearshift-v0", {"scenario": {"i_g1": 4.3982, "i_g2": 5.5857}}, "i_g2"),
+        ("GearshiftCoasting-v0", {"scenario": {"grade": 0.01}}, "grade"),
+        ("Gearshift-v0", {"scenario": {"grade": -0.031}}, "grade"),
+        ("GearshiftCoasting-v0", {"scenario": {"grade": -0.06}}, "grade"),
+        ("GearshiftDown-v0", {"scenario": {"family": "upshift"}}, "family"),
+        ("Gearshift-v0", {"family": "sideways"}, "family"),
+    ],
+)
+def test_a_scenario_mixing_the_families_names_the_field(env_id, kwargs, field):
+    """Bad input: a clear ValueError naming the field, and no model warning leaks."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(ValueError, match=f"invalid scenario {field} ="):
+            gym.make(env_id, **kwargs)
+
+
+def test_too_steep_for_coasting_says_how_steep_it_may_be():
+    with pytest.raises(ValueError, match=r"down to grade = -0\.03\d+ only"):
+        shift_boundary(Params(), Scenario(family="coasting-upshift", grade=-0.05))
