@@ -35,6 +35,7 @@ nav:
   - Parameters: parameters.md
   - Numerics: numerics.md
   - Optimal control: optimal-control.md
+  - "Shift families": families.md
   - "J*: multistart": jstar.md
   - "Results: the paper reproduced": results.md
   - Agents and the protocol: agents.md

@@ -22,6 +22,7 @@ from gearshift_env.model.cost import Weights
 from gearshift_env.model.driveline import kappa
 from gearshift_env.model.params import Params
 from gearshift_env.model.phases import PHASES
+from gearshift_env.model.scenario import Scenario, family_default
 from gearshift_env.model.schedule import Schedule
 from gearshift_env.ops import NUMPY
 
@@ -53,12 +54,13 @@ class Results:
     first_min_jerk: Solution  # the jerk-only solve from the heuristic guess
 
 
-def solve_all(out: Path, log: Callable[[str], None] = print) -> Results:
-    """Solve (or load) every problem the figures need."""
-    folder = out / "solutions"
+def _solver(
+    folder: Path, log: Callable[[str], None], scenario: Scenario | None = None
+) -> Callable[..., Solution]:
+    """``solve(name, options, warm=None)``: a cached, logged solve of ``scenario``."""
 
     def solve(name: str, options: OcpOptions, warm: Solution | None = None) -> Solution:
-        ocp = ShiftOcp(options=options)
+        ocp = ShiftOcp(scenario=scenario, options=options)
         guess = ocp.guess_from_solution(warm) if warm is not None else None
         sol = cached_solve(ocp, folder, warm=warm, guess=guess, name=name)
         st = sol.stats
@@ -69,6 +71,13 @@ def solve_all(out: Path, log: Callable[[str], None] = print) -> Results:
             f"fuel {sol.fuel * 1e3:.4f} g, T = {sum(sol.durations):.3f} s"
         )
         return sol
+
+    return solve
+
+
+def solve_all(out: Path, log: Callable[[str], None] = print) -> Results:
+    """Solve (or load) every problem the figures need."""
+    solve = _solver(out / "solutions", log)
 
     min_time = solve("min-time", OcpOptions(problem="min-time"))
     min_jerk = first_min_jerk = solve("min-jerk", OcpOptions(problem="min-jerk"))
@@ -123,10 +132,15 @@ def solution_series(sol: Solution) -> dict[str, np.ndarray]:
     return series(t, phase, z, u, sol.params, sol.scenario)
 
 
-def _trajectory_csv(path: Path, named: dict[str, Solution], columns: Sequence[str]) -> None:
+def _trajectory_csv(
+    path: Path,
+    named: dict[str, Solution],
+    columns: Sequence[str],
+    series_of: Callable[[Solution], dict[str, np.ndarray]] = solution_series,
+) -> None:
     rows = []
     for label, sol in named.items():
-        s = solution_series(sol)
+        s = series_of(sol)
         for k in range(len(s["t"])):
             rows.append(
                 [label, PHASES[int(s["phase"][k])].label, *[float(s[c][k]) for c in columns]]
@@ -389,5 +403,113 @@ def reproduce(
     failed = [n for n, s in every if not s.stats.success]
     if failed:
         log(f"NOT SOLVED: {failed} (their figure points are left out; see summary.json)")
+    log(f"wrote {out} in {summary['wall_time']:.0f} s")
+    return summary
+
+
+# -- the other shift families ---------------------------------------------------------------
+FAMILY_PANELS = ("w_e", "sync", "lash", "M_ds", "M_gs", "P_gen")
+
+
+def _family_series(sol: Solution) -> dict[str, np.ndarray]:
+    s = solution_series(sol)
+    sc, p = sol.scenario, sol.params
+    s["sync"] = s["w_e"] - sc.i_g2 * s["w_tr"]  # zero at engagement
+    s["lash"] = s["theta_bl"] / (sc.beta(p) / 2.0)  # in units of beta/2
+    return s
+
+
+def replay_cost(sol: Solution) -> dict[str, Any]:
+    """The solution's controls replayed in its family's env: the env's J against the OCP's.
+
+    For a solution on the env's fixed schedule (the jerk problems); the minimum-time optimum's
+    phases end off the env's 4 ms grid, and its bang-bang controls do not replay open loop.
+    """
+    import gymnasium as gym
+
+    import gearshift_env  # noqa: F401
+
+    from .expert import OcpReplayPolicy
+
+    if sol.options.problem == "min-time":
+        raise ValueError("a minimum-time optimum does not replay on the env's step grid")
+    env = gym.make("Gearshift-v0", scenario=sol.scenario, weights=sol.options.weights())
+    policy = OcpReplayPolicy(sol)
+    _, info = env.reset(seed=0)
+    while True:
+        _, _, terminated, truncated, info = env.step(policy(info))
+        if terminated or truncated:
+            break
+    shift = info["shift"]
+    return {
+        "J_env": float(shift["J"]),
+        "relative": float(shift["J"]) / sol.objective - 1.0,
+        "success": bool(shift["success"]),
+        "within_tolerance": bool(shift["within_tolerance"]),
+    }
+
+
+def reproduce_family(
+    family: str, out: str | Path | None = None, log: Callable[[str], None] = print
+) -> dict[str, Any]:
+    """A shift family's three optimal shifts (min time, min jerk, min jerk + fuel) of its default
+    scenario: one figure of their trajectories (min time against min jerk), a CSV, each replayed
+    in the env, and a JSON summary into ``out`` (resumable, as ``reproduce``)."""
+    out = Path(out or f"out/reproduce/{family}")
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    scenario = family_default(family)
+    solve = _solver(out / "solutions", log, scenario)
+    min_time = solve("min-time", OcpOptions(problem="min-time"))
+    min_jerk = solve("min-jerk", OcpOptions(problem="min-jerk"))
+    fuel = solve("min-jerk-fuel", OcpOptions(problem="min-jerk-fuel"), min_jerk)
+    named = {"min-time": min_time, "min-jerk": min_jerk, "min-jerk-fuel": fuel}
+    plt = pyplot()
+    fig, axes = plt.subplots(3, 2, figsize=(10, 8), sharex=True)
+    units = {
+        "w_e": "engine speed [rad/s]",
+        "sync": "w_e - i_g2 w_tr [rad/s]",
+        "lash": "theta_bl [beta/2]",
+        "M_ds": "driveshaft torque [N m]",
+        "M_gs": "genset torque [N m]",
+        "P_gen": "generator power [W]",
+    }
+    for (label, sol), color in zip(named.items(), ("C3", "C0", "C2"), strict=True):
+        if not sol.stats.success:
+            continue
+        s = _family_series(sol)
+        for ax, name in zip(axes.flat, FAMILY_PANELS, strict=True):
+            ax.plot(s["t"], s[name], label=label, color=color, lw=1.0)
+            _mark_phases(ax, sol, color)
+    for ax, name in zip(axes.flat, FAMILY_PANELS, strict=True):
+        ax.set_ylabel(units[name], fontsize=8)
+    for ax in axes[-1]:
+        ax.set_xlabel("t [s]")
+    axes[0, 0].legend(fontsize=8)
+    fig.suptitle(f"{family}: {scenario.i_g1:g} -> {scenario.i_g2:g}, grade {scenario.grade:g} rad")
+    save_figure(fig, out / f"{family}.png")
+    _trajectory_csv(out / f"{family}.csv", named, ["t", *FAMILY_PANELS], _family_series)
+    summary = {
+        "family": family,
+        "scenario": dataclasses.asdict(scenario),
+        "solves": {
+            label: {
+                "status": sol.stats.status,
+                "success": sol.stats.success,
+                "objective": sol.objective,
+                "jerk": sol.jerk,
+                "fuel_g": sol.fuel * 1e3,
+                "durations": sol.durations,
+                "replay": replay_cost(sol) if sol.stats.success and label != "min-time" else None,
+                "solve_time": sol.meta.get("total_solve_time", sol.stats.solve_time),
+            }
+            for label, sol in named.items()
+        },
+        "wall_time": time.perf_counter() - t0,
+    }
+    write_json(out / "summary.json", summary)
+    failed = [n for n, s in named.items() if not s.stats.success]
+    if failed:
+        log(f"NOT SOLVED: {failed} (left out of the figure; see summary.json)")
     log(f"wrote {out} in {summary['wall_time']:.0f} s")
     return summary

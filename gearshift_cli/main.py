@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from gearshift_env.files import write_json
+from gearshift_env.model.scenario import FAMILIES
 
 REPOSITORY = Path(__file__).resolve().parents[1]
 SHIPPED_JSTAR = REPOSITORY / "results" / "jstar"  # the protocol's J* as the repository ships them
@@ -151,9 +152,12 @@ def cmd_solve(args: argparse.Namespace) -> int:
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
     """Solve the paper's problems and write its figures and Table 3."""
-    from baselines.reproduce import reproduce
+    from baselines.reproduce import reproduce, reproduce_family
 
-    summary = reproduce(args.out)
+    if args.family is not None:
+        summary = reproduce_family(args.family, args.out)
+    else:
+        summary = reproduce(args.out or "out/reproduce")
     return 0 if all(s["success"] for s in summary["solves"].values()) else 1
 
 
@@ -501,7 +505,18 @@ def _parser() -> argparse.ArgumentParser:
     solve.add_argument("-q", "--quiet", action="store_true", help="no per-iteration progress")
     solve.set_defaults(func=cmd_solve)
     rep = command("reproduce", "the paper's Figs. 4, 6-10 and Table 3 (PNG + CSV; resumable)")
-    rep.add_argument("--out", default="out/reproduce", help="output folder (resumable)")
+    rep.add_argument(
+        "--out",
+        default=None,
+        help="output folder (resumable; default out/reproduce, with --family out/reproduce/FAMILY)",
+    )
+    rep.add_argument(
+        "--family",
+        choices=[f for f in FAMILIES if f != "upshift"],
+        default=None,
+        help="instead of the paper's figures: this family's min-time, min-jerk and "
+        "min-jerk-fuel shifts, one figure (about 6 min)",
+    )
     rep.set_defaults(func=cmd_reproduce)
     fresh = command("refresh", "bring a solution folder's stale optima onto the current code")
     fresh.add_argument("folder", help="a solution folder, e.g. results/jstar")

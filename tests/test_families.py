@@ -110,3 +110,29 @@ def test_a_scenario_mixing_the_families_names_the_field(env_id, kwargs, field):
 def test_too_steep_for_coasting_says_how_steep_it_may_be():
     with pytest.raises(ValueError, match=r"down to grade = -0\.03\d+ only"):
         shift_boundary(Params(), Scenario(family="coasting-upshift", grade=-0.05))
+
+
+FAMILY_OPTIMA = Path(__file__).parents[1] / "results" / "families"
+
+
+def test_shipped_family_optima_are_current_and_replay_in_their_env_within_1_percent():
+    """Each optimum of results/families (``gearshift reproduce --family``) is the current code's
+    (its key found), and its replay in the family's env lands on the OCP's cost within 1 %,
+    the shift completed within tolerance."""
+    from baselines.expert import cached_solution
+    from baselines.ocp import load_solution
+    from baselines.reproduce import replay_cost
+
+    paths = sorted(FAMILY_OPTIMA.glob("*/solutions/*.npz"))
+    assert {load_solution(p).scenario.family for p in paths} >= {"downshift"}
+    for path in paths:
+        sol = load_solution(path)
+        name = path.stem.rpartition("-")[0]
+        current = cached_solution(sol.params, sol.scenario, sol.options, path.parent, name)
+        assert current is not None, f"{path} is stale: gearshift refresh {path.parent}"
+        assert sol.stats.success, sol.stats.status
+        if sol.options.problem == "min-time":
+            continue  # its phases end off the env's step grid (replay_cost)
+        replay = replay_cost(sol)
+        assert replay["success"] and replay["within_tolerance"], path.name
+        assert abs(replay["relative"]) < 0.01, (path.name, replay)

@@ -95,7 +95,7 @@ def test_the_jerk_only_reference_is_the_lowest_found(monkeypatch, tmp_path):
     calls: list[tuple[str, str | None]] = []
 
     class FakeOcp:
-        def __init__(self, options):
+        def __init__(self, options, scenario=None):
             self.options = options
 
         def guess_from_solution(self, warm):
