@@ -1,4 +1,4 @@
-"""The Gymnasium environment ``Gearshift-v0``: one engine-controlled up-shift per episode."""
+"""Gymnasium environment ``Gearshift-v0`` and its families: one shift per episode."""
 
 from __future__ import annotations
 

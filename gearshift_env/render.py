@@ -84,7 +84,7 @@ def draw_shift(
     else:
         outcome, colour = summary["reason"], "black"
     fig.suptitle(
-        f"up-shift {sc.i_g1:g} -> {sc.i_g2:g}, {sc.m_veh / 1e3:.0f} t: {outcome}, "
+        f"{sc.family} {sc.i_g1:g} -> {sc.i_g2:g}, {sc.m_veh / 1e3:.0f} t: {outcome}, "
         f"J = {summary['J']:.4g}",
         fontsize=9,
         color=colour,

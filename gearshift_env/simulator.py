@@ -1,4 +1,4 @@
-"""Fixed-step RK4 simulator of one up-shift, with the phase switching of the phase table.
+"""Fixed-step RK4 simulator of one gearshift, with the phase switching of the phase table.
 
 Step size: ``gearshift_env.model.integrate.substeps`` (2 ms, 0.5 ms while the lash is crossed;
 its docstring gives the stiffness argument). The step-halving test of the suite shows that a full
@@ -130,7 +130,7 @@ def _check_state(z: list[float]) -> str | None:
 
 
 class Simulator:
-    """One up-shift of a scenario, stepped with first-order-hold controls."""
+    """One gearshift of a scenario, stepped with first-order-hold controls."""
 
     def __init__(
         self,

@@ -43,7 +43,7 @@ _LABELS = np.array(LABELS, dtype=object)
 
 
 class GearshiftVectorEnv(VectorEnv):
-    """``num_envs`` up-shifts of ``Gearshift-v0`` stepped together (arguments as the single env).
+    """``num_envs`` shifts of ``Gearshift-v0`` stepped together (arguments as the single env).
 
     Extra arguments: ``scenario_pool`` (pool size under randomisation), ``pool_seed``,
     ``autoreset_mode`` (``AutoresetMode`` or its value).
