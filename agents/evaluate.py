@@ -51,6 +51,7 @@ from gearshift_env.steady import shift_boundary
 PROTOCOL = "1"
 N_HELD_OUT = 8
 _HELD_OUT_SEED = 20_261_214
+BELOW_TOL = 1e-5  # relative; the optimum's own replay lands within 3e-7 of its J*
 
 Policy = Callable[[np.ndarray, dict[str, Any]], np.ndarray]
 
@@ -357,9 +358,15 @@ def _row(name: str, sc: Scenario, ep: Episode | None, jstar: Any, solved: bool) 
     )
     row.update(ep.kpis)
     row["note"] = "" if solved else "J* not solved: left out of the mean gap"
-    if solved and row["J"] < row["jstar"]:
+    if solved and below_jstar(row):
         row["note"] = "below J*: J* is not the optimum (gearshift jstar --from-policy)"
     return row
+
+
+def below_jstar(row: dict[str, Any]) -> bool:
+    """The policy's J lies below J* by more than the replay's integration error: a lower
+    optimum exists (False where J* is not solved)."""
+    return bool(row["J"] < row["jstar"] * (1 - BELOW_TOL))
 
 
 _TERMS = ("jerk", "fuel", "time", "misses")
@@ -389,8 +396,15 @@ def _term_gaps(
 
 
 def _summarise(policy: str, rows: list[dict[str, Any]]) -> dict[str, Any]:
-    def group(prefix: str) -> dict[str, Any]:
-        sel = [r for r in rows if r["scenario"].startswith(prefix)]
+    """The default and the held-out scenarios' scores (of any family: ``default`` and
+    ``downshift-default``, ``held-out-3`` and ``downshift-held-out-3``)."""
+
+    def group(role: str) -> dict[str, Any]:
+        sel = [
+            r
+            for r in rows
+            if r["scenario"].removeprefix(f"{r.get('family', 'upshift')}-").startswith(role)
+        ]
         scored = [r["gap"] for r in sel if not math.isnan(r["gap"])]
         ran = [r for r in sel if r["success"] is not None]
         return {
@@ -400,7 +414,7 @@ def _summarise(policy: str, rows: list[dict[str, Any]]) -> dict[str, Any]:
             "mean_gap": float(np.mean(scored)) if scored else math.nan,
             "flagged": [r["scenario"] for r in sel if math.isnan(r["jstar"])],
             "certified": sum(bool(r.get("jstar_certified")) for r in sel),
-            "below_jstar": [r["scenario"] for r in sel if r["J"] < r["jstar"]],
+            "below_jstar": [r["scenario"] for r in sel if below_jstar(r)],
         }
 
     return {

@@ -412,7 +412,7 @@ class _SweepBar:
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
     """Score a policy on the evaluation protocol against J*."""
-    from agents.evaluate import evaluate, load_policy, table
+    from agents.evaluate import below_jstar, evaluate, load_policy, table
 
     spec = load_policy(args.policy, seed=args.seed)
     out = args.out or f"out/evaluate/{spec.name}"
@@ -429,7 +429,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     print(table(result["rows"], result["summary"]))
     print(f"wrote {out}")
     for r in result["rows"]:
-        if r["J"] < r["jstar"]:
+        if below_jstar(r):
             print(
                 f"gearshift: {r['scenario']}: J {r['J']:.6g} below J* {r['jstar']:.6g}: that J* "
                 f"is not the optimum; polish this policy's rollout into a start with "

@@ -290,6 +290,15 @@ def test_overview_gives_the_spread_of_an_agent_over_its_seeds(tmp_path):
     )
 
 
+def test_the_optimum_replayed_is_not_below_its_own_jstar(jstar_folder):
+    """J*'s own controls replayed land a hair off J* (integration error, here below it): that
+    is no lower optimum, and nothing says so."""
+    result = evaluate(load_policy("ocp-replay"), "default", jstar_folder, plots=False, solve=False)
+    (row,) = result["rows"]
+    assert row["J"] == pytest.approx(row["jstar"], rel=1e-6) and row["J"] != row["jstar"]
+    assert "below" not in row["note"] and not result["summary"]["default"]["below_jstar"]
+
+
 def test_a_policy_below_jstar_is_named_and_a_best_known_jstar_is_marked(jstar_folder, monkeypatch):
     """A J* above what a policy scores is not the optimum: the row, the summary and the table
     say so; a J* without a multistart certificate is shown as best known."""
