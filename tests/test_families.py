@@ -136,3 +136,33 @@ def test_shipped_family_optima_are_current_and_replay_in_their_env_within_1_perc
         replay = replay_cost(sol)
         assert replay["success"] and replay["within_tolerance"], path.name
         assert abs(replay["relative"]) < 0.01, (path.name, replay)
+
+
+@pytest.mark.parametrize("family", ["downshift", "coasting-upshift"])
+def test_each_family_has_a_shipped_multistart_jstar_that_replays_within_1_percent(family):
+    """The J* of each family's default (a multistart's best, results/jstar) is the current
+    code's, carries its certificate, and its replay in the family's env lands within 1 %."""
+    from baselines.expert import jstar
+    from baselines.reproduce import replay_cost
+
+    sol = jstar(family_default(family), FAMILY_OPTIMA.parent / "jstar", solve=False)
+    assert sol is not None, f"no J*: gearshift jstar --scenarios {family}-default"
+    assert sol.stats.success and sol.scenario.family == family
+    cert = sol.meta["certificate"]
+    assert cert["best"] == pytest.approx(sol.objective) and cert["succeeded"] >= 8
+    replay = replay_cost(sol)
+    assert replay["success"] and replay["within_tolerance"], replay
+    assert abs(replay["relative"]) < 0.01, replay
+
+
+def test_the_protocol_scores_a_family_against_its_own_jstar(jstar_folder):
+    """``gearshift evaluate --scenarios downshift-default``: the row is scored against the
+    family's J* and lands in the summary's default group (as the up-shift's ``default``)."""
+    from agents.evaluate import evaluate, load_policy
+
+    result = evaluate(load_policy("ocp-replay"), "downshift-default", jstar_folder, plots=False)
+    (row,) = result["rows"]
+    assert row["family"] == "downshift" and row["success"]
+    assert abs(row["gap"]) < 1e-5 and not row["note"]
+    default = result["summary"]["default"]
+    assert default["scored"] == 1 and default["mean_gap"] == pytest.approx(row["gap"])
