@@ -72,6 +72,12 @@ def held_out_scenarios(
     return [draw_feasible(rng, ranges, base, feasible) for _ in range(n)]
 
 
+def _name_prefix(family: str) -> str:
+    """What a family's scenario names start with: none for the paper's up-shift
+    (``default``, ``held-out-3``), ``downshift-`` and so on for the others."""
+    return "" if family == "upshift" else f"{family}-"
+
+
 def scenarios(which: str = "all") -> list[tuple[str, Scenario]]:
     """Named scenarios of the protocol: ``default``, ``held-out``, ``all`` (the up-shift's, as
     the protocol's tables) or one by name (``held-out-3``); the other families' under their
@@ -80,7 +86,7 @@ def scenarios(which: str = "all") -> list[tuple[str, Scenario]]:
     groups: dict[str, list[tuple[str, Scenario]]] = {}
     every: list[tuple[str, Scenario]] = []
     for family in FAMILIES:
-        prefix = "" if family == "upshift" else f"{family}-"
+        prefix = _name_prefix(family)
         default = [(f"{prefix}default", family_default(family))]
         held = [
             (f"{prefix}held-out-{k}", sc) for k, sc in enumerate(held_out_scenarios(family=family))
@@ -403,7 +409,7 @@ def _summarise(policy: str, rows: list[dict[str, Any]]) -> dict[str, Any]:
         sel = [
             r
             for r in rows
-            if r["scenario"].removeprefix(f"{r.get('family', 'upshift')}-").startswith(role)
+            if r["scenario"].removeprefix(_name_prefix(r.get("family", "upshift"))).startswith(role)
         ]
         scored = [r["gap"] for r in sel if not math.isnan(r["gap"])]
         ran = [r for r in sel if r["success"] is not None]
