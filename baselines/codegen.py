@@ -28,13 +28,21 @@ from gearshift_env.files import build_folder
 # it) trades solve speed for a shorter compile, in a library of its own.
 CFLAGS = ("-O1", "-fopenmp", "-fPIC", "-shared")
 
-__all__ = ["CFLAGS", "cache_dir", "cache_root", "cflags", "compiled_library"]
+__all__ = [
+    "CFLAGS",
+    "cache_dir",
+    "cache_root",
+    "cflags",
+    "compile_cached",
+    "compiled_library",
+    "pin_openmp_runtime",
+]
 
 _OPENMP_RUNTIMES = ("libgomp.so.1", "libomp.so", "libomp.so.5")  # GCC's, LLVM's
 _pinned: list[ctypes.CDLL] = []
 
 
-def _pin_openmp_runtime() -> None:
+def pin_openmp_runtime() -> None:
     """Load the OpenMP runtime for the life of the process. CasADi unloads a library when its
     last Function goes; if that took the runtime with it, the runtime's idle worker threads
     would crash the process (measured: a segmentation fault in 9 of 12 runs of load, call,
@@ -79,5 +87,5 @@ def compiled_library(solver: ca.Function, name: str) -> str:
         finally:
             os.chdir(cwd)
         library = compile_cached(tmp / f"{name}.c", name, cflags(), "nlp")
-    _pin_openmp_runtime()
+    pin_openmp_runtime()
     return library

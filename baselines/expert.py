@@ -32,12 +32,12 @@ from gearshift_env.observation import physical_to_action
 
 from .codegen import cache_root
 from .ocp import Grid, OcpOptions, ShiftOcp, Solution, load_solution, save_solution
-from .ocp import solve_robust as _solve_robust
+from .ocp.closure import solve_searched as _solve_robust
 
 RESCUE_MAX_ITER = 2000  # IPOPT iterations per rung of the J* rescue
 # what an optimum depends on: the transcription and, through its imports, the model, the
 # steady start and target, the heuristic guess (gearshift_env.codekey finds the closure)
-_TRANSCRIPTION = "baselines.ocp"
+_TRANSCRIPTION = "baselines.ocp.closure"
 
 
 def solution_key(

@@ -1,7 +1,7 @@
 """Multistart J*: many independent starts of the J* procedure, each kept, and a certificate.
 
 J* is the optimum of a nonconvex NLP: from trivially different starts the J* procedure (the
-jerk-only solve, then the warm-started jerk + fuel step, ``solve_robust``) ends
+solve ladder, then the search of the lash's closure time, ``ocp.closure.solve_searched``) ends
 ``Solve_Succeeded`` at different local optima. A multistart solves it from ``K`` starts:
 
 * ``heuristic``: the guess of the heuristic controller with its default gains;
@@ -193,10 +193,14 @@ class Certificate:
     spread: float  # (worst - best) / best over the successes
     certified: bool
     objectives: tuple[tuple[str, float, bool], ...]  # (start, objective, success)
+    verified: bool = False  # the best optimum passed the local-minimum test (ocp.ladder)
+    # every start's outcome: name, objective, status, verified, the lash's closure node, work
+    records: tuple[dict[str, Any], ...] = ()
 
     def as_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
         d["objectives"] = [list(o) for o in self.objectives]
+        d["records"] = [dict(r) for r in self.records]
         return d
 
 
@@ -298,8 +302,68 @@ def multistart(
     return cert, best
 
 
+def start_record(name: str, sol: Solution) -> dict[str, Any]:
+    """One start's outcome as plain data (a row of ``Certificate.records``)."""
+    from .ocp.closure import closure_node
+
+    return {
+        "start": name,
+        "objective": float(sol.objective),
+        "status": sol.stats.status,
+        "success": bool(sol.stats.success),
+        "verified": bool(sol.stats.verified),
+        "closure_node": closure_node(sol) if sol.stats.success else None,
+        "iterations": int(sol.meta.get("total_iterations", sol.stats.iterations)),
+        "solve_time": float(sol.meta.get("total_solve_time", sol.stats.solve_time)),
+    }
+
+
 def _certificate(solved: dict[str, Solution]) -> Certificate:
-    return certify((n, s.objective, s.stats.success) for n, s in solved.items())
+    cert = certify((n, s.objective, s.stats.success) for n, s in solved.items())
+    records = tuple(start_record(n, s) for n, s in sorted(solved.items()))
+    verified = bool(cert.best_start) and solved[cert.best_start].stats.verified
+    return dataclasses.replace(cert, verified=verified, records=records)
+
+
+START_TABLE = "starts.csv"  # every start's outcome, per scenario, beside the J* entries
+_START_COLUMNS = (
+    "scenario",
+    "start",
+    "objective",
+    "status",
+    "success",
+    "verified",
+    "closure_node",
+    "iterations",
+    "solve_time",
+)
+
+
+def write_start_table(
+    folder: str | Path | None, tables: dict[str, Sequence[dict[str, Any]]]
+) -> Path:
+    """Every start's outcome (``Certificate.records``) of the scenarios in ``tables`` written
+    into ``START_TABLE`` of ``folder`` (the J* folder), the rows of other scenarios kept;
+    atomically. Returns its path."""
+    import csv
+    import io
+
+    from gearshift_env.files import write_text
+
+    path = Path(folder if folder is not None else default_cache()) / START_TABLE
+    rows: list[dict[str, Any]] = []
+    if path.is_file():
+        with path.open(newline="") as f:
+            rows = [r for r in csv.DictReader(f) if r["scenario"] not in tables]
+    for name, records in tables.items():
+        rows += [{"scenario": name, **r} for r in records]
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=list(_START_COLUMNS), extrasaction="ignore")
+    writer.writeheader()
+    writer.writerows(rows)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_text(path, buf.getvalue())
+    return path
 
 
 def trajectory_start(
@@ -323,4 +387,5 @@ __all__ = [
     "start_plan",
     "stored_starts",
     "trajectory_start",
+    "write_start_table",
 ]

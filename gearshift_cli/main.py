@@ -113,10 +113,17 @@ def _outcome(summary: dict[str, Any]) -> str:
 
 def cmd_solve(args: argparse.Namespace) -> int:
     """Solve one of the paper's OCPs for a scenario and print a summary."""
-    from baselines.ocp import OcpOptions, ShiftOcp, save_solution, solve_robust
+    from baselines.ocp import OcpOptions, ShiftOcp, save_solution
+    from baselines.ocp.closure import closure_node, solve_searched
     from gearshift_env.model.scenario import scenario_from
 
-    options = OcpOptions(problem=args.problem, delta=args.delta, compiled=not args.no_compile)
+    options = OcpOptions(
+        problem=args.problem,
+        delta=args.delta,
+        compiled=not args.no_compile,
+        hessian=args.hessian,
+        transcription=args.transcription,
+    )
     t0 = time.perf_counter()
 
     def progress(iteration: int, objective: float, violation: float) -> None:
@@ -129,7 +136,7 @@ def cmd_solve(args: argparse.Namespace) -> int:
     scenario = scenario_from(args.scenario or None)
     ocp = ShiftOcp(scenario=scenario, options=options, progress=None if args.quiet else progress)
     t0 = time.perf_counter()
-    sol = solve_robust(ocp)
+    sol = solve_searched(ocp)
     st = sol.stats
     print(
         f"{args.problem}: status={st.status}, "
@@ -140,6 +147,14 @@ def cmd_solve(args: argparse.Namespace) -> int:
     )
     for a in sol.meta.get("attempts", []):
         print(f"  {a['rung']}: {a['status']}, {a['iterations']} it, {a['solve_time']:.1f} s")
+    node = closure_node(sol)
+    print(
+        "local minimum verified (no Hessian regularisation in the last iterations)"
+        if st.verified
+        else "not verified as a local minimum (the exact Hessian needed regularisation at the end)"
+    )
+    if node is not None and args.problem != "min-time":
+        print(f"the lash closes at node {node} of the traverse")
     print(
         f"duration={sum(sol.durations):.3f} s {[round(d, 3) for d in sol.durations]}, "
         f"jerk={sol.jerk:.5g}, fuel={sol.fuel * 1e3:.4f} g, objective={sol.objective:.6g}"
@@ -326,6 +341,7 @@ def cmd_jstar(args: argparse.Namespace) -> int:
         started = sweep.connect(args.address, args.jobs)
     bar = _SweepBar(len(chosen) * (args.starts + (spec is not None)), args.quiet)
     failed = 0
+    tables: dict[str, Any] = {}
     try:
         for name, sc in chosen:
             extra = []
@@ -354,6 +370,7 @@ def cmd_jstar(args: argparse.Namespace) -> int:
                 address=args.address,
             )
             bar.finish_scenario()
+            tables[name] = cert.records
             label = "certified" if cert.certified else "best known (not certified)"
             bar.write(
                 f"{name}: J* {cert.best:.6g} {label}: {cert.succeeded}/{cert.starts} starts "
@@ -367,6 +384,11 @@ def cmd_jstar(args: argparse.Namespace) -> int:
             import ray
 
             ray.shutdown()
+        if tables:
+            from baselines.multistart import write_start_table
+
+            where = write_start_table(args.jstar_cache, tables)
+            print(f"every start's outcome: {where}")
     return 1 if failed else 0
 
 
@@ -501,6 +523,18 @@ def _parser() -> argparse.ArgumentParser:
     solve.add_argument("--out", default=None, help="write the solution (.npz)")
     solve.add_argument(
         "--no-compile", action="store_true", help="evaluate the NLP in CasADi's VM (no C compiler)"
+    )
+    solve.add_argument(
+        "--hessian",
+        choices=["convex", "exact", "gauss-newton"],
+        default="convex",
+        help="the Hessian of the descent before the exact polish",
+    )
+    solve.add_argument(
+        "--transcription",
+        choices=["blocks", "whole"],
+        default="blocks",
+        help="derivatives from per-interval blocks, or CasADi's of the whole NLP (the reference)",
     )
     solve.add_argument("-q", "--quiet", action="store_true", help="no per-iteration progress")
     solve.set_defaults(func=cmd_solve)

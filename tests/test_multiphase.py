@@ -9,45 +9,58 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from baselines.multiphase import MultiPhaseNlp, PhaseBlock
+from baselines.ocp.nlp import MultiPhaseNlp, PhaseBlock
+from baselines.ocp.reference import WholeNlp
+from baselines.ocp.transcription import BlockNlp
 
 
 def _double_integrator(
-    n: int, name: str, compiled: bool = False, energy: float = 0.0, **ipopt: object
+    n: int,
+    name: str,
+    compiled: bool = False,
+    energy: float = 0.0,
+    kind: type[MultiPhaseNlp] = BlockNlp,
+    **ipopt: object,
 ) -> MultiPhaseNlp:
     """x'' = a, |a| <= 1, first-order-hold a, one RK4 step per interval, cost = elapsed time
-    (or, with ``energy`` > 0, energy times the trapezoidal integral of a^2).
+    (or, with ``energy`` > 0, energy times the midpoint-rule integral of a^2: the sum of
+    squares of the residuals sqrt(h) a_mid).
 
     Phase 1 ends at x = 1/2, phase 2 at rest at x = p[0]; the start is at rest at x = 0 with
     a = p[1]. The control may jump between the phases (bang-bang).
     """
-    z, ua, ub, h = ca.SX.sym("z", 2), ca.SX.sym("ua"), ca.SX.sym("ub"), ca.SX.sym("h")
+    z, k1, um, ue, h = (
+        ca.SX.sym("z", 2),
+        ca.SX.sym("k1", 2),
+        ca.SX.sym("um"),
+        ca.SX.sym("ue"),
+        ca.SX.sym("h"),
+    )
     p, u = ca.SX.sym("p", 2), ca.SX.sym("u")
-    cost = energy * (ua**2 + ub**2) / 2 * h if energy > 0 else h
 
     def f(zz: ca.SX, a: ca.SX) -> ca.SX:
         return ca.vertcat(zz[1], a)
 
-    um = (ua + ub) / 2
-    k1 = f(z, ua)
     k2 = f(z + h / 2 * k1, um)
     k3 = f(z + h / 2 * k2, um)
-    k4 = f(z + h * k3, ub)
-    interval = ca.Function(
-        "rk4", [z, ua, ub, h, p], [z + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), cost]
-    )
+    z1 = z + h / 6 * (k1 + 2 * k2 + 2 * k3 + f(z + h * k3, ue))
+    residuals = ca.sqrt(h) * um if energy > 0 else ca.SX(0, 1)
+    step = ca.Function("step", [z, k1, um, ue, h, p], [z1, f(z1, ue), residuals])
+    slope = ca.Function("slope", [z, u, p], [f(z, u)])
     end_1 = ca.Function("end_1", [z, u, p], [z[0] - 0.5])
     end_2 = ca.Function("end_2", [z, u, p], [ca.vertcat(z[0] - p[0], z[1])])
     blocks = [
-        PhaseBlock("accelerate", n, interval, end=end_1, end_kinds=("eq",)),
+        PhaseBlock("accelerate", n, 1, step, slope, end=end_1, end_kinds=("eq",)),
         PhaseBlock(
-            "brake", n, interval, end=end_2, end_kinds=("eq", "eq"), continuous_controls=False
+            "brake", n, 1, step, slope, end=end_2, end_kinds=("eq", "eq"), continuous_controls=False
         ),
     ]
+    jerk, dz, duration = ca.SX.sym("jerk"), ca.SX.sym("dz", 2), ca.SX.sym("duration")
+    cost = ca.Function("cost", [jerk, dz, duration, p], [energy * jerk if energy > 0 else duration])
     start = ca.Function("start", [p], [ca.DM([0.0, 0.0]), p[1]])
     options = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", **ipopt}
     bounds = (np.array([-1.0]), np.array([1.0]))
-    return MultiPhaseNlp(
+    return kind(
         name,
         blocks,
         start,
@@ -55,6 +68,7 @@ def _double_integrator(
         np.ones(2),
         np.ones(1),
         bounds,
+        cost,
         compiled=compiled,
         solver_options=options,
     )
@@ -65,11 +79,12 @@ def _guess(nlp: MultiPhaseNlp, T: float) -> np.ndarray:
     return nlp.pack([np.zeros((n + 1, 2))] * 2, [np.zeros((n + 1, 1))] * 2, [T, T])
 
 
-def test_two_phase_minimum_time_double_integrator():
+@pytest.mark.parametrize("kind", [BlockNlp, WholeNlp])
+def test_two_phase_minimum_time_double_integrator(kind):
     """From rest at x = 0 to rest at x = 1: T* = 2 s, bang-bang, switching at x = 1/2 after
     1 s; both durations free. RK4 is exact for piecewise-constant acceleration, so the optimum
-    of the transcription is the exact one."""
-    nlp = _double_integrator(10, "double_integrator", **{"ipopt.tol": 1e-12})
+    of the transcription is the exact one; the block and the whole-NLP transcriptions agree."""
+    nlp = _double_integrator(10, f"di_{kind.__name__}", kind=kind, **{"ipopt.tol": 1e-12})
     p = np.array([1.0, 1.0])
     res = nlp.solve(_guess(nlp, 1.5), p, [0.1, 0.1], [5.0, 5.0])
     assert res.status == "Solve_Succeeded"
@@ -103,7 +118,7 @@ def test_a_fixed_objective_scale_asks_the_same_precision_from_every_start(tmp_pa
     steep = nlp.pack([np.zeros((n + 1, 2))] * 2, [np.ones((n + 1, 1))] * 2, T)
     flat = _guess(nlp, 1.2)
     free = np.diff(nlp.bounds(T, T), axis=0).ravel() != 0  # IPOPT takes the durations out
-    grad = np.asarray(nlp.solver().get_function("nlp_grad_f")(steep, p)[1]).ravel()[free]
+    grad = nlp.gradient_at(steep, p)[free]
     assert np.abs(grad).max() > 1e3  # IPOPT alone would scale this start's objective by < 0.1
     factor = nlp.objective_scaling_factor(steep, p, T, T, scale)
     assert factor == pytest.approx(scale * np.abs(grad).max() / 100.0)
@@ -137,12 +152,14 @@ def test_compiled_library_is_cached_and_solves_like_the_vm(tmp_path, monkeypatch
     gives the VM's answer."""
     monkeypatch.setenv("GEARSHIFT_CACHE", str(tmp_path))
     first = _double_integrator(10, "di_compiled", compiled=True, **{"ipopt.tol": 1e-12})
-    assert first.library is not None and first.library.startswith(str(tmp_path))
+    assert first.libraries and all(lib.startswith(str(tmp_path)) for lib in first.libraries)
     said = capfd.readouterr().err
-    assert "compiling di_compiled.c" in said and "a few seconds" in said and "compiled in" in said
-    stamp = os.stat(first.library).st_mtime_ns
+    assert "compiling di_compiled_0_10_first.c" in said and "a few seconds" in said
+    assert "compiled in" in said
+    stamps = [os.stat(lib).st_mtime_ns for lib in first.libraries]
     second = _double_integrator(10, "di_compiled", compiled=True, **{"ipopt.tol": 1e-12})
-    assert second.library == first.library and os.stat(second.library).st_mtime_ns == stamp
+    assert second.libraries == first.libraries
+    assert [os.stat(lib).st_mtime_ns for lib in second.libraries] == stamps
     assert "compiling" not in capfd.readouterr().err
     assert not list(tmp_path.rglob("*.tmp"))
     vm = _double_integrator(10, "di_vm", **{"ipopt.tol": 1e-12})
@@ -178,7 +195,7 @@ def test_unloading_a_compiled_library_keeps_the_process_alive(tmp_path):
 def test_a_solve_reports_its_progress_every_few_iterations():
     """``progress`` hears iteration 0 (the start: its objective and violation), then every
     PROGRESS_EVERY iterations; the solve's result is the one without a report."""
-    from baselines.multiphase import PROGRESS_EVERY
+    from baselines.ocp.nlp import PROGRESS_EVERY
 
     nlp = _double_integrator(10, "double_integrator", **{"ipopt.tol": 1e-12})
     p, x0 = np.array([1.0, 1.0]), _guess(nlp, 1.5)

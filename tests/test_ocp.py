@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 
 from baselines.heuristic import HeuristicController
-from baselines.multiphase import NlpResult
 from baselines.ocp import (
     DT,
     Z_SCALE,
@@ -19,6 +18,7 @@ from baselines.ocp import (
     simulate_heuristic,
     solve_robust,
 )
+from baselines.ocp.nlp import NlpResult
 from gearshift_env.model.cost import MIN_JERK
 from gearshift_env.simulator import Simulator
 
@@ -66,11 +66,91 @@ def test_env_rollout_is_a_feasible_point_of_the_transcription(min_jerk_ocp):
     assert f == pytest.approx(running, rel=1e-9)
 
 
-def test_the_stage_wise_nlp_is_the_same_problem(min_jerk_ocp):
-    """The stage-wise NLP (``baselines.stages``, fatrop's form) at the env rollout: the same
+@pytest.fixture(scope="module")
+def whole_ocp():
+    """The previous transcription (CasADi's derivatives of the whole NLP), in the VM."""
+    return ShiftOcp(options=OcpOptions(problem="min-jerk", compiled=False, transcription="whole"))
+
+
+def test_the_blocks_pose_the_whole_nlp_with_its_jacobian(min_jerk_ocp, whole_ocp):
+    """At an env rollout the block transcription has the whole-NLP transcription's rows (the
+    same bounds and kinds), constraint values, Jacobian (CasADi's own derivatives of the whole
+    NLP) and objective, to round-off: the two pose one problem."""
+    blocks, whole = min_jerk_ocp, whole_ocp
+    t, z, u, phase = simulate_heuristic(blocks.params, blocks.scenario, blocks.schedule, DT)
+    x = blocks.guess_from_trajectory(t, z, u, phase)
+    assert blocks.nlp.rows == whole.nlp.rows
+    np.testing.assert_array_equal(blocks.nlp.lbg, whole.nlp.lbg)
+    np.testing.assert_array_equal(blocks.nlp.ubg, whole.nlp.ubg)
+    g_b, g_w = blocks.nlp.constraints_at(x, blocks.p), whole.nlp.constraints_at(x, whole.p)
+    np.testing.assert_allclose(g_b, g_w, rtol=1e-9, atol=1e-9)
+    J_b = np.asarray(blocks.nlp.jacobian_at(x, blocks.p).full())
+    J_w = np.asarray(whole.nlp.jacobian_at(x, whole.p).full())
+    scale = np.abs(J_w).max(axis=1, keepdims=True) + 1e-300
+    assert np.abs(J_b - J_w).max() / scale.max() < 1e-12
+    np.testing.assert_allclose(J_b / scale, J_w / scale, rtol=0, atol=1e-9)
+    assert blocks.nlp.objective_at(x, blocks.p) == pytest.approx(
+        whole.nlp.objective_at(x, whole.p), rel=1e-9
+    )
+
+
+def test_the_exact_hessian_blocks_are_the_whole_nlps_hessian(min_jerk_ocp, whole_ocp):
+    """The exact Hessian assembled from the blocks (the second-order adjoint through each
+    interval's substeps, the row groups' own Hessians) is CasADi's Hessian of the whole NLP's
+    Lagrangian, at an env rollout with random multipliers, the objective's curvature included
+    (in the min-jerk problem the two objectives are the same function)."""
+    blocks, whole = min_jerk_ocp, whole_ocp
+    t, z, u, phase = simulate_heuristic(blocks.params, blocks.scenario, blocks.schedule, DT)
+    x = blocks.guess_from_trajectory(t, z, u, phase)
+    lam = np.random.default_rng(1).standard_normal(len(blocks.nlp.lbg))
+    H_b = np.asarray(blocks.nlp.hessian_at(x, blocks.p, 0.7, lam, "exact").full())
+    hess = whole.nlp.solver().get_function("nlp_hess_l")
+    H_w = np.asarray(hess(x, whole.p, 0.7, lam).full())
+    H_b, H_w = np.triu(H_b + H_b.T - np.diag(np.diag(H_b))), np.triu(H_w)
+    assert np.abs(H_b - H_w).max() <= 1e-9 * np.abs(H_w).max()
+
+
+def test_the_gauss_newton_hessian_is_jt_j_of_the_jerk_residuals(min_jerk_ocp):
+    """The Gauss-Newton Hessian is lam_f 2 w_jerk J^T J, J the Jacobian of every substep's
+    jerk residuals in the decision variables: its quadratic form at random directions equals
+    lam_f 2 w_jerk |J d|^2 with J from CasADi's derivative of the residuals inlined."""
+    import casadi as ca
+
+    from baselines.ocp.transcription import _PhaseFunctions
+
+    ocp = min_jerk_ocp
+    nlp = ocp.nlp
+    t, z, u, phase = simulate_heuristic(ocp.params, ocp.scenario, ocp.schedule, DT)
+    x = ocp.guess_from_trajectory(t, z, u, phase)
+    H = np.asarray(nlp.hessian_at(x, ocp.p, 0.5, np.zeros(len(nlp.lbg)), "gauss-newton").full())
+    H = H + H.T - np.diag(np.diag(H))
+    w = float(nlp.coefficients(ocp.p)[0])
+    rng = np.random.default_rng(2)
+    d = rng.standard_normal((nlp.n_x, 3))
+    rows = []
+    for k, ph in enumerate(nlp._phases):
+        assert isinstance(ph, _PhaseFunctions)
+        v, p, zs, uas, ubs, T = ph._symbols()
+        zz, r_all = ph.zs * zs, []
+        for j in range(ph.m):
+            zz, r = ph._substep_expr(zz, uas, ubs, T, ph._fractions(j), p)
+            r_all.append(r)
+        jac = ca.Function("J", [v, p], [ca.jacobian(ca.vertcat(*r_all), v)])
+        V = x[nlp._v[k]]  # (nv, n)
+        for i in range(ph.n):
+            J = np.asarray(jac(V[:, i], ocp.p).full())
+            rows.append(J @ d[nlp._v[k][:, i]])
+    Jd = np.vstack(rows)
+    expected = 2.0 * 0.5 * w * np.einsum("ij,ij->j", Jd, Jd)
+    got = np.einsum("ij,ik,kj->j", d, H, d)
+    np.testing.assert_allclose(got, expected, rtol=1e-9)
+
+
+def test_the_stage_wise_nlp_is_the_same_problem(whole_ocp):
+    """The stage-wise NLP (``baselines.ocp.stages``, fatrop's form) at the env rollout: the same
     objective and the same path and end rows as the phase-wise NLP, every shooting, control
     and duration link met to round-off, and the same trajectories read back."""
-    ocp = min_jerk_ocp
+    ocp = whole_ocp
     staged = ShiftOcp(options=dataclasses.replace(ocp.options, solver="ipopt-stages"))
     t, z, u, phase = simulate_heuristic(ocp.params, ocp.scenario, ocp.schedule, DT)
     x, xs = (o.guess_from_trajectory(t, z, u, phase) for o in (ocp, staged))
@@ -90,14 +170,16 @@ def test_the_stage_wise_nlp_is_the_same_problem(min_jerk_ocp):
 
 
 def test_a_shooting_interval_is_the_env_interval_to_the_bit():
-    """The OCP's interval (a chain of calls of one compiled substep) computes what
+    """The OCP's interval value (a chain of calls of one substep function) computes what
     ``rk4_interval`` computes, the env's step, to the last bit, in every phase."""
     import casadi as ca
 
-    from baselines.ocp import N_PARAMS, _interval, _symbolic, parameter_vector
+    from baselines.ocp.blocks import phase_block
+    from baselines.ocp.config import N_PARAMS, U_SCALE, Z_SCALE, parameter_vector, symbolic
+    from baselines.ocp.transcription import _PhaseFunctions
     from gearshift_env.casadi_ops import CASADI
     from gearshift_env.model import state as S
-    from gearshift_env.model.cost import Weights, running_cost
+    from gearshift_env.model.cost import Weights
     from gearshift_env.model.integrate import rk4_interval
     from gearshift_env.model.params import Params
     from gearshift_env.model.phases import PHASES
@@ -107,24 +189,29 @@ def test_a_shooting_interval_is_the_env_interval_to_the_bit():
     prm, sc = Params(), Scenario()
     start = shift_boundary(prm, sc).start
     p = parameter_vector(Weights(), sc, start.z, start.u)
-    z, ua, ub = ca.SX.sym("z", S.N_Z), ca.SX.sym("u_a", S.N_U), ca.SX.sym("u_b", S.N_U)
-    h, ps = ca.SX.sym("h"), ca.SX.sym("p", N_PARAMS)
-    w, scs = _symbolic(ps, sc.form)
+    v, ps = ca.SX.sym("v", S.N_Z + 2 * S.N_U + 1), ca.SX.sym("p", N_PARAMS)
+    _, scs = symbolic(ps, sc.form)
     rng = np.random.default_rng(0)
-    for spec, n in zip(PHASES, (2, 3, 16, 2), strict=True):
-        z_end, jerk = rk4_interval(spec, z, ua, ub, h, n, prm, scs, CASADI)
-        cost = running_cost(jerk, z_end[S.M_FUEL] - z[S.M_FUEL], h, w)
-        ref = ca.Function("ref", [z, ua, ub, h, ps], [z_end, cost, jerk])
-        args = (
-            np.asarray(start.z) * (1 + 0.01 * rng.standard_normal(S.N_Z)),
-            np.asarray(start.u) * (1 + 0.01 * rng.standard_normal(S.N_U)),
-            np.asarray(start.u) * (1 + 0.01 * rng.standard_normal(S.N_U)),
-            0.004,
-            p,
+    for spec, n_sub in zip(PHASES, (2, 3, 16, 2), strict=True):
+        fn = _PhaseFunctions(
+            phase_block(spec, 7, n_sub, prm, sc.form), N_PARAMS, Z_SCALE, U_SCALE, "t"
         )
-        got = _interval(spec, n, prm, sc.form)(*args)
-        for a, b in zip(got, ref(*args), strict=True):
-            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+        z = Z_SCALE * v[: S.N_Z]
+        ua, ub = U_SCALE * v[S.N_Z : S.N_Z + 3], U_SCALE * v[S.N_Z + 3 : S.N_Z + 6]
+        z_end, jerk = rk4_interval(spec, z, ua, ub, v[-1] / 7, n_sub, prm, scs, CASADI)
+        ref = ca.Function("ref", [v, ps], [z_end, jerk])
+        vals = np.concatenate(
+            [
+                np.asarray(start.z) / Z_SCALE * (1 + 0.01 * rng.standard_normal(S.N_Z)),
+                np.asarray(start.u) / U_SCALE * (1 + 0.01 * rng.standard_normal(S.N_U)),
+                np.asarray(start.u) / U_SCALE * (1 + 0.01 * rng.standard_normal(S.N_U)),
+                [0.028],
+            ]
+        )
+        got_z, _, got_jerk = fn.value(vals, p)
+        want_z, want_jerk = ref(vals, p)
+        np.testing.assert_array_equal(np.asarray(got_z), np.asarray(want_z))
+        assert float(got_jerk) == float(want_jerk)
 
 
 def test_refined_grid_embeds_the_coarse_one(min_jerk_ocp):
@@ -139,9 +226,14 @@ def test_refined_grid_embeds_the_coarse_one(min_jerk_ocp):
     t, z, u, phase = simulate_heuristic(coarse.params, coarse.scenario, coarse.schedule, DT)
     x = coarse.guess_from_trajectory(t, z, u, phase)
     zs, us, durations = [], [], []
+    from baselines.ocp.blocks import shift_functions
+    from baselines.ocp.config import N_PARAMS
+    from baselines.ocp.reference import interval_function
+
+    cost = shift_functions(coarse.params, coarse.scenario.form)["cost"]
     for ph, block in zip(coarse.nlp.unpack(x, coarse.p), fine.nlp.blocks, strict=True):
         n, zk, uk = len(ph["z"]) - 1, ph["z"], ph["u"]
-        step = block.interval.map(n)
+        step = interval_function(block, cost, N_PARAMS).map(n)
         h, p = np.full((1, n), ph["duration"] / n / 2), np.tile(fine.p[:, None], n)
         u_mid = (uk[:-1] + uk[1:]) / 2
         z_mid = np.asarray(step(zk[:-1].T, uk[:-1].T, u_mid.T, h, p)[0]).T
@@ -206,7 +298,7 @@ def min_jerk_solution(tmp_path_factory):
 
     folder = tmp_path_factory.mktemp("solutions")
     ocp = ShiftOcp(options=OcpOptions(problem="min-jerk"))
-    assert ocp.nlp.library is not None
+    assert ocp.nlp.libraries
     return cached_solve(ocp, folder), folder
 
 
@@ -416,39 +508,51 @@ def test_a_failed_optimal_cost_is_rescued_at_a_larger_budget(tmp_path, monkeypat
     assert len(budgets) == 2 and len(list(tmp_path.glob("jstar-*.npz"))) == 2
 
 
-def test_a_guess_rung_is_solved_at_its_own_scale_then_polished(min_jerk_ocp, monkeypatch):
-    """From a guess whose own objective scale is looser than the fixed one, a rung solves at
-    the guess's scale and then warm-starts at the fixed scale; it succeeds only if the polish
-    does (else the ladder goes on); without the polish (``polish=False``) the first pass is
-    the answer. A guess as precise as the fixed scale is solved once."""
+def test_a_rung_descends_at_the_guesss_scale_then_polishes_with_the_exact_hessian(
+    min_jerk_ocp, monkeypatch
+):
+    """From a guess whose own objective scale is looser than the fixed one, a rung descends with
+    the convex Hessian at the guess's scale and then polishes, warm-started, with the exact
+    Hessian at the fixed scale; the rung succeeds only if the polish does (else the ladder goes
+    on), and the optimum is verified only where the polish's last iterations needed no
+    regularisation. A guess as precise as the fixed scale descends at the fixed scale."""
+    from baselines.ocp.ladder import VERIFY_LAST
+
     ocp = min_jerk_ocp
     x0 = np.ones(ocp.nlp.n_x)
-    calls: list[tuple[str, bool]] = []
-    polish_status = ["Maximum_Iterations_Exceeded", "Solve_Succeeded"]
+    calls: list[tuple[str, str, bool]] = []
+    polish = [("Maximum_Iterations_Exceeded", ()), ("Solve_Succeeded", (1e-4, 0.0, 0.0, 0.0))]
 
     def fake_solve(guess=None, warm=None, extra=None, loose=False):
-        calls.append(("own scale" if loose else "fixed scale", warm is not None))
-        status = "Solve_Succeeded" if loose or not warm else polish_status.pop(0)
+        hessian = (extra or {}).get("hessian", "?")
+        calls.append((hessian, "own scale" if loose else "fixed scale", warm is not None))
+        status, reg = ("Solve_Succeeded", ()) if warm is None else polish.pop(0)
         res = NlpResult(
             x0, np.zeros(len(ocp.nlp.lbg)), np.zeros_like(x0), 1.0, status, True, 1, 0.0, 0.0
         )
+        res.regularisation = reg
         ocp.last = res
         return ocp._solution(res)
 
     monkeypatch.setattr(ocp, "solve", fake_solve)
     monkeypatch.setattr(ocp, "start_scale", lambda x: ocp.options.scale / 10)
     sol = solve_robust(ocp, guess=x0)
-    assert sol.stats.success
+    assert sol.stats.success and sol.stats.verified and VERIFY_LAST == 3
     assert [a["rung"] for a in sol.meta["attempts"]] == [
-        "guess, mu_strategy=adaptive (own objective scale)",
-        "guess, mu_strategy=adaptive: polished",
-        "warm restart",
+        "guess (convex)",
+        "guess: polished (exact)",
+        "guess, mu_strategy=adaptive (convex)",
+        "guess, mu_strategy=adaptive: polished (exact)",
     ]
-    assert calls == [("own scale", False), ("fixed scale", True), ("fixed scale", True)]
+    assert calls == [
+        ("convex", "own scale", False),
+        ("exact", "fixed scale", True),
+        ("convex", "own scale", False),
+        ("exact", "fixed scale", True),
+    ]
     calls.clear()
-    sol = solve_robust(ocp, guess=x0, polish=False)  # the start of a continuation
-    assert sol.stats.success and calls == [("own scale", False)]
-    calls.clear()
+    polish[:] = [("Solve_Succeeded", (0.0, 1e-3, 0.0))]  # regularised near the end
     monkeypatch.setattr(ocp, "start_scale", lambda x: ocp.options.scale)
     sol = solve_robust(ocp, guess=x0)
-    assert sol.stats.success and calls == [("fixed scale", False)]
+    assert sol.stats.success and not sol.stats.verified
+    assert calls == [("convex", "fixed scale", False), ("exact", "fixed scale", True)]

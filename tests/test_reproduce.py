@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from baselines import reproduce as R
-from baselines.multiphase import NlpResult
 from baselines.ocp import DT, OcpOptions, ShiftOcp, Solution, simulate_heuristic
+from baselines.ocp.nlp import NlpResult
 
 
 def _stand_in(problem: str, fuel_scale: float = 1.0) -> Solution:

@@ -41,8 +41,13 @@ def _axpy(ops: Any, z: Any, h: Any, k: Any) -> Any:
     return ops.stack([z[i] + h * k[i] for i in range(S.N_Z)])
 
 
+def _size(v: Any) -> int:
+    """The number of entries of a vector of any backend (a list, an array, a CasADi matrix)."""
+    return int(v.numel()) if hasattr(v, "numel") else len(v)
+
+
 def _lerp(ops: Any, u_a: Any, u_b: Any, s: float) -> Any:
-    return ops.stack([u_a[i] + s * (u_b[i] - u_a[i]) for i in range(S.N_U)])
+    return ops.stack([u_a[i] + s * (u_b[i] - u_a[i]) for i in range(_size(u_a))])
 
 
 def _hermite_midpoint(ops: Any, z0: Any, f0: Any, z1: Any, f1: Any, h: Any) -> Any:
@@ -50,10 +55,21 @@ def _hermite_midpoint(ops: Any, z0: Any, f0: Any, z1: Any, f1: Any, h: Any) -> A
     return ops.stack([(z0[i] + z1[i]) / 2 + h / 8 * (f0[i] - f1[i]) for i in range(S.N_Z)])
 
 
-def _squared_slope(a0: Any, a_mid: Any, a1: Any, h: Any) -> Any:
-    """Integral of (dp/dt)^2 over [0, h] for the quadratic p through (0, a0), (h/2, a_mid),
-    (h, a1): the jerk of eq. (24) over one substep."""
-    return ((a1 - a0) ** 2 + 4.0 / 3.0 * (a0 - 2.0 * a_mid + a1) ** 2) / h
+_SQRT_4_3 = (4.0 / 3.0) ** 0.5
+
+
+def jerk_residuals(a0: Any, a_mid: Any, a1: Any, h: Any, ops: Any) -> tuple[Any, Any]:
+    """The jerk of eq. (24) over one substep as a sum of two squares: for the quadratic p
+    through (0, a0), (h/2, a_mid), (h, a1), the integral of (dp/dt)^2 over [0, h] is
+    r1^2 + r2^2 with r1 = (a1 - a0) / sqrt(h) and r2 = sqrt(4/3) (a0 - 2 a_mid + a1) / sqrt(h)
+    (the residuals a Gauss-Newton Hessian of the OCP is built from)."""
+    root = ops.sqrt(h)
+    return (a1 - a0) / root, _SQRT_4_3 * (a0 - 2.0 * a_mid + a1) / root
+
+
+def squared(residuals: Any) -> Any:
+    """The jerk of one substep from its residuals: their sum of squares."""
+    return sum(r * r for r in residuals)
 
 
 def rk4_substep(
@@ -66,9 +82,9 @@ def rk4_substep(
     p: Params,
     sc: Scenario,
     ops: Any,
-) -> tuple[Any, Any, Any]:
+) -> tuple[Any, Any, tuple[Any, Any]]:
     """One RK4 substep of length h from z, whose slope k1 = rhs(z) is given; return
-    (z_end, slope at z_end, jerk over the substep).
+    (z_end, slope at z_end, the jerk residuals of the substep, ``jerk_residuals``).
 
     Five evaluations of the phase dynamics: three RK4 stages, the slope at the end (the next
     substep's k1 and alpha_tr there) and one at the Hermite midpoint for the jerk.
@@ -81,7 +97,7 @@ def rk4_substep(
     )
     f1 = rhs(spec, z1, u_end, p, sc, ops)
     a_mid = rhs(spec, _hermite_midpoint(ops, z, k1, z1, f1, h), u_mid, p, sc, ops)[S.W_TR]
-    return z1, f1, _squared_slope(k1[S.W_TR], a_mid, f1[S.W_TR], h)
+    return z1, f1, jerk_residuals(k1[S.W_TR], a_mid, f1[S.W_TR], h, ops)
 
 
 def substep_controls(ops: Any, u_a: Any, u_b: Any, n: int, j: int) -> tuple[Any, Any]:
@@ -102,14 +118,14 @@ def rk4_chain(
 ) -> tuple[Any, Any]:
     """``n`` substeps ``step(z, k1, u_mid, u_end, h)`` from z with k1 = ``slope(z, u_a)``;
     return (z_end, jerk). ``rk4_interval`` with the substep given as a callable (the OCP passes
-    one compiled function for all substeps)."""
+    one compiled function for all substeps); ``step`` returns the substep's jerk residuals."""
     h = duration / n
     jerk = 0.0
     k1 = slope(z, u_a)
     for j in range(n):
         u_mid, u_end = substep_controls(ops, u_a, u_b, n, j)
-        z, k1, dj = step(z, k1, u_mid, u_end, h)
-        jerk = jerk + dj
+        z, k1, residuals = step(z, k1, u_mid, u_end, h)
+        jerk = jerk + squared(residuals)
     return z, jerk
 
 

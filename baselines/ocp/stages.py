@@ -30,7 +30,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from .multiphase import ConstraintRows, MultiPhaseNlp
+from .reference import GraphRows, WholeNlp
 
 # IPOPT options that have a fatrop counterpart of the same meaning
 _FATROP_OPTIONS = {
@@ -41,8 +41,8 @@ _FATROP_OPTIONS = {
 }
 
 
-class StageNlp(MultiPhaseNlp):
-    """``MultiPhaseNlp`` ordered stage by stage (see the module docstring)."""
+class StageNlp(WholeNlp):
+    """``WholeNlp`` ordered stage by stage (see the module docstring)."""
 
     def __init__(self, *args: Any, plugin: str = "fatrop", **kwargs: Any) -> None:
         if plugin not in ("fatrop", "ipopt"):
@@ -54,7 +54,7 @@ class StageNlp(MultiPhaseNlp):
         """fatrop: the stage structure, which rows are equalities, and the IPOPT options that
         have a fatrop counterpart; IPOPT: as given."""
         if self.plugin == "ipopt":
-            return opts
+            return super().solver_options(opts)
         out: dict[str, Any] = {
             "structure_detection": "auto",
             "equality": [bool(lo == hi) for lo, hi in zip(self.lbg, self.ubg, strict=True)],
@@ -67,19 +67,13 @@ class StageNlp(MultiPhaseNlp):
         return out
 
     # -- construction --------------------------------------------------------------------
-    def _build(
-        self,
-        start: ca.Function,
-        u_bounds: tuple[np.ndarray, np.ndarray],
-        final: ca.Function | None,
-        parallel: str,
-    ) -> None:
+    def _build(self, start: ca.Function, final: ca.Function | None, parallel: str) -> None:
         nz, nu, m = self.n_z, self.n_u, len(self.blocks)
         zs, us = ca.DM(self.z_scale), ca.DM(self.u_scale)
         self.p = ca.MX.sym("p", self.n_p)
 
         # the phase-wise layout, which pack and bounds go through
-        self.layout, self._canon_lo, self._canon_hi = self._phase_layout(u_bounds)
+        self._canon_lo, self._canon_hi = self.lbw.copy(), self.ubw.copy()
         t_at = self._canon_lo.size - m + np.arange(m)
 
         # stage variables, and where each entry sits in the canonical vector
@@ -113,13 +107,13 @@ class StageNlp(MultiPhaseNlp):
         self.lbw, self.ubw = self._canon_lo[self._index], self._canon_hi[self._index]
 
         w: list[ca.MX] = []
-        rows = ConstraintRows()
-        add = rows.add
+        rows = GraphRows()
+        add = rows.add_expr
 
         # the mapped interval and node functions of each phase, on the stage variables
         first_of_phase = [i for i, st in enumerate(stages) if st["node"] == 0]
         results: dict[int, tuple[Any, Any]] = {}
-        costs, extras = [], []
+        costs, jerks = [], []
         objective: ca.MX = ca.MX(0)
         for j, b in enumerate(self.blocks):
             n = b.intervals
@@ -129,12 +123,12 @@ class StageNlp(MultiPhaseNlp):
             V = ca.repmat(us, 1, n) * ca.horzcat(*[st["v"] for st in own[:n]])
             hs = ca.horzcat(*[st["T"][j] / n for st in own[:n]])
             ps = ca.repmat(self.p, 1, n)
-            res = b.interval.map(n, parallel)(Z, U, V, hs, ps)
+            res = self.intervals[j].map(n, parallel)(Z, U, V, hs, ps)
             node = b.node.map(n, parallel)(Z, U, V, hs, ps) if b.node is not None else None
             cost = ca.sum2(res[1])
             objective = objective + cost
             costs.append(cost)
-            extras.append(ca.vertcat(*[ca.sum2(e) for e in res[2:]]) if b.extras else ca.MX())
+            jerks.append(ca.sum2(res[2]))
             results[j] = (res[0], node)
 
         outs_z: list[list[ca.MX]] = [[] for _ in self.blocks]
@@ -175,14 +169,13 @@ class StageNlp(MultiPhaseNlp):
                     add(final(z_phys, u_phys, self.p), -np.inf, 0.0, "final node")
 
         self.T = stages[0]["T"]
-        outputs = [*[ca.vertcat(*zz) for zz in outs_z], *[ca.vertcat(*uu) for uu in outs_u]]
-        self._assemble(w, rows, objective, [*outputs, ca.vertcat(*costs), *extras])
-        assert self.n_x == len(self._index)
+        self._assemble(w, rows, objective, jerks, costs)
+        self.n_x = len(self._index)
 
     # -- layout --------------------------------------------------------------------------
     def bounds(
         self, t_lo: Sequence[float] | np.ndarray, t_hi: Sequence[float] | np.ndarray
-    ) -> tuple[np.ndarray, ...]:
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Variable bounds with every stage's copy of the durations in [t_lo, t_hi]."""
         lo, hi = self._canon_lo.copy(), self._canon_hi.copy()
         m = len(self.blocks)
@@ -194,3 +187,10 @@ class StageNlp(MultiPhaseNlp):
     ) -> np.ndarray:
         """The scaled stage vector of per-phase node states and controls (physical units)."""
         return super().pack(z, u, T)[self._index]
+
+    def phase_vector(self, x: np.ndarray) -> np.ndarray:
+        """The phase-wise vector of a stage vector (a stage's copies agree at a feasible
+        point; the last copy is read)."""
+        out = np.zeros(self._canon_lo.size)
+        out[self._index] = x
+        return out
