@@ -43,3 +43,4 @@ nav:
   - Sweeps on Ray: sweeps.md
   - Caches under faults: robustness.md
   - Architecture: architecture.md
+  - Decisions: decisions.md

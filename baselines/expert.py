@@ -238,15 +238,13 @@ def store_best(
 def _jstar_stages(
     scenario: Scenario | None, params: Params | None, folder: str | Path | None, solve: bool
 ) -> Solution | None:
-    """J*: the lower of a multistart's best (``store_best``) and the single-path optimum
-    (``single_path_jstar``) where a multistart ran, else the single-path optimum."""
+    """J*: a multistart's best (``store_best``, its certificate describing it: the multistart
+    counts the single-path optimum known before it as one of its starts) where a multistart
+    ran, else the single-path optimum."""
     best = cached_solution(params, scenario, jstar_options(), folder, BEST)
-    single = single_path_jstar(scenario, params, folder, solve and best is None)
-    if best is not None and best.stats.success:  # the lower of the two optima known
-        if single is not None and single.stats.success and single.objective < best.objective:
-            return single
+    if best is not None and best.stats.success:
         return best
-    return single
+    return single_path_jstar(scenario, params, folder, solve)
 
 
 def single_path_jstar(

@@ -1,14 +1,15 @@
-"""Where the jerk problem is not convex: the reduced Hessian at a min-jerk KKT point.
+"""Where the problem is not convex: the reduced Hessian at a KKT point of the solve ladder.
 
-Solves the default min-jerk problem from the heuristic guess at IPOPT's own objective scale
-(the first pass of ``solve_robust``), then takes the Hessian of the Lagrangian at the returned
-point and multipliers, projects it onto the null space of the active constraints (the
-equalities, the inequality rows within 1e-4 of their bound, the variables at a bound or fixed)
-and reports its spectrum: how many eigenvalues are negative and, for the most negative ones,
-which phase and which state or control their eigenvectors live in. A second-order minimum has
-none; the negative directions are where IPOPT has to regularise its Newton steps.
+Solves a problem of the default scenario by the solve ladder (``solve_robust``, the polish's
+exact Hessian at the end), then takes the exact Hessian of the Lagrangian at the returned point
+and multipliers, projects it onto the null space of the active constraints (the equalities, the
+inequality rows within 1e-4 of their bound, the variables at a bound or fixed) and reports its
+spectrum: how many eigenvalues are negative and, for the most negative ones, which phase and
+which state or control their eigenvectors live in. A second-order minimum has none; the
+negative directions are where IPOPT has to regularise its Newton steps, and why a
+``Solve_Succeeded`` point may not be verified.
 
-    OMP_NUM_THREADS=1 python benchmarks/ocp_curvature.py [--out FILE.json]
+    OMP_NUM_THREADS=1 python benchmarks/ocp_curvature.py [--problem min-jerk-fuel] [--out FILE]
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from baselines.ocp import ADAPTIVE, ShiftOcp, heuristic_guess
+from baselines.ocp import OcpOptions, ShiftOcp, solve_robust
 from gearshift_env.files import write_json
 from gearshift_env.model.state import CONTROL_NAMES, N_U, N_Z, STATE_NAMES
 
@@ -43,16 +44,17 @@ def _share(v: np.ndarray, ocp: ShiftOcp) -> dict[str, float]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--out", default="results/benchmarks/ocp_curvature.json")
+    ap.add_argument("--problem", default="min-jerk-fuel")
     ap.add_argument("--show", type=int, default=12, help="most negative eigenvalues to report")
     args = ap.parse_args()
     t0 = time.perf_counter()
-    ocp = ShiftOcp()
-    sol = ocp.solve(heuristic_guess(ocp), extra=ADAPTIVE, loose=True)
+    ocp = ShiftOcp(options=OcpOptions(problem=args.problem))
+    sol = solve_robust(ocp)
     x, lam_g = sol.raw["x"], sol.raw["lam_g"]
-    solver, nlp = ocp.nlp.solver(), ocp.nlp
-    hess = np.asarray(solver.get_function("nlp_hess_l")(x, ocp.p, 1.0, lam_g).full())
-    hess = hess + hess.T - np.diag(np.diag(hess))  # IPOPT is handed the upper triangle
-    jac = np.asarray(solver.get_function("nlp_jac_g")(x, ocp.p)[1].full())
+    nlp = ocp.nlp
+    hess = np.asarray(nlp.hessian_at(x, ocp.p, 1.0, lam_g, "exact").full())  # type: ignore[attr-defined]
+    hess = hess + hess.T - np.diag(np.diag(hess))  # the upper triangle, mirrored
+    jac = np.asarray(nlp.jacobian_at(x, ocp.p).full())
     g = nlp.constraints_at(x, ocp.p)
     lbx, ubx = nlp.bounds(ocp.t_lo, ocp.t_hi)
     slack = np.minimum(nlp.ubg - g, g - nlp.lbg)
@@ -69,8 +71,10 @@ def main() -> None:
     ]
     result = {
         "point": {
+            "problem": args.problem,
             "status": sol.stats.status,
-            "iterations": sol.stats.iterations,
+            "verified": sol.stats.verified,
+            "iterations": sol.meta["total_iterations"],
             "objective": sol.objective,
             "stationarity": sol.stats.stationarity,
         },

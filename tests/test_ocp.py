@@ -556,3 +556,23 @@ def test_a_rung_descends_at_the_guesss_scale_then_polishes_with_the_exact_hessia
     sol = solve_robust(ocp, guess=x0)
     assert sol.stats.success and not sol.stats.verified
     assert calls == [("convex", "fixed scale", False), ("exact", "fixed scale", True)]
+
+
+def test_gauss_newton_and_exact_hessian_descents_reach_the_same_min_time_optimum(tmp_path):
+    """From a start near the minimum-time optimum (the optimum of the convex descent, its
+    controls perturbed by 1e-3), the ladder with the Gauss-Newton descent and with the exact
+    Hessian's descent, each polished with the exact Hessian, reach the same optimum (1e-6)."""
+    from baselines.expert import cached_solve
+
+    base = ShiftOcp(options=OcpOptions(problem="min-time"))
+    optimum = cached_solve(base, tmp_path, name="min-time")
+    assert optimum.stats.success
+    x0 = optimum.raw["x"] * (1 + 1e-3 * np.random.default_rng(3).standard_normal(base.nlp.n_x))
+    found = []
+    for hessian in ("gauss-newton", "exact"):
+        ocp = ShiftOcp(options=OcpOptions(problem="min-time", hessian=hessian))
+        sol = solve_robust(ocp, guess=x0)
+        assert sol.stats.success, sol.meta["attempts"]
+        found.append(sol.objective)
+    assert found[0] == pytest.approx(found[1], rel=1e-6)
+    assert found[0] == pytest.approx(optimum.objective, rel=1e-6)
