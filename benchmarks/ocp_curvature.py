@@ -9,7 +9,11 @@ which state or control their eigenvectors live in. A second-order minimum has no
 negative directions are where IPOPT has to regularise its Newton steps, and why a
 ``Solve_Succeeded`` point may not be verified.
 
-    OMP_NUM_THREADS=1 python benchmarks/ocp_curvature.py [--problem min-jerk-fuel] [--out FILE]
+``--solution FILE`` takes a stored optimum instead (e.g. a shipped J*,
+``results/jstar/jstar-best-*.npz``): its point and multipliers, on its own problem.
+
+    OMP_NUM_THREADS=1 python benchmarks/ocp_curvature.py [--problem min-jerk-fuel]
+        [--solution FILE] [--out FILE]
 """
 
 from __future__ import annotations
@@ -21,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from baselines.ocp import OcpOptions, ShiftOcp, solve_robust
+from baselines.ocp import OcpOptions, ShiftOcp, load_solution, solve_robust
 from gearshift_env.files import write_json
 from gearshift_env.model.state import CONTROL_NAMES, N_U, N_Z, STATE_NAMES
 
@@ -45,11 +49,16 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--out", default="results/benchmarks/ocp_curvature.json")
     ap.add_argument("--problem", default="min-jerk-fuel")
+    ap.add_argument("--solution", default=None, help="a stored optimum instead of a solve")
     ap.add_argument("--show", type=int, default=12, help="most negative eigenvalues to report")
     args = ap.parse_args()
     t0 = time.perf_counter()
-    ocp = ShiftOcp(options=OcpOptions(problem=args.problem))
-    sol = solve_robust(ocp)
+    if args.solution:
+        sol = load_solution(args.solution)
+        ocp = ShiftOcp(sol.params, sol.scenario, sol.options)
+    else:
+        ocp = ShiftOcp(options=OcpOptions(problem=args.problem))
+        sol = solve_robust(ocp)
     x, lam_g = sol.raw["x"], sol.raw["lam_g"]
     nlp = ocp.nlp
     hess = np.asarray(nlp.hessian_at(x, ocp.p, 1.0, lam_g, "exact").full())  # type: ignore[attr-defined]
@@ -71,7 +80,8 @@ def main() -> None:
     ]
     result = {
         "point": {
-            "problem": args.problem,
+            "problem": ocp.options.problem,
+            "solution": Path(args.solution).name if args.solution else None,
             "status": sol.stats.status,
             "verified": sol.stats.verified,
             "iterations": sol.meta["total_iterations"],
@@ -83,6 +93,8 @@ def main() -> None:
         "rank": rank,
         "reduced_dimension": int(null.shape[1]),
         "negative_eigenvalues": int((eig < -1e-8).sum()),
+        "near_zero_eigenvalues": int((np.abs(eig) <= 1e-8).sum()),
+        "smallest_positive": float(eig[eig > 1e-8].min(initial=np.inf)),
         "largest_eigenvalue": float(eig[-1]),
         "most_negative": negative,
         "wall_time": time.perf_counter() - t0,

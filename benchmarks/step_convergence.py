@@ -7,7 +7,7 @@ quadrature of the jerk (eq. 24). Printed per phase: the jerk; per run: J, fuel a
 largest end-condition miss (in tolerances). The policies: the optimum (J* replayed open loop),
 the heuristic controller and a shipped agent.
 
-    python benchmarks/step_convergence.py [--agent results/agents/ppo-residual-s0]
+    python benchmarks/step_convergence.py [--agent results/agents/ppo-residual-tuned-reach0.4-2h-s0]
         [--jstar-cache results/jstar] [--out results/benchmarks/step_convergence.json]
 """
 
@@ -48,7 +48,7 @@ def _drive(spec: Any, optimum: Any, factor: int) -> dict[str, Any]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--agent", default="results/agents/ppo-residual-s0")
+    ap.add_argument("--agent", default="results/agents/ppo-residual-tuned-reach0.4-2h-s0")
     ap.add_argument("--jstar-cache", default="results/jstar")
     ap.add_argument("--out", default="results/benchmarks/step_convergence.json")
     args = ap.parse_args()

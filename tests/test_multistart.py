@@ -110,12 +110,16 @@ def test_a_multistart_keeps_every_start_resumes_and_stores_its_best(tmp_path, mo
     found = expert.jstar(None, tmp_path / "jstar", solve=False)
     assert found is not None and found.objective == cert.best
     assert found.meta["certificate"]["starts"] == 4
-    # a lower optimum of the single-path procedure: served as J*, and counted as a start
-    calls.clear()
+    # a lower single-path optimum: served only once a multistart has counted it as a start
     low = expert.cached_solve(expert._jstar_ocp(None, None), tmp_path / "jstar", name="jstar")
     low = dataclasses.replace(low, objective=1.0)
+    calls.clear()
     monkeypatch.setattr(expert, "cached_solution", _serving(expert.cached_solution, low))
-    assert expert.jstar(None, tmp_path / "jstar", solve=False).objective == 1.0
+    assert expert.jstar(None, tmp_path / "jstar", solve=False).objective == cert.best
+    counted, _ = multistart(**kw)
+    assert not calls and counted.starts == 5 and counted.best_start == "single-path"
+    served = expert.jstar(None, tmp_path / "jstar", solve=False)
+    assert served.objective == 1.0 and served.meta["certificate"]["starts"] == 5
     assert isinstance(Start("x", "heuristic"), Start)
 
 

@@ -347,8 +347,9 @@ def test_refresh_rekeys_an_unchanged_optimum_and_resolves_a_changed_one(
     """A solution file under another key (as after a change of the sources): where the current
     NLP recomputes its objective, violation and stationarity, it is re-keyed as it is, without
     a solve; where they differ (a stored objective off by 1e-6 stands for a changed problem),
-    it is re-solved on the current NLP from its own point and multipliers, to an optimum no
-    worse. Either way the file under the current key replaces it; a second refresh finds
+    it is re-solved on the current NLP from its own point and multipliers, to an optimum of the
+    same basin (within 0.1 %: the warm polish may slide along the flat directions of the
+    reduced Hessian, by 0.03 % on one CI machine). Either way the file under the current key replaces it; a second refresh finds
     nothing stale."""
     from baselines.expert import refresh, solution_path
 
@@ -368,7 +369,7 @@ def test_refresh_rekeys_an_unchanged_optimum_and_resolves_a_changed_one(
         assert fresh.stats.success
         if changed:
             assert fresh.meta["refreshed_from"] == stale.name and rows[0]["iterations"] > 0
-            assert rows[0]["objective"] <= sol.objective * (1 + 1e-6)
+            assert rows[0]["objective"] <= sol.objective * (1 + 1e-3)
         else:
             assert fresh.meta["rekeyed_from"] == stale.name and rows[0]["iterations"] == 0
             assert fresh.objective == sol.objective and fresh.stats == sol.stats
@@ -561,7 +562,10 @@ def test_a_rung_descends_at_the_guesss_scale_then_polishes_with_the_exact_hessia
 def test_gauss_newton_and_exact_hessian_descents_reach_the_same_min_time_optimum(tmp_path):
     """From a start near the minimum-time optimum (the optimum of the convex descent, its
     controls perturbed by 1e-3), the ladder with the Gauss-Newton descent and with the exact
-    Hessian's descent, each polished with the exact Hessian, reach the same optimum (1e-6)."""
+    Hessian's descent, each polished with the exact Hessian, reach the same optimum to 1e-4.
+    Not to 1e-6 at the default tolerance: the two stop 1.3e-5 apart (7.844449 after 830
+    Gauss-Newton iterations, 7.844550 after 108 exact ones); at tol 1e-10 the exact path
+    reaches the tight optimum 7.843280 to 1e-13 and Gauss-Newton does not converge in 1200."""
     from baselines.expert import cached_solve
 
     base = ShiftOcp(options=OcpOptions(problem="min-time"))
@@ -574,5 +578,5 @@ def test_gauss_newton_and_exact_hessian_descents_reach_the_same_min_time_optimum
         sol = solve_robust(ocp, guess=x0)
         assert sol.stats.success, sol.meta["attempts"]
         found.append(sol.objective)
-    assert found[0] == pytest.approx(found[1], rel=1e-6)
-    assert found[0] == pytest.approx(optimum.objective, rel=1e-6)
+    assert found[0] == pytest.approx(found[1], rel=1e-4)
+    assert found[0] == pytest.approx(optimum.objective, rel=1e-4)
