@@ -38,7 +38,7 @@ import numpy as np
 import gearshift_env  # noqa: F401  (registers the envs)
 from gearshift_env.analysis import series
 from gearshift_env.env import FAMILY_RANGES, draw_feasible
-from gearshift_env.files import atomic, write_json, write_text
+from gearshift_env.infra.files import atomic, write_json, write_text
 from gearshift_env.model import state as S
 from gearshift_env.model.cost import Weights, boundary_cost, running_cost
 from gearshift_env.model.driveline import road_load

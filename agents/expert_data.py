@@ -70,11 +70,11 @@ def record_demonstrations(
 ) -> tuple[list[Demonstration], list[tuple[Scenario, str]]]:
     """Demonstrations of the scenarios whose J* solved, and (scenario, status) of the others
     (without ``solve``, a J* not cached yet counts as not solved). The J* not cached yet are
-    solved first as Ray tasks (``gearshift_env.sweep``: an embedded Ray with ``jobs`` CPUs, or
+    solved first as Ray tasks (``gearshift_env.infra.sweep``: an embedded Ray with ``jobs`` CPUs, or
     the cluster at ``address``), where Ray is installed and ``jobs`` is not 1. ``progress`` is
     told each solve and each recorded scenario."""
     from baselines.expert import OcpReplayPolicy, jstar
-    from gearshift_env import sweep
+    from gearshift_env.infra import sweep
 
     if solve and (address is not None or (jobs != 1 and sweep.available())):
         todo = [(sc, jstar_folder) for sc in scenarios if jstar(sc, jstar_folder, False) is None]

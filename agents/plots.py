@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from baselines.reproduce import solution_series
+from baselines.ocp.solution import solution_series
 from gearshift_env.analysis import pyplot, save_figure, series
 from gearshift_env.model.phases import LABELS
 

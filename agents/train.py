@@ -39,7 +39,7 @@ import numpy as np
 from filelock import FileLock, Timeout
 
 from baselines.heuristic import Gains
-from gearshift_env.files import CorruptEntry, Store, write_json, write_with
+from gearshift_env.infra.files import CorruptEntry, Store, write_json, write_with
 
 from . import residual as residual_agents
 from .zoo import algorithm_kwargs, zoo_entry
@@ -263,7 +263,7 @@ def train(config: TrainConfig, out: str | Path, command: list[str] | None = None
 
 def train_task(item: tuple[TrainConfig, str, list[str] | None]) -> str:
     """``train(config, out, command)`` of one seed's run, as a sweep task (``gearshift train
-    --seeds``, ``gearshift_env.sweep``): a retried task resumes from the run's checkpoints."""
+    --seeds``, ``gearshift_env.infra.sweep``): a retried task resumes from the run's checkpoints."""
     config, out, command = item
     return str(train(config, out, command))
 

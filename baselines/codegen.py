@@ -1,4 +1,4 @@
-"""The NLP's C, compiled once and cached (``gearshift_env.codegen`` does the caching).
+"""The NLP's C, compiled once and cached (``gearshift_env.infra.codegen`` does the caching).
 
 ``compiled_library(solver, name)`` writes the C of the functions IPOPT calls (objective,
 constraints, their derivatives and the Lagrangian Hessian) and returns the cached library in
@@ -13,8 +13,8 @@ from pathlib import Path
 
 import casadi as ca
 
-from gearshift_env.codegen import cache_root, compile_cached, compiler
-from gearshift_env.files import build_folder
+from gearshift_env.infra.codegen import cache_root, compile_cached, compiler
+from gearshift_env.infra.files import build_folder
 
 # Measured on the default gearshift NLP (51 MB of C, gcc 12, one core): -O0 compiles in 49 s and
 # solves the min-jerk problem in 25 s, -O1 compiles in 226 s and solves it in 14.5 s (the

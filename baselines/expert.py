@@ -20,8 +20,8 @@ from typing import Any
 
 import numpy as np
 
-from gearshift_env.codekey import code_digest
-from gearshift_env.files import Store
+from gearshift_env.infra.codekey import code_digest
+from gearshift_env.infra.files import Store
 from gearshift_env.model import state as S
 from gearshift_env.model.cost import Weights
 from gearshift_env.model.params import Params, validate
@@ -36,7 +36,7 @@ from .ocp.closure import solve_searched as _solve_robust
 
 RESCUE_MAX_ITER = 2000  # IPOPT iterations per rung of the J* rescue
 # what an optimum depends on: the transcription and, through its imports, the model, the
-# steady start and target, the heuristic guess (gearshift_env.codekey finds the closure)
+# steady start and target, the heuristic guess (gearshift_env.infra.codekey finds the closure)
 _TRANSCRIPTION = "baselines.ocp.closure"
 
 

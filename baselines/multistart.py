@@ -18,7 +18,7 @@ objective; the ``Certificate`` says how many starts ran and succeeded, how many 
 0.1 % and 1 % of the best, and their spread; J* is *certified* when at least ``CERTIFY_MIN``
 starts reach it within 0.1 %, else it is a best-known value. The best solution is stored as
 the scenario's J* entry (``expert.store_best``) with the certificate in its ``meta``, where
-``expert.jstar`` finds it. Starts run as Ray tasks (``gearshift_env.sweep``), one thread each,
+``expert.jstar`` finds it. Starts run as Ray tasks (``gearshift_env.infra.sweep``), one thread each,
 on this machine or a cluster.
 """
 
@@ -36,12 +36,12 @@ from typing import Any
 
 import numpy as np
 
-from gearshift_env import sweep
-from gearshift_env.codekey import code_digest
+from gearshift_env.infra import sweep
+from gearshift_env.infra.codekey import code_digest
+from gearshift_env.infra.sweep import Tally
 from gearshift_env.model.params import Params, validate
 from gearshift_env.model.scenario import Scenario, validate_scenario
 from gearshift_env.model.schedule import DT
-from gearshift_env.sweep import Tally
 
 from .expert import (
     cached_solution,
@@ -243,7 +243,7 @@ def multistart(
     """Solve the J* procedure from ``k`` starts of ``start_plan`` (and the ``extra`` starts
     with their own guesses); keep every solve in ``starts_folder`` (default: ``STARTS`` in the
     solution cache); store the best success as the scenario's J* in ``folder`` with its
-    certificate. The starts are Ray tasks (``gearshift_env.sweep``): on an embedded Ray with
+    certificate. The starts are Ray tasks (``gearshift_env.infra.sweep``): on an embedded Ray with
     ``jobs`` CPUs (default: all), or on the cluster at ``address``; ``jobs=1`` without an
     address solves them in this process. ``progress(tally, certificate so far)`` after each
     start."""
@@ -348,7 +348,7 @@ def write_start_table(
     import csv
     import io
 
-    from gearshift_env.files import write_text
+    from gearshift_env.infra.files import write_text
 
     path = Path(folder if folder is not None else default_cache()) / START_TABLE
     rows: list[dict[str, Any]] = []

@@ -25,7 +25,7 @@ import gymnasium as gym
 import numpy as np
 
 import gearshift_env  # noqa: F401  (registers the envs)
-from gearshift_env.files import write_json
+from gearshift_env.infra.files import write_json
 from gearshift_env.model.scenario import Scenario
 from gearshift_env.vector import training_pool
 

@@ -110,7 +110,7 @@ def _processes(pattern: str) -> list[int]:
 # -- faults ----------------------------------------------------------------------------------
 _WRITER = """
 import sys, time, numpy as np
-from gearshift_env.files import Store
+from gearshift_env.infra.files import Store
 store, k = Store(sys.argv[1]), int(sys.argv[2])
 while not (store.root / "ready").exists():  # until the reader reads
     time.sleep(0.01)
@@ -124,7 +124,7 @@ for i in range(int(sys.argv[3])):
 """
 _READER = """
 import sys, time, warnings, numpy as np
-from gearshift_env.files import Store
+from gearshift_env.infra.files import Store
 warnings.simplefilter("error")  # a damaged entry would be reported by a warning
 store, bad, good, t_end = Store(sys.argv[1]), 0, 0, time.time() + 600
 store.root.mkdir(parents=True, exist_ok=True)
@@ -463,7 +463,8 @@ def killed_compile(work: Path, what: str) -> Row:
     time.sleep(2.0)
     orphans = _processes(str(cache))
     _py(
-        "from gearshift_env.files import Store; from gearshift_env.codegen import cache_root; "
+        "from gearshift_env.infra.files import Store; "
+        "from gearshift_env.infra.codegen import cache_root; "
         "[Store(cache_root() / k) for k in ('kernels', 'nlp')]",
         cache,
         ROOT,
@@ -491,7 +492,7 @@ def killed_solve(work: Path) -> Row:
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     Path(work / "sol").mkdir(exist_ok=True)
-    _py(f"from gearshift_env.files import Store; Store({str(work / 'sol')!r})", cache, ROOT)
+    _py(f"from gearshift_env.infra.files import Store; Store({str(work / 'sol')!r})", cache, ROOT)
     left = [p.name for p in (work / "sol").iterdir() if p.name != ".locks"]
     orphans = _processes(str(work / "solve.py"))
     ok = not left and not orphans
@@ -566,7 +567,7 @@ def stale_key(work: Path) -> Row:
     for pkg in codekey.PACKAGES:
         shutil.copytree(ROOT / pkg, tree / pkg, ignore=shutil.ignore_patterns("__pycache__"))
     probe = (
-        "import sys; sys.path.insert(0, {t!r}); import gearshift_env.codekey as c; "
+        "import sys; sys.path.insert(0, {t!r}); import gearshift_env.infra.codekey as c; "
         "print(c.code_digest('baselines.ocp'))"
     )
     key0 = _py(probe.format(t=str(tree)), work / "cache", tree).stdout.strip()
@@ -645,7 +646,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  {rows[-1]}", file=sys.stderr, flush=True)
     print(table(rows))
     if args.out:
-        from gearshift_env.files import write_json
+        from gearshift_env.infra.files import write_json
 
         write_json(args.out, [asdict(r) for r in rows])
     return 0 if all(r.survived and r.data_lost == 0 for r in rows) else 1

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from baselines.ocp import OcpOptions, ShiftOcp, solve_robust
-from gearshift_env.files import write_json
+from gearshift_env.infra.files import write_json
 from gearshift_env.model.state import CONTROL_NAMES, N_U, N_Z, STATE_NAMES
 
 _Z_NAMES = (*STATE_NAMES, "m_fuel")

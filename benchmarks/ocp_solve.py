@@ -32,8 +32,8 @@ from typing import Any
 
 from baselines.ocp import OcpOptions, ShiftOcp, heuristic_guess, solve_robust
 from baselines.ocp.nlp import NlpResult
-from gearshift_cli.bench import cpu_model, versions
-from gearshift_env.files import write_json
+from gearshift_env.infra.files import write_json
+from gearshift_env.infra.machine import cpu_model, versions
 
 PATHS = {
     "whole": {"transcription": "whole"},

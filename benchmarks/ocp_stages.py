@@ -17,8 +17,8 @@ import time
 from typing import Any
 
 from baselines.ocp import OcpOptions, ShiftOcp, heuristic_guess
-from gearshift_cli.bench import cpu_model
-from gearshift_env.files import write_json
+from gearshift_env.infra.files import write_json
+from gearshift_env.infra.machine import cpu_model
 
 SOLVERS = ("ipopt", "ipopt-stages", "fatrop")
 

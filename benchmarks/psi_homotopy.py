@@ -19,8 +19,8 @@ from typing import Any
 
 from baselines.ocp import OcpOptions, ShiftOcp, solve_robust
 from baselines.ocp.ladder import EXACT, WARM_START
-from gearshift_cli.bench import cpu_model
-from gearshift_env.files import write_json
+from gearshift_env.infra.files import write_json
+from gearshift_env.infra.machine import cpu_model
 from gearshift_env.model.params import Params
 
 STEPS = (100.0, 300.0, 1000.0)

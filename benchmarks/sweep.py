@@ -27,9 +27,9 @@ from typing import Any
 import numpy as np
 
 from baselines.multistart import multistart, stored_starts
-from gearshift_cli.bench import cpu_model
-from gearshift_env import sweep
-from gearshift_env.files import write_json
+from gearshift_env.infra import sweep
+from gearshift_env.infra.files import write_json
+from gearshift_env.infra.machine import cpu_model
 
 POOL, POOL_STARTS, NODES = 1000, 16, (1, 8, 64)
 

@@ -15,19 +15,17 @@ Best of ``repeat`` runs; one torch thread; results as a table and as JSON (``--o
 from __future__ import annotations
 
 import os
-import platform
 import subprocess
 import sys
 import time
 from collections.abc import Callable
 from functools import partial
-from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
-import gearshift_env
+from gearshift_env.infra.machine import cpu_model, versions
 
 SIZES = (64, 256, 1024, 4096)
 
@@ -193,39 +191,6 @@ def bench_sb3(ppo_steps: int, sac_steps: int) -> dict[str, Any]:
             "ratio": fps["Gearshift-v0"] / fps["Pendulum-v1"],
         }
     return rows
-
-
-def versions() -> dict[str, str]:
-    """Versions and the machine, for the record."""
-    import casadi
-
-    out = {
-        "gearshift": gearshift_env.__version__,
-        "python": platform.python_version(),
-        "numpy": np.__version__,
-        "gymnasium": gym.__version__,
-        "casadi": str(getattr(casadi, "__version__", "")),
-        "machine": platform.machine(),
-        "cpu": cpu_model(),
-        "cores": str(os.cpu_count()),
-    }
-    for name in ("stable_baselines3", "torch"):
-        try:
-            out[name] = __import__(name).__version__
-        except ImportError:
-            out[name] = "not installed"
-    return out
-
-
-def cpu_model() -> str:
-    """The CPU's model name (``/proc/cpuinfo``), else what ``platform`` says."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor()
 
 
 def run(

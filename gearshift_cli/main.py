@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from gearshift_env.files import write_json
+from gearshift_env.infra.files import write_json
 from gearshift_env.model.scenario import FAMILIES
 
 REPOSITORY = Path(__file__).resolve().parents[1]
@@ -260,7 +260,7 @@ def _report_run(out: Path, path: Any) -> int:
 def _train_seeds(args: argparse.Namespace, config: Any, command: list[str]) -> int:
     """One Ray task per seed, one run folder each (``--out``/seedS, default runs/ALGO-seedS)."""
     from agents.train import train_task
-    from gearshift_env import sweep
+    from gearshift_env.infra import sweep
 
     if len(set(args.seeds)) != len(args.seeds):
         raise ValueError(f"invalid --seeds {args.seeds}: each seed once")
@@ -328,7 +328,7 @@ def cmd_jstar(args: argparse.Namespace) -> int:
     """Multistart J* of protocol scenarios: every start solved and kept, a certificate each."""
     from agents.evaluate import load_policy, run_episode, scenarios
     from baselines.multistart import multistart, trajectory_start
-    from gearshift_env import sweep
+    from gearshift_env.infra import sweep
 
     chosen = scenarios(args.scenarios)
     if args.starts < 1:

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from .files import write_with
+from .infra.files import write_with
 from .model import state as S
 from .model.params import Params
 from .model.phases import PHASES, genset_out, rhs, shaft_torque_at

@@ -36,8 +36,8 @@ import casadi as ca
 import numpy as np
 
 from .casadi_ops import CASADI
-from .codegen import cache_root, compile_cached, compiler, native_cflags, soa_header, soa_loop
-from .files import build_folder
+from .infra.codegen import cache_root, compile_cached, compiler, native_cflags, soa_header, soa_loop
+from .infra.files import build_folder
 from .model import state as S
 from .model.actuators import limit_controls, limited_flags
 from .model.constraints import STATE_CHECKS, path_constraints

@@ -19,13 +19,22 @@ import dataclasses
 import math
 import warnings
 from collections.abc import Sequence
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from .codegen import compiler
-from .episode import BLOW_UP, REASONS, completion, score_phase_end, state_check_failure
+from .episode import (
+    BLOW_UP,
+    FLOATS,
+    REASONS,
+    PhaseEnd,
+    SimState,
+    StepReport,
+    compiled_step,
+    completion,
+    score_phase_end,
+)
+from .infra.codegen import compiler
 from .kernel import IN, N_DYNAMIC, N_IN, N_OUT, OUT, WEIGHT_FIELDS, step_kernel
 from .model import state as S
 from .model.actuators import limit_controls, limited_flags
@@ -51,52 +60,6 @@ _LIM = OUT["limited"].start
 assert S.CONTROL_NAMES == ("u_mf", "u_wg", "P_gen")
 
 
-@dataclass(slots=True)
-class PhaseTotals:
-    """What one phase has cost so far."""
-
-    duration: float = 0.0
-    jerk: float = 0.0
-    fuel: float = 0.0  # kg
-    boundary: float = 0.0  # penalty of the conditions missed at its end
-    path: float = 0.0  # time integral of the path violation
-    cost: float = 0.0  # the phase's share of J
-
-
-@dataclass(slots=True)
-class SimState:
-    """The complete mutable state of a simulation (picklable)."""
-
-    z: list[float]
-    u: list[float]
-    phase: Phase = Phase.TORQUE
-    t: float = 0.0
-    t_phase: float = 0.0
-    torque_sign: float = 1.0
-    done: bool = False
-    failure: str | None = None
-    totals: list[PhaseTotals] = field(default_factory=lambda: [PhaseTotals() for _ in PHASES])
-    residuals: dict[str, float] = field(default_factory=dict)
-    within: bool = True  # every end condition scored so far held to its tolerance
-    phase_end_states: list[list[float]] = field(default_factory=list)  # before the state map
-
-
-@dataclass(slots=True)
-class StepReport:
-    """What one env step did."""
-
-    u: list[float]  # applied controls at the step end
-    jerk: float
-    fuel: float  # kg
-    path_violation: float  # scaled, at the step-end node
-    cost: float  # increment of J
-    finished: bool
-    failure: str | None
-    phases_ended: list[Phase]
-    limited: dict[str, bool]  # which applied controls the limiters changed from the command
-    obs: Any = None  # the env's observation (a view, copy it), when the compiled step made it
-
-
 def whole_step_phase_ends(schedule: Schedule, dt: float) -> list[float] | None:
     """The time in phase at which each fixed phase ends, when every duration is a whole
     number of steps (else None); with slack, since the time in phase is a sum of steps."""
@@ -117,16 +80,10 @@ def _finite(z: Any) -> bool:
         return False
 
 
-def _check_margins(margins: Sequence[float]) -> str | None:
-    """The state check that failed first (margins > 0: failed), or None."""
-    code = int(state_check_failure(np.asarray(margins, float)[:, None])[0])
-    return REASONS[code] if code else None
-
-
 def _check_state(z: list[float]) -> str | None:
-    """A physical reason to end the shift, or None."""
-    margins = [margin(z, FLOAT) for _, margin in STATE_CHECKS]
-    return _check_margins(margins) if max(margins) > 0 else None
+    """A physical reason to end the shift (the first failed state check), or None."""
+    code = FLOATS.first_check([margin(z, FLOAT) for _, margin in STATE_CHECKS])
+    return REASONS[code] if code else None
 
 
 class Simulator:
@@ -346,7 +303,8 @@ class Simulator:
         )
 
     def _step_compiled(self, action: list[float]) -> StepReport:
-        """``step`` through the compiled kernel (a step that stays inside one phase)."""
+        """``step`` through the compiled kernel (a step that stays inside one phase), booked by
+        ``episode.compiled_step``'s rules, as the batched env books its envs."""
         st = self.state
         if st.done:
             raise RuntimeError("the shift has ended; call reset()")
@@ -356,30 +314,39 @@ class Simulator:
         out = self._row_out.tolist()
         u1 = out[_U_OUT]
         limited = {"u_mf": out[_LIM] > 0, "u_wg": out[_LIM + 1] > 0, "P_gen": out[_LIM + 2] > 0}
+        o = compiled_step(
+            out,
+            st.t,
+            st.t_phase,
+            int(phase),
+            self._phase_ends,
+            self.weights,
+            self.scenario.form,
+            self.dt,
+            FLOATS,
+        )
         ended: list[Phase] = []
         obs = None
-        if out[_FINITE] - out[_FINITE] != 0.0:  # NaN or inf
-            jerk = fuel = viol = 0.0
+        if not o.finite:
             cost = self._fail(BLOW_UP)
         else:
-            jerk, fuel, cost, viol = out[_JERK], out[_FUEL], out[_COST], out[_VIOL]
-            self._advance(out[_Z_OUT], self.dt, jerk, fuel, cost)
+            cost = o.running
+            self._advance(out[_Z_OUT], self.dt, o.jerk, o.fuel, o.running)
             obs = self._obs_views[0]
-            if st.t_phase >= self._phase_ends[phase]:
+            if o.ended:
                 spec = PHASES[phase]
                 values = out[_RESIDUALS][: len(spec.end_conditions)]
-                cost += self._end_phase(spec, u1, values, out[_Z_NEXT])
+                end = PhaseEnd(o.penalty, o.within, int(o.reason) if not o.broken else 0)
+                cost += self._close_phase(spec, values, end, out[_Z_NEXT])
                 ended.append(spec.phase)
                 obs = self._obs_views[1]
         st.u = u1
-        margins = out[_MARGINS]
-        reason = _check_margins(margins) if max(margins) > 0 else None
-        cost += self._step_end(viol, reason)
+        cost += self._step_end(o.violation, REASONS[o.reason] if o.broken else None)
         return StepReport(
             u1,
-            jerk,
-            fuel,
-            viol,
+            o.jerk,
+            o.fuel,
+            o.violation,
             cost,
             st.done,
             st.failure,
@@ -442,25 +409,26 @@ class Simulator:
                 lo = mid
         return max(hi, 1e-9)
 
-    def _end_phase(
+    def _end_phase(self, spec: PhaseSpec, u: list[float]) -> float:
+        """Score the phase's end conditions at the state (the reference step) and close it."""
+        values = [v for _, v in self._residuals(spec, self.state.z, u)]
+        end = score_phase_end(spec, values, self.weights, self.scenario.form)
+        return self._close_phase(spec, values, end)
+
+    def _close_phase(
         self,
         spec: PhaseSpec,
-        u: list[float],
-        values: list[float] | None = None,
+        values: Sequence[float],
+        end: PhaseEnd,
         z_next: list[float] | None = None,
     ) -> float:
-        """Score the phase's end conditions, fail on a gross miss, enter the next phase.
-
-        ``values`` (the residuals at the state) and ``z_next`` (the state entered into the next
-        phase) when the compiled step has computed them already.
-        """
+        """Book a scored phase end (``episode.score_phase_end``): its penalty, a gross miss's
+        failure, and the entry into the next phase (``z_next`` the state entered, where the
+        compiled step computed it); return the cost."""
         st = self.state
         st.phase_end_states.append(list(st.z))
-        if values is None:
-            values = [v for _, v in self._residuals(spec, st.z, u)]
         for cond, value in zip(spec.end_conditions, values, strict=True):
             st.residuals[f"{spec.phase.name.lower()}.{cond.name}"] = value
-        end = score_phase_end(spec, values, self.weights, self.scenario.form)
         st.within = st.within and bool(end.within)
         if end.failure and st.failure is None:
             st.failure = REASONS[int(end.failure)]

@@ -29,11 +29,10 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from .env import GearshiftEnv, draw_feasible, observe
-from .episode import BLOW_UP_CODE, REASONS, completion, score_phase_end, state_check_failure
+from .episode import ARRAYS, REASONS, compiled_step, completion
 from .kernel import IN, N_DYNAMIC, N_IN, N_OUT, OUT, WEIGHT_FIELDS, observation_rows, step_kernel
 from .model import state as S
-from .model.cost import path_cost
-from .model.phases import LABELS, PHASES, Phase
+from .model.phases import LABELS
 from .model.scenario import Scenario, scenario_numbers, scenario_of
 from .observation import N_OBS, observation
 from .ops import FLOAT
@@ -190,66 +189,44 @@ class GearshiftVectorEnv(VectorEnv):
 
     # -- the rules of a step, over arrays ------------------------------------------------
     def _advance(self, active: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
-        """Book the kernel's step of the active envs (``Simulator._step_compiled``'s rules).
-
-        Works on the kernel's column layout (one contiguous row of n envs per quantity).
-        Returns the rewards, the terminations and the step's jerk, fuel, path violation and
-        limiter flags.
-        """
-        cin, out, w, dt = self._cols_in, self._cols_out, self.weights, self.dt
-        phase = self._phase
-        finite = active & np.isfinite(out[OUT["finite"].start])
-        cost = np.where(finite, out[OUT["cost"].start], 0.0)
-        t_phase = cin[IN["t_phase"].start] + dt
-        ends = finite & (t_phase >= self._phase_end[phase])
-        gross = np.zeros(self.num_envs, np.int64)  # reason code of a gross miss, 0 if none
-        if ends.any():
-            for spec in PHASES:
-                at = ends & (phase == spec.phase)
-                if not at.any():
-                    continue
-                first = OUT["residuals"].start
-                values = out[first : first + len(spec.end_conditions), at]
-                end = score_phase_end(spec, values, w, self.template.base_scenario.form)
-                self._within[at] &= end.within
-                cost[at] += end.penalty
-                gross[at] = end.failure
-        blown = active & ~finite
-        self._reason[blown] = BLOW_UP_CODE
-        self._reason[gross > 0] = gross[gross > 0]
-        failed = blown | (gross > 0)
-        advance = ends & ~failed & (phase < Phase.ACCEL)
-        success = ends & ~failed & (phase == Phase.ACCEL)
-        # the entered state where the next phase starts, the step-end state elsewhere
-        entered = advance.any()
-        z = np.where(advance, out[OUT["z_next"]], out[OUT["z"]]) if entered else out[OUT["z"]]
-        np.copyto(cin[IN["z"]], z, where=finite)
+        """Book the kernel's step of the active envs by ``episode.compiled_step``'s rules (the
+        single env's), on the kernel's column layout (one contiguous row of n envs per
+        quantity). Returns the rewards, the terminations and the step's jerk, fuel, path
+        violation and limiter flags."""
+        cin, out = self._cols_in, self._cols_out
+        o = compiled_step(
+            out,
+            cin[IN["t"].start],
+            cin[IN["t_phase"].start],
+            self._phase,
+            self._phase_end,
+            self.weights,
+            self.template.base_scenario.form,
+            self.dt,
+            ARRAYS,
+            active,
+        )
+        self._within &= o.within
+        np.copyto(self._reason, o.reason, where=o.failed)
+        np.copyto(cin[IN["z"]], o.z, where=o.finite)
         np.copyto(cin[IN["u"]], out[OUT["u"]], where=active)
-        cin[IN["t"].start] += np.where(finite, dt, 0.0)
-        np.copyto(cin[IN["t_phase"].start], np.where(advance, 0.0, t_phase), where=finite)
-        self._phase += advance
+        cin[IN["t"].start] = o.t
+        cin[IN["t_phase"].start] = o.t_phase
+        self._phase[:] = o.phase
         both = observation_rows(out)
-        obs = np.where(advance[:, None], both[:, 1], both[:, 0]) if entered else both[:, 0]
-        np.copyto(self._obs, obs, where=finite[:, None])
-        for i in np.flatnonzero(blown):  # the old state with the new controls, as the env does
+        entered = o.advance.any()
+        obs = np.where(o.advance[:, None], both[:, 1], both[:, 0]) if entered else both[:, 0]
+        np.copyto(self._obs, obs, where=o.finite[:, None])
+        for i in np.flatnonzero(active & ~o.finite):  # the old state, the new controls
             self._obs[i] = self._observe(int(i))
-        viol = np.where(finite, out[OUT["violation"].start], 0.0)
-        cost += path_cost(viol, dt, w)
-        check = state_check_failure(out[OUT["margins"]])
-        broken = finite & ~failed & ~success & (check > 0)
-        self._reason[broken] = check[broken]
-        failed |= broken
-        cost += np.where(failed, w.failure, 0.0)
-        jerk = np.where(finite, out[OUT["jerk"].start], 0.0)
-        fuel = np.where(finite, out[OUT["fuel"].start], 0.0)
-        self._totals += np.stack([cost, jerk, fuel], axis=1)
+        self._totals += np.stack([o.cost, o.jerk, o.fuel], axis=1)
         step_info = {
-            "jerk": jerk,
-            "fuel": fuel,
-            "cost": viol,
+            "jerk": o.jerk,
+            "fuel": o.fuel,
+            "cost": o.violation,
             "limited": active[:, None] & (out[OUT["limited"]].T > 0),
         }
-        return -cost, failed | success, step_info
+        return -o.cost, o.failed | o.success, step_info
 
     def _observe(self, i: int) -> list[float]:
         """Env ``i``'s observation computed in Python (the rare states the kernel did not see)."""

@@ -87,7 +87,7 @@ if __name__ == "__main__":
     text = page()
     if "--check" in sys.argv[1:]:
         sys.exit(0 if PAGE.exists() and PAGE.read_text() == text else 1)
-    from gearshift_env.files import write_text
+    from gearshift_env.infra.files import write_text
 
     write_text(PAGE, text)  # atomic: an interrupted run leaves the old page
     print(f"wrote {PAGE}")

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gearshift_env.files import Store
+from gearshift_env.infra.files import Store
 from tests.test_multiphase import _double_integrator, _guess
 
 

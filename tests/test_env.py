@@ -305,3 +305,16 @@ def test_limiters_are_enforced_and_reported():
     assert info["controls"]["P_gen"] == pytest.approx(lim.c_gen * w_e * 0.004)
     _, _, _, _, info = env.step(np.array([-0.5, -1.0, 0.0], dtype=np.float32))
     assert info["limited"]["u_mf"] is False
+
+
+def test_the_single_and_batched_envs_keep_their_recorded_trajectories():
+    """Every recorded rollout (single env on both backends, the minimum-time env, each family,
+    randomised scenarios, the batched env on random actions and replaying the heuristic's
+    shift) is reproduced to 1e-12: the step's rules did not move (``tests/rollouts.py``)."""
+    from tests.rollouts import OUT, record
+
+    ref = np.load(OUT)
+    now = record()
+    assert sorted(now) == sorted(ref.files)
+    for key, value in now.items():
+        np.testing.assert_allclose(value, ref[key], rtol=1e-12, atol=1e-12, err_msg=key)

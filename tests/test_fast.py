@@ -312,7 +312,7 @@ def test_generated_loops_share_logs_compute_tanh_from_expm1_and_store_rows(tmp_p
 
     import casadi as ca
 
-    from gearshift_env.codegen import compile_cached, native_cflags, soa_header, soa_loop
+    from gearshift_env.infra.codegen import compile_cached, native_cflags, soa_header, soa_loop
 
     x = ca.SX.sym("x", 2)
     base = 1.0 + x[0] * x[0]

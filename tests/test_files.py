@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gearshift_env.files import Store, atomic, run_build, sweep, write_json, write_with
+from gearshift_env.infra.files import Store, atomic, run_build, sweep, write_json, write_with
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -96,7 +96,7 @@ def test_temporaries_of_dead_processes_are_swept_and_live_ones_kept(tmp_path):
 
 _PARENT = """
 import sys
-from gearshift_env.files import run_build
+from gearshift_env.infra.files import run_build
 run_build(["sh", "-c", "sleep 120 & sleep 120; wait"])
 """
 
@@ -130,7 +130,7 @@ def test_the_key_of_an_optimum_covers_the_modules_it_imports():
     """The J* key hashes the import closure of the transcription, found from the code: the
     steady start and target, the model and the heuristic guess are in it (that an edit of
     ``steady.py`` re-keys is the fault ``stale-key`` of ``benchmarks/faults.py``)."""
-    from gearshift_env.codekey import import_closure
+    from gearshift_env.infra.codekey import import_closure
 
     closure = set(import_closure("baselines.ocp"))
     assert {"gearshift_env.steady", "gearshift_env.model.engine", "baselines.heuristic"} <= closure

@@ -116,7 +116,7 @@ def test_the_gauss_newton_hessian_is_jt_j_of_the_jerk_residuals(min_jerk_ocp):
     lam_f 2 w_jerk |J d|^2 with J from CasADi's derivative of the residuals inlined."""
     import casadi as ca
 
-    from baselines.ocp.transcription import _PhaseFunctions
+    from baselines.ocp.intervals import PhaseFunctions
 
     ocp = min_jerk_ocp
     nlp = ocp.nlp
@@ -129,7 +129,7 @@ def test_the_gauss_newton_hessian_is_jt_j_of_the_jerk_residuals(min_jerk_ocp):
     d = rng.standard_normal((nlp.n_x, 3))
     rows = []
     for k, ph in enumerate(nlp._phases):
-        assert isinstance(ph, _PhaseFunctions)
+        assert isinstance(ph, PhaseFunctions)
         v, p, zs, uas, ubs, T = ph._symbols()
         zz, r_all = ph.zs * zs, []
         for j in range(ph.m):
@@ -176,7 +176,7 @@ def test_a_shooting_interval_is_the_env_interval_to_the_bit():
 
     from baselines.ocp.blocks import phase_block
     from baselines.ocp.config import N_PARAMS, U_SCALE, Z_SCALE, parameter_vector, symbolic
-    from baselines.ocp.transcription import _PhaseFunctions
+    from baselines.ocp.intervals import PhaseFunctions
     from gearshift_env.casadi_ops import CASADI
     from gearshift_env.model import state as S
     from gearshift_env.model.cost import Weights
@@ -193,7 +193,7 @@ def test_a_shooting_interval_is_the_env_interval_to_the_bit():
     _, scs = symbolic(ps, sc.form)
     rng = np.random.default_rng(0)
     for spec, n_sub in zip(PHASES, (2, 3, 16, 2), strict=True):
-        fn = _PhaseFunctions(
+        fn = PhaseFunctions(
             phase_block(spec, 7, n_sub, prm, sc.form), N_PARAMS, Z_SCALE, U_SCALE, "t"
         )
         z = Z_SCALE * v[: S.N_Z]
@@ -380,7 +380,7 @@ def test_refresh_rekeys_an_unchanged_optimum_and_resolves_a_changed_one(
 def test_the_key_of_an_optimum_ignores_comments_and_docstrings():
     """J* is keyed by the code of the model and the transcription: a comment, a docstring or a
     layout change leaves the key, a change of the code does not."""
-    from gearshift_env.codekey import _code_of
+    from gearshift_env.infra.codekey import _code_of
 
     plain = "def f(x):\n    return 2 * x\n"
     noted = '"""Module."""\n\n\ndef f(x):\n    """Twice x."""\n    return 2*x  # eq. 1\n'

@@ -8,6 +8,7 @@ import dataclasses
 import numpy as np
 import pytest
 
+from baselines import figures as F
 from baselines import reproduce as R
 from baselines.ocp import DT, OcpOptions, ShiftOcp, Solution, simulate_heuristic
 from baselines.ocp.nlp import NlpResult
@@ -29,26 +30,26 @@ def _stand_in(problem: str, fuel_scale: float = 1.0) -> Solution:
 
 
 @pytest.fixture(scope="module")
-def results() -> R.Results:
+def results() -> F.Results:
     jerk_only = _stand_in("min-jerk")
     with_fuel = _stand_in("min-jerk-fuel", fuel_scale=0.9)
-    return R.Results(
+    return F.Results(
         min_time=_stand_in("min-time"),
         min_jerk=jerk_only,
-        fuel={R.TABLE3_DELTA: with_fuel, 3.0: with_fuel},
+        fuel={F.TABLE3_DELTA: with_fuel, 3.0: with_fuel},
         trade_off=[(0.5, jerk_only)],
         first_min_jerk=jerk_only,
     )
 
 
 def test_every_figure_writes_a_png_and_a_csv(results, tmp_path):
-    R.fig4_kappa(tmp_path, results.min_jerk.params)
-    R.fig6_trade_off(tmp_path, results)
-    R.fig7_fuel_penalty(tmp_path, results)
-    R.table3(tmp_path, results)
-    R.fig8_energy(tmp_path, results)
-    R.fig9_transients(tmp_path, results)
-    R.fig10_torques(tmp_path, results)
+    F.fig4_kappa(tmp_path, results.min_jerk.params)
+    F.fig6_trade_off(tmp_path, results)
+    F.fig7_fuel_penalty(tmp_path, results)
+    F.table3(tmp_path, results)
+    F.fig8_energy(tmp_path, results)
+    F.fig9_transients(tmp_path, results)
+    F.fig10_torques(tmp_path, results)
     stems = [
         "fig4_kappa",
         "fig6_trade_off",
@@ -67,17 +68,17 @@ def test_every_figure_writes_a_png_and_a_csv(results, tmp_path):
 
 
 def test_table3_is_the_change_per_phase_and_in_total(results, tmp_path):
-    rows = R.table3(tmp_path, results)
-    assert [r[0] for r in rows] == list(R.PAPER_TABLE3)
+    rows = F.table3(tmp_path, results)
+    assert [r[0] for r in rows] == list(F.PAPER_TABLE3)
     for r in rows:
         assert r[1] == pytest.approx(-10.0)  # every phase burns 0.9 x the fuel
-        assert (r[3], r[4]) == R.PAPER_TABLE3[r[0]]
-    a, b = results.min_jerk, results.fuel[R.TABLE3_DELTA]
+        assert (r[3], r[4]) == F.PAPER_TABLE3[r[0]]
+    a, b = results.min_jerk, results.fuel[F.TABLE3_DELTA]
     assert rows[-1][2] == pytest.approx(100 * (b.jerk / a.jerk - 1))
 
 
 def test_fig4_kappa_is_one_in_the_gap_and_small_past_the_contacts(results, tmp_path):
-    R.fig4_kappa(tmp_path, results.min_jerk.params)
+    F.fig4_kappa(tmp_path, results.min_jerk.params)
     data = np.loadtxt(tmp_path / "fig4_kappa.csv", delimiter=",", skiprows=1)
     theta, soft, sharp = data.T
     half = np.deg2rad(20.0) / 2

@@ -18,7 +18,7 @@ import pytest
 
 pytest.importorskip("ray")
 
-from gearshift_env import sweep
+from gearshift_env.infra import sweep
 from tests import sweep_tasks
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -13,7 +13,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from gearshift_env.files import write_with
+from gearshift_env.infra.files import write_with
 from gearshift_env.model import params as P
 from gearshift_env.model.params import Params, validate
 from gearshift_env.model.phases import PHASES, Phase
@@ -94,6 +94,17 @@ class Solution:
     def controls(self) -> np.ndarray:
         """The applied controls at the end of every interval, in time order (for a replay)."""
         return np.concatenate([p.u[1:] for p in self.phases])
+
+
+def solution_series(sol: Solution) -> dict[str, np.ndarray]:
+    """Node-wise trajectories of a solution with derived torques (physical units)."""
+    from gearshift_env.analysis import series
+
+    t = np.concatenate([ph.t for ph in sol.phases])
+    phase = np.concatenate([np.full(len(ph.t), int(ph.phase)) for ph in sol.phases])
+    z = np.vstack([ph.z for ph in sol.phases])
+    u = np.vstack([ph.u for ph in sol.phases])
+    return series(t, phase, z, u, sol.params, sol.scenario)
 
 
 def objective_split(sol: Solution) -> dict[str, dict[str, float]]:

@@ -16,8 +16,20 @@ import functools
 import hashlib
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
-PACKAGES = ("gearshift_env", "baselines", "agents")
+ROOT = Path(__file__).resolve().parents[2]  # the checkout: the packages side by side
+
+
+def _packages(root: Path) -> tuple[str, ...]:
+    """The project's top-level packages: the folders of ``root`` with an ``__init__.py``
+    (the test suite's helpers aside)."""
+    return tuple(
+        sorted(
+            p.name for p in root.iterdir() if (p / "__init__.py").is_file() and p.name != "tests"
+        )
+    )
+
+
+PACKAGES = _packages(ROOT)
 
 __all__ = ["PACKAGES", "ROOT", "code_digest", "import_closure", "module_file"]
 
