@@ -8,7 +8,7 @@ it). The table is printed and written as JSON::
 
     python benchmarks/faults.py [--only NAME ...] [--out results/benchmarks/faults.json]
 
-The test suite runs the same faults (``tests/test_faults.py``); ``--list`` names them.
+The test suite runs the same faults (``tests/gearshift_env/test_faults.py``); ``--list`` names them.
 """
 
 from __future__ import annotations

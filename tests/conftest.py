@@ -9,6 +9,7 @@ import pytest
 
 from gearshift_env.model.params import Params
 from gearshift_env.model.scenario import Scenario
+from tests.root import ROOT
 
 
 @pytest.fixture(scope="session")
@@ -27,6 +28,6 @@ def jstar_folder(tmp_path_factory: pytest.TempPathFactory) -> Path:
     against the default J* load it instead of solving it (an optimum of a changed model or OCP
     source has another file name, so it is solved into this folder, never into the repo)."""
     folder = tmp_path_factory.mktemp("jstar")
-    for f in (Path(__file__).parent.parent / "results" / "jstar").glob("*.npz*"):
+    for f in (ROOT / "results" / "jstar").glob("*.npz*"):
         shutil.copy(f, folder / f.name)  # each optimum with its checksum record
     return folder

@@ -11,7 +11,8 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+from tests.root import ROOT
+
 LAYERS = ("gearshift_env", "baselines", "agents", "gearshift_cli")  # bottom to top
 
 
@@ -58,3 +59,52 @@ def test_the_reader_sees_relative_and_function_level_imports(tmp_path):
     probe = tmp_path / "probe.py"
     probe.write_text("from . import ops\n\ndef f():\n    from agents import train\n")
     assert _imports(probe, "gearshift_env") == {"gearshift_env", "agents"}
+
+
+def _module_imports(path: Path) -> set[str]:
+    """The full names of the project modules ``path`` imports (relative ones resolved)."""
+    parts = path.relative_to(ROOT).with_suffix("").parts
+    package = parts[:-1]
+    found: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            found.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            base = package[: len(package) - node.level + 1] if node.level else ()
+            found.add(".".join([*base, node.module] if node.module else base))
+    return found
+
+
+def test_the_infrastructure_imports_nothing_of_the_env_above_it():
+    """gearshift_env/infra (the store, code keys, code generation, sweeps, the machine) sits
+    below the model and the env: it imports nothing of the project outside itself (the env
+    package's own ``__init__`` aside)."""
+    wrong = {}
+    for path in sorted((ROOT / "gearshift_env" / "infra").glob("*.py")):
+        outside = {
+            m
+            for m in _module_imports(path)
+            if m.split(".")[0] in LAYERS
+            and not m.startswith("gearshift_env.infra")
+            and m != "gearshift_env"
+        }
+        if outside:
+            wrong[path.name] = sorted(outside)
+    assert not wrong, wrong
+
+
+def test_the_benchmarks_do_not_import_the_command_line():
+    users = [
+        p.name
+        for p in sorted((ROOT / "benchmarks").glob("*.py"))
+        if "gearshift_cli" in _imports(p, "benchmarks")
+    ]
+    assert not users, users
+
+
+def test_the_tests_mirror_the_packages():
+    """A folder of tests per package; no test module outside them but this one."""
+    folders = {p.name for p in (ROOT / "tests").iterdir() if p.is_dir() and p.name != "__pycache__"}
+    assert folders == set(LAYERS)
+    loose = {p.name for p in (ROOT / "tests").glob("test_*.py")} - {Path(__file__).name}
+    assert not loose, loose

@@ -10,9 +10,9 @@ from __future__ import annotations
 import csv
 import json
 import re
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+from tests.root import ROOT
+
 README = (ROOT / "README.md").read_text()
 
 

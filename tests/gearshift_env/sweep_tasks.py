@@ -1,4 +1,4 @@
-"""Tasks that the Ray workers of ``tests/test_sweep.py`` import: a real NLP solve through the
+"""Tasks that the Ray workers of ``test_sweep.py`` import: a real NLP solve through the
 project's multi-phase transcription and store (the double integrator of ``test_multiphase``),
 small enough for the default CI. Each solve leaves a ``started-*`` marker, so a test can count
 solves and find the worker's process."""
@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from gearshift_env.infra.files import Store
-from tests.test_multiphase import _double_integrator, _guess
+from tests.baselines.test_multiphase import _double_integrator, _guess
 
 
 def solve(item: tuple[str, float, float]) -> np.ndarray:

@@ -1,6 +1,6 @@
-"""The env's trajectories on fixed inputs, recorded in tests/data/rollouts.npz: what a change
-of the step's code must keep to 1e-12 (``tests/test_env.py`` replays them). A change that
-means to move them records them again: ``python -m tests.rollouts``."""
+"""The env's trajectories on fixed inputs, recorded in ``data/rollouts.npz`` beside this file:
+what a change of the step's code must keep to 1e-12 (``test_env.py`` replays them). A change
+that means to move them records them again: ``python -m tests.gearshift_env.rollouts``."""
 
 from __future__ import annotations
 

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -11,8 +9,9 @@ import pytest
 import gearshift_env  # noqa: F401
 from baselines.expert import OcpReplayPolicy, jstar
 from baselines.tvlqr import TvlqrPolicy, state_of
+from tests.root import ROOT
 
-SHIPPED = Path(__file__).resolve().parents[1] / "results" / "jstar"
+SHIPPED = ROOT / "results" / "jstar"
 
 
 @pytest.fixture(scope="module")

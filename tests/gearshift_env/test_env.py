@@ -16,6 +16,7 @@ import gearshift_env  # noqa: F401
 from baselines.heuristic import HeuristicPolicy, record_actions, run_episode
 from gearshift_env.model.integrate import H_LASH, H_MAX
 from gearshift_env.model.phases import PHASES
+from tests.root import ROOT
 
 ENV_IDS = ["Gearshift-v0", "GearshiftMinTime-v0", "GearshiftRandom-v0"]
 
@@ -188,11 +189,10 @@ def test_step_refinement_keeps_the_optimum_jerk():
     """The optimum (J* of the default shift, as shipped in results/jstar) replayed with a
     quarter of the RK4 substeps keeps its jerk to 1 %: the OCP does not exploit a quadrature
     error at the lash contact (the env's h_lash resolves it)."""
-    from pathlib import Path
 
     from baselines.expert import OcpReplayPolicy, cached_optimal_cost
 
-    optimum = cached_optimal_cost(folder=Path(__file__).parent.parent / "results" / "jstar")
+    optimum = cached_optimal_cost(folder=ROOT / "results" / "jstar")
     assert optimum is not None, "results/jstar is stale: gearshift refresh results/jstar"
     env_steps, quarter = (
         run_episode(
@@ -311,7 +311,7 @@ def test_the_single_and_batched_envs_keep_their_recorded_trajectories():
     """Every recorded rollout (single env on both backends, the minimum-time env, each family,
     randomised scenarios, the batched env on random actions and replaying the heuristic's
     shift) is reproduced to 1e-12: the step's rules did not move (``tests/rollouts.py``)."""
-    from tests.rollouts import OUT, record
+    from tests.gearshift_env.rollouts import OUT, record
 
     ref = np.load(OUT)
     now = record()

@@ -1,7 +1,7 @@
 """Sweeps on a real Ray cluster on this machine: a head and a second node (``ray.cluster_utils``).
 
 The tasks are real NLP solves through the project's transcription and store
-(``tests/sweep_tasks.py``); a multistart of the gearshift OCP itself on the cluster is the
+(``sweep_tasks.py``); a multistart of the gearshift OCP itself on the cluster is the
 ``slow`` test at the end.
 """
 
@@ -19,9 +19,9 @@ import pytest
 pytest.importorskip("ray")
 
 from gearshift_env.infra import sweep
-from tests import sweep_tasks
+from tests.gearshift_env import sweep_tasks
+from tests.root import ROOT
 
-ROOT = Path(__file__).resolve().parent.parent
 TARGETS = (0.8, 1.0, 1.2, 1.5)
 
 
@@ -30,7 +30,7 @@ def cluster():
     from ray.cluster_utils import Cluster
 
     before = os.environ.get("PYTHONPATH")
-    os.environ["PYTHONPATH"] = str(ROOT)  # the workers import tests.sweep_tasks
+    os.environ["PYTHONPATH"] = str(ROOT)  # the workers import tests.gearshift_env.sweep_tasks
     c = Cluster(initialize_head=True, head_node_args={"num_cpus": 1, "include_dashboard": False})
     c.add_node(num_cpus=1)
     c.wait_for_nodes()

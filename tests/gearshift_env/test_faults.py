@@ -6,11 +6,12 @@ from __future__ import annotations
 
 import importlib.util
 import sys
-from pathlib import Path
 
 import pytest
 
-_PATH = Path(__file__).resolve().parent.parent / "benchmarks" / "faults.py"
+from tests.root import ROOT
+
+_PATH = ROOT / "benchmarks" / "faults.py"
 _spec = importlib.util.spec_from_file_location("faults", _PATH)
 assert _spec is not None and _spec.loader is not None
 faults = importlib.util.module_from_spec(_spec)

@@ -16,8 +16,7 @@ import numpy as np
 import pytest
 
 from gearshift_env.infra.files import Store, atomic, run_build, sweep, write_json, write_with
-
-ROOT = Path(__file__).resolve().parent.parent
+from tests.root import ROOT
 
 
 def test_a_failed_write_keeps_the_old_file_and_no_temporary(tmp_path):

@@ -88,7 +88,7 @@ def test_a_multistart_keeps_every_start_resumes_and_stores_its_best(tmp_path, mo
 
     def fake_solve(ocp, guess=None, warm=None):
         from baselines.ocp import heuristic_guess
-        from tests.test_ocp import _result_at
+        from tests.baselines.test_ocp import _result_at
 
         x = heuristic_guess(ocp) if guess is None else guess
         value = 20.0 + round(float(np.mean(x)) * 1e3) % 3  # three "basins"

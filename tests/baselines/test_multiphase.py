@@ -178,7 +178,7 @@ def test_unloading_a_compiled_library_keeps_the_process_alive(tmp_path):
     import sys
 
     script = (
-        "import gc, numpy as np, tests.test_multiphase as t\n"
+        "import gc, numpy as np, tests.baselines.test_multiphase as t\n"
         "nlp = t._double_integrator(4, 'di_unload', compiled=True)\n"
         "r = nlp.solve(t._guess(nlp, 1.5), np.array([1.0, 1.0]), [0.1, 0.1], [5.0, 5.0])\n"
         "assert r.status == 'Solve_Succeeded', r.status\n"

@@ -3,7 +3,6 @@ while coasting downhill (one model, one phase table; the family is a scenario ke
 
 import json
 import warnings
-from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -18,10 +17,11 @@ from gearshift_env.model.phases import PHASES, Phase, rhs
 from gearshift_env.model.scenario import FAMILIES, Scenario, family_default
 from gearshift_env.ops import FLOAT
 from gearshift_env.steady import shift_boundary
+from tests.root import ROOT
 
 IDS = {"upshift": "Gearshift-v0", "downshift": "GearshiftDown-v0"}
 IDS["coasting-upshift"] = "GearshiftCoasting-v0"
-TUNED = Path(__file__).parents[1] / "results" / "heuristic" / "heuristic-tuned.json"
+TUNED = ROOT / "results" / "heuristic" / "heuristic-tuned.json"
 RATE_SCALE = np.array([1.0, 1e5, 1e5, 1e4, 1.0, 1.0, 1.0, 1.0])  # w_e .. w_w
 
 
@@ -112,7 +112,7 @@ def test_too_steep_for_coasting_says_how_steep_it_may_be():
         shift_boundary(Params(), Scenario(family="coasting-upshift", grade=-0.05))
 
 
-FAMILY_OPTIMA = Path(__file__).parents[1] / "results" / "families"
+FAMILY_OPTIMA = ROOT / "results" / "families"
 
 
 def test_shipped_family_optima_are_current_and_replay_in_their_env_within_1_percent():
