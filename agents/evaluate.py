@@ -23,7 +23,6 @@ gains, named by the file), ``ocp-replay`` (J*'s controls open loop),
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 import pickle
@@ -37,68 +36,19 @@ import numpy as np
 
 import gearshift_env  # noqa: F401  (registers the envs)
 from gearshift_env.analysis import series
-from gearshift_env.env import FAMILY_RANGES, draw_feasible
-from gearshift_env.infra.files import atomic, write_json, write_text
+from gearshift_env.infra.files import write_json, write_text
 from gearshift_env.model import state as S
 from gearshift_env.model.cost import Weights, boundary_cost, running_cost
 from gearshift_env.model.driveline import road_load
 from gearshift_env.model.params import Params
 from gearshift_env.model.phases import PHASES, Phase, phase_of_label
-from gearshift_env.model.scenario import FAMILIES, Scenario, family_default
+from gearshift_env.model.scenario import Scenario
 from gearshift_env.ops import FLOAT
-from gearshift_env.steady import shift_boundary
 
-PROTOCOL = "1"
-N_HELD_OUT = 8
-_HELD_OUT_SEED = 20_261_214
-BELOW_TOL = 1e-5  # relative; the optimum's own replay lands within 3e-7 of its J*
+from .protocol import below_jstar, scenarios
+from .report import summarise, table, write_csv
 
 Policy = Callable[[np.ndarray, dict[str, Any]], np.ndarray]
-
-
-def held_out_scenarios(
-    n: int = N_HELD_OUT, params: Params | None = None, family: str = "upshift"
-) -> list[Scenario]:
-    """The protocol's held-out scenarios of a family (feasible draws from its
-    ``FAMILY_RANGES``)."""
-    p = params or Params()
-    rng = np.random.default_rng(_HELD_OUT_SEED)
-
-    def feasible(sc: Scenario) -> Scenario:
-        shift_boundary(p, sc)  # raises ValueError without a steady start and target
-        return sc
-
-    ranges, base = FAMILY_RANGES[family], family_default(family)
-    return [draw_feasible(rng, ranges, base, feasible) for _ in range(n)]
-
-
-def _name_prefix(family: str) -> str:
-    """What a family's scenario names start with: none for the paper's up-shift
-    (``default``, ``held-out-3``), ``downshift-`` and so on for the others."""
-    return "" if family == "upshift" else f"{family}-"
-
-
-def scenarios(which: str = "all") -> list[tuple[str, Scenario]]:
-    """Named scenarios of the protocol: ``default``, ``held-out``, ``all`` (the up-shift's, as
-    the protocol's tables) or one by name (``held-out-3``); the other families' under their
-    name: ``downshift`` (its default and held-out), ``downshift-default``,
-    ``downshift-held-out``, ``downshift-held-out-3``, and so for ``coasting-upshift``."""
-    groups: dict[str, list[tuple[str, Scenario]]] = {}
-    every: list[tuple[str, Scenario]] = []
-    for family in FAMILIES:
-        prefix = _name_prefix(family)
-        default = [(f"{prefix}default", family_default(family))]
-        held = [
-            (f"{prefix}held-out-{k}", sc) for k, sc in enumerate(held_out_scenarios(family=family))
-        ]
-        groups[f"{prefix}default"], groups[f"{prefix}held-out"] = default, held
-        groups[family if prefix else "all"] = default + held
-        every += default + held
-    chosen = groups.get(which, [s for s in every if s[0] == which])
-    if not chosen:
-        names = ", ".join(n for n, _ in every)
-        raise ValueError(f"unknown scenario {which!r}: {', '.join(groups)} or one of {names}")
-    return chosen
 
 
 # -- policies ------------------------------------------------------------------------------
@@ -319,11 +269,11 @@ def evaluate(
             r = rows[-1]
             scored = f"J {r['J']:.4g}, gap {100 * r['gap']:+.1f} %" if solved else "no J*"
             progress(f"{k}/{len(chosen)} {name}: {scored}")
-    summary = _summarise(spec.name, rows)
+    summary = summarise(spec.name, rows)
     if out is not None:
         folder = Path(out)
         folder.mkdir(parents=True, exist_ok=True)
-        _write_csv(folder / "results.csv", rows)
+        write_csv(folder / "results.csv", rows)
         write_text(folder / "results.md", table(rows, summary))
         write_json(folder / "summary.json", summary, default=float)
         if plots:
@@ -369,12 +319,6 @@ def _row(name: str, sc: Scenario, ep: Episode | None, jstar: Any, solved: bool) 
     return row
 
 
-def below_jstar(row: dict[str, Any]) -> bool:
-    """The policy's J lies below J* by more than the replay's integration error: a lower
-    optimum exists (False where J* is not solved)."""
-    return bool(row["J"] < row["jstar"] * (1 - BELOW_TOL))
-
-
 _TERMS = ("jerk", "fuel", "time", "misses")
 
 
@@ -399,142 +343,3 @@ def _term_gaps(
 
     ours, theirs = priced(*mine), priced(*best)
     return {f"gap_{k}": (ours[k] - theirs[k]) / jstar for k in _TERMS}
-
-
-def _summarise(policy: str, rows: list[dict[str, Any]]) -> dict[str, Any]:
-    """The default and the held-out scenarios' scores (of any family: ``default`` and
-    ``downshift-default``, ``held-out-3`` and ``downshift-held-out-3``)."""
-
-    def group(role: str) -> dict[str, Any]:
-        sel = [
-            r
-            for r in rows
-            if r["scenario"].removeprefix(_name_prefix(r.get("family", "upshift"))).startswith(role)
-        ]
-        scored = [r["gap"] for r in sel if not math.isnan(r["gap"])]
-        ran = [r for r in sel if r["success"] is not None]
-        return {
-            "scenarios": len(sel),
-            "scored": len(scored),
-            "success_rate": sum(bool(r["success"]) for r in ran) / len(ran) if ran else math.nan,
-            "mean_gap": float(np.mean(scored)) if scored else math.nan,
-            "flagged": [r["scenario"] for r in sel if math.isnan(r["jstar"])],
-            "certified": sum(bool(r.get("jstar_certified")) for r in sel),
-            "below_jstar": [r["scenario"] for r in sel if below_jstar(r)],
-        }
-
-    return {
-        "protocol": PROTOCOL,
-        "policy": policy,
-        "default": group("default"),
-        "held_out": group("held-out"),
-    }
-
-
-def table(rows: list[dict[str, Any]], summary: dict[str, Any]) -> str:
-    """A Markdown table of the rows, with the summary underneath."""
-    head = (
-        "| scenario | success | J | J* | gap | torque | sync | 3a | 3b | of jerk | of fuel "
-        "| of misses | duration s | jerk | fuel g | osc. N m |"
-    )
-    lines = [head, "|" + "---|" * 16]
-    for r in rows:
-        if r["success"] is None:
-            lines.append(
-                f"| {r['scenario']} | – | – | unsolved ({r['jstar_status']}) |" + " – |" * 12
-            )
-            continue
-        keys = [p.name.lower() for p in Phase] + ["jerk", "fuel", "misses"]
-        parts = [f"{100 * r[f'gap_{k}']:+.0f} %" for k in keys]
-        jstar = f"{r['jstar']:.4g}" if math.isfinite(r["jstar"]) else r["jstar_status"]
-        if math.isfinite(r["jstar"]) and not r["jstar_certified"]:
-            jstar += " (best known)"
-        if not math.isfinite(r["gap"]):
-            parts = ["–"] * len(parts)
-        gap = f"{100 * r['gap']:+.1f} %" if math.isfinite(r["gap"]) else "–"
-        lines.append(
-            f"| {r['scenario']} | {'yes' if r['success'] else 'no'} | {r['J']:.4g} | "
-            f"{jstar} | {gap} | " + " | ".join(parts) + " | "
-            f"{r['duration']:.3f} | {r['jerk']:.3g} | {r['fuel_g']:.3f} | "
-            f"{r['torque_oscillation']:.0f} |"
-        )
-    for key in ("default", "held_out"):
-        g = summary[key]
-        if not g["scenarios"]:
-            continue  # that group was not asked for
-        lines.append(
-            f"\n{key}: {g['scored']}/{g['scenarios']} scored, success rate "
-            f"{100 * g['success_rate']:.0f} %, mean gap {100 * g['mean_gap']:+.1f} %"
-            + (f"; flagged (J* unsolved): {', '.join(g['flagged'])}" if g["flagged"] else "")
-            + f"; J* certified for {g['certified']}/{g['scored']}"
-            + (f"; BELOW J*: {', '.join(g['below_jstar'])}" if g["below_jstar"] else "")
-        )
-    return "\n".join(lines) + "\n"
-
-
-def _write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
-    keys: list[str] = []
-    for r in rows:
-        keys += [k for k in r if k not in keys]
-    with atomic(path) as tmp, tmp.open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=keys)
-        w.writeheader()
-        w.writerows(rows)
-
-
-def _pct(x: float | None) -> str:
-    return "–" if x is None or not math.isfinite(x) else f"{100 * x:+.1f} %"
-
-
-def overview(root: str | Path, agents: str | Path = "results/agents") -> str:
-    """Markdown tables of the policies evaluated under ``root``: one row per policy (its
-    ``summary.json`` and rows), then one per agent trained over several seeds (folders
-    ``NAME-sK``): the mean gap and its spread (sample standard deviation) over the seeds, the
-    success rate, and the training wall time and steps from the run cards under ``agents``."""
-    lines = [
-        "| policy | default: success | default: J | default: gap | held-out: success "
-        "| held-out: scored | held-out: mean gap |",
-        "|---|---:|---:|---:|---:|---:|---:|",
-    ]
-    seeds: dict[str, list[dict[str, Any]]] = {}
-    for folder in sorted(p for p in Path(root).iterdir() if (p / "summary.json").exists()):
-        s = json.loads((folder / "summary.json").read_text())
-        with (folder / "results.csv").open() as f:
-            default = next(r for r in csv.DictReader(f) if r["scenario"] == "default")
-        d, h = s["default"], s["held_out"]
-        rate = "–" if not math.isfinite(h["success_rate"]) else f"{100 * h['success_rate']:.0f} %"
-        lines.append(
-            f"| {s['policy']} | {100 * d['success_rate']:.0f} % | {float(default['J']):.4g} | "
-            f"{_pct(d['mean_gap'])} | {rate} | {h['scored']}/{h['scenarios']} | "
-            f"{_pct(h['mean_gap'])} |"
-        )
-        name, _, seed = folder.name.rpartition("-s")
-        if name and seed.isdigit():
-            card = Path(agents) / folder.name / "run_card.json"
-            run = json.loads(card.read_text()) if card.exists() else {}
-            seeds.setdefault(name, []).append({"summary": s, "run": run})
-    groups = {k: v for k, v in seeds.items() if len(v) > 1}
-    if groups:
-        lines += [
-            "",
-            "| agent (seeds) | default: gap, mean ± sd | held-out: mean gap, mean ± sd "
-            "| success (all) | training per seed |",
-            "|---|---:|---:|---:|---:|",
-        ]
-    for name, runs in groups.items():
-
-        def spread(key: str, runs: list[dict[str, Any]] = runs) -> str:
-            x = np.array([r["summary"][key]["mean_gap"] for r in runs], dtype=float)
-            if not np.all(np.isfinite(x)):
-                return "–"
-            return f"{100 * x.mean():+.1f} ± {100 * x.std(ddof=1):.1f} %"
-
-        ok = [r["summary"][k]["success_rate"] for r in runs for k in ("default", "held_out")]
-        lo, hi = (f(r["run"].get("wall_time_s", math.nan) / 60 for r in runs) for f in (min, max))
-        minutes = f"{lo:.0f}" if round(lo) == round(hi) else f"{lo:.0f}-{hi:.0f}"
-        steps = max(r["run"].get("timesteps_done", 0) for r in runs)
-        lines.append(
-            f"| {name} ({len(runs)}) | {spread('default')} | {spread('held_out')} | "
-            f"{100 * min(ok):.0f} % (lowest) | {minutes} min, {steps / 1e6:.1f} M learner steps |"
-        )
-    return "\n".join(lines)

@@ -47,7 +47,7 @@ class Demonstration:
     summary: dict[str, Any]
 
 
-def demonstration_scenarios(n: int, pool_seed: int = 0) -> list[Scenario]:
+def demonstration_scenarios(n: int = 24, pool_seed: int = 0) -> list[Scenario]:
     """The first ``n`` scenarios of the training pool of ``GearshiftRandom-v0``."""
     return training_pool(n, pool_seed)
 

@@ -33,11 +33,9 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnvStepReturn, VecE
 from baselines.heuristic import Gains, HeuristicController, HeuristicPolicy, action_from
 from gearshift_env.model.scenario import scenario_of
 
+from .config import EVERY, SCALE, check_every, check_scale
 from .vec_env import GearshiftSb3VecEnv
 
-BASES = ("heuristic",)
-SCALE = 0.4  # default reach of the residual, in action-range units (the best agents; README)
-EVERY = 10  # default env steps per decision
 N_EXTRA = 3  # the observation's extra entries: the residual now
 
 
@@ -45,9 +43,7 @@ class Ramp:
     """Residuals of N envs: a linear ramp over ``every`` steps to each decision's target."""
 
     def __init__(self, n: int, every: int) -> None:
-        if not isinstance(every, int) or every < 1:
-            raise ValueError(f"invalid residual decision interval = {every!r}: an int >= 1")
-        self.every = every
+        self.every = check_every(every)
         self.start = np.zeros((n, 3))
         self.target = np.zeros((n, 3))
         self.k = np.zeros(n, np.int64)  # steps taken since the decision
@@ -80,12 +76,6 @@ def observe(obs: np.ndarray, ramp: Ramp) -> np.ndarray:
 def combine(base: np.ndarray, residual: np.ndarray, scale: float) -> np.ndarray:
     """The action applied: base plus the scaled residual, clipped to the action box."""
     return np.clip(base + scale * np.clip(residual, -1.0, 1.0), -1.0, 1.0).astype(np.float32)
-
-
-def check_scale(scale: float) -> float:
-    if not isinstance(scale, int | float) or not 0.0 < scale <= 2.0:
-        raise ValueError(f"invalid residual scale = {scale!r}: in (0, 2]")
-    return float(scale)
 
 
 class BatchedHeuristic:

@@ -5,9 +5,9 @@
 (observations normalised), on the ``scaled`` rewards of ``agents.vec_env`` by default (an
 episode's cost spans 1e1 for an optimal shift to 1e6 for a wild one, and a failure must stay
 the worst outcome). ``--residual heuristic`` learns a correction of the heuristic controller
-instead of the whole action (``agents.residual``; its own defaults, ``RESIDUAL_DEFAULTS``);
-there ``timesteps`` counts the learner's decisions, each ``residual_every`` env steps. The run
-folder holds:
+instead of the whole action (``agents.residual``; its own defaults,
+``agents.config.RESIDUAL_DEFAULTS``); there ``timesteps`` counts the learner's decisions, each
+``residual_every`` env steps. The run folder holds:
 
 * ``run_card.json``: command, versions, hyperparameters, seed, env kwargs, timesteps done,
   wall time (summed over resumed sessions), status;
@@ -22,7 +22,6 @@ lost or repeated (the episodes that were running restart, from freshly drawn sce
 
 from __future__ import annotations
 
-import copy
 import json
 import os
 import pickle
@@ -31,7 +30,7 @@ import signal
 import socket
 import sys
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -41,77 +40,7 @@ from filelock import FileLock, Timeout
 from baselines.heuristic import Gains
 from gearshift_env.infra.files import CorruptEntry, Store, write_json, write_with
 
-from . import residual as residual_agents
-from .zoo import algorithm_kwargs, zoo_entry
-
-# Defaults for this task: the rl-zoo3 hyperparameter files agents/hyperparams/{ppo,sac}.yml
-# (their reasons are written there), which rl-zoo3 itself can train from (agents.zoo).
-DEFAULTS: dict[str, dict[str, Any]] = {algo: algorithm_kwargs(algo) for algo in ("ppo", "sac")}
-# A residual learner (agents.residual) starts from shifts that complete, and decides every 10
-# steps, so a shift is 40 decisions: PPO looks 100 decisions ahead and explores with std 0.37
-# of the residual's reach (a sweep of reach, decision interval, exploration and gSDE at 0.6 to
-# 1.5 M decisions; README, "Agents").
-RESIDUAL_DEFAULTS: dict[str, dict[str, Any]] = {
-    "ppo": {
-        "gamma": 0.99,
-        "policy_kwargs": {**DEFAULTS["ppo"]["policy_kwargs"], "log_std_init": -1.0},
-    },
-    "sac": {"gamma": 0.99},
-}
-NUM_ENVS = {algo: int(zoo_entry(algo)["n_envs"]) for algo in DEFAULTS}
-
-
-@dataclass(frozen=True, slots=True, kw_only=True)
-class TrainConfig:
-    """One training run."""
-
-    algo: str = "ppo"
-    env_id: str = "GearshiftRandom-v0"
-    env_kwargs: dict[str, Any] = field(default_factory=dict)
-    num_envs: int | None = None  # default per algorithm (NUM_ENVS)
-    timesteps: int = 1_000_000
-    seed: int = 0
-    hyperparameters: dict[str, Any] = field(default_factory=dict)  # overrides of DEFAULTS
-    checkpoint_every: int = 100_000
-    keep_checkpoints: int = 3  # the newest ones; older checkpoints are deleted
-    reward_transform: str | None = "scaled"  # see agents.vec_env
-    bc_dataset: str | None = None  # folder of an expert_data.export_minari dataset: BC first
-    bc_epochs: int = 1000
-    bc_log_std: float = -1.6  # PPO's exploration after BC: std 0.2 of the action range
-    residual: str | None = None  # "heuristic": learn a correction of it (agents.residual)
-    residual_gains: dict[str, Any] | None = None  # the heuristic base's gains (default: its own)
-    residual_scale: float = residual_agents.SCALE  # the residual's reach, in action-range units
-    residual_every: int = residual_agents.EVERY  # env steps per residual decision (ramped between)
-    progress_bar: bool = True
-
-    def __post_init__(self) -> None:
-        if self.algo not in DEFAULTS:
-            raise ValueError(f"invalid algo = {self.algo!r}: one of {sorted(DEFAULTS)}")
-        for name in ("timesteps", "checkpoint_every", "keep_checkpoints"):
-            if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
-                raise ValueError(f"invalid {name} = {getattr(self, name)!r}: an int >= 1")
-        if self.residual is not None:
-            if self.residual not in residual_agents.BASES:
-                raise ValueError(
-                    f"invalid residual = {self.residual!r}: one of {residual_agents.BASES}"
-                )
-            if self.residual_gains is not None:
-                Gains.from_dict(self.residual_gains)  # checks the names and values
-            residual_agents.check_scale(self.residual_scale)
-            residual_agents.Ramp(1, self.residual_every)  # checks the interval
-        unknown = set(self.hyperparameters) - set(DEFAULTS[self.algo])
-        if unknown:
-            raise ValueError(f"unknown {self.algo} hyperparameters {sorted(unknown)}")
-
-    @property
-    def envs(self) -> int:
-        return self.num_envs or NUM_ENVS[self.algo]
-
-    def merged(self) -> dict[str, Any]:
-        """The hyperparameters used: the defaults (a residual learner's) with the overrides; a
-        deep copy (SB3 adds entries to the ``policy_kwargs`` it is given)."""
-        residual = RESIDUAL_DEFAULTS[self.algo] if self.residual is not None else {}
-        return copy.deepcopy({**DEFAULTS[self.algo], **residual, **self.hyperparameters})
+from .config import TrainConfig
 
 
 def _versions() -> dict[str, str]:
@@ -283,97 +212,15 @@ def _train_locked(
     config: TrainConfig, out: Path, card: dict[str, Any], command: list[str] | None
 ) -> Path:
     import torch
-    from stable_baselines3 import PPO, SAC
-    from stable_baselines3.common.callbacks import BaseCallback
-    from stable_baselines3.common.vec_env import VecNormalize
 
     torch.set_num_threads(1)
     (out / "checkpoints").mkdir(parents=True, exist_ok=True)
-    card_path = out / "run_card.json"
     if card and card.get("config") != _config_dict(config):
         raise ValueError(
             f"{out} holds a run of another configuration; use a new --out "
             f"(theirs: {card.get('config')})"
         )
-    algo_cls: Any = {"ppo": PPO, "sac": SAC}[config.algo]
-    sac = config.algo == "sac"
-    latest = _latest_checkpoint(out, sac)
-    done = latest[0] if latest else 0
-    env = make_env(config, config.seed + done)  # a resumed run draws new scenarios
-    store = Store(out / "checkpoints")
-    if latest is not None:
-        steps, path = latest
-        env = VecNormalize.load(str(store.path(f"vecnormalize_{steps}.pkl")), env.venv)
-        model = algo_cls.load(str(path), env=env, device="cpu")
-        if sac:
-            model.load_replay_buffer(str(store.path(f"replay_buffer_{steps}.pkl")))
-    else:
-        model = algo_cls(
-            "MlpPolicy",
-            env,
-            seed=config.seed,
-            device="cpu",
-            tensorboard_log=str(out / "tb"),
-            verbose=0,
-            **config.merged(),
-        )
-        if config.bc_dataset is not None:
-            card["bc"] = _warm_start(model, env, config)
-
-    def checkpoint() -> None:
-        steps = model.num_timesteps
-        store.put_with(f"model_{steps}.zip", model.save)  # a file object: SB3 adds no suffix
-        if sac:
-            store.put_with(f"replay_buffer_{steps}.pkl", model.save_replay_buffer)
-        # last: a checkpoint with its normalisation is complete
-        store.put_with(f"vecnormalize_{steps}.pkl", lambda f: pickle.dump(env, f))
-        _prune(out / "checkpoints", config.keep_checkpoints)
-
-    t0 = time.perf_counter()
-    session: dict[str, Any] = {
-        "pid": os.getpid(),
-        **_where(),
-        "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-        "wall_time_s": 0.0,
-    }
-
-    def heartbeat() -> None:
-        session["wall_time_s"] = time.perf_counter() - t0
-        session["timesteps_done"] = int(model.num_timesteps)
-        write_json(card_path, card, default=str)
-
-    class Every(BaseCallback):
-        """Checkpoints at whole updates: PPO's at the start of a rollout (the previous one is
-        trained on), SAC's at any step (each step is stored and trained on); a heartbeat in
-        the run card every ``HEARTBEAT_S`` seconds."""
-
-        def __init__(self) -> None:
-            super().__init__()
-            self.next = (done // config.checkpoint_every + 1) * config.checkpoint_every
-            self.trained = done  # timesteps whose data the weights have learned from
-            self.beat = time.perf_counter()
-
-        def _maybe(self) -> None:
-            if self.num_timesteps >= self.next:
-                checkpoint()
-                self.next += config.checkpoint_every
-                heartbeat()
-
-        def _on_rollout_start(self) -> None:
-            if not sac:
-                self.trained = self.num_timesteps
-                self._maybe()
-
-        def _on_step(self) -> bool:
-            if sac:
-                self.trained = self.num_timesteps
-                self._maybe()
-            if time.perf_counter() - self.beat > HEARTBEAT_S:
-                self.beat = time.perf_counter()
-                heartbeat()
-            return True
-
-    every = Every()
+    run = _Run(config, out, card)
     card.update(
         {
             "config": _config_dict(config),
@@ -381,44 +228,146 @@ def _train_locked(
             "command": command or sys.argv,
             "versions": _versions(),
             "status": "running",
-            "session": session,
+            "session": run.session,
         }
     )
-    write_json(card_path, card, default=str)
-
-    def on_term(signum: int, frame: Any) -> None:
-        raise _Interrupted
-
-    previous = signal.signal(signal.SIGTERM, on_term)
-    status = "finished"
-    try:
-        remaining = config.timesteps - model.num_timesteps
-        if remaining > 0:
-            model.learn(
-                remaining,
-                callback=every,
-                reset_num_timesteps=False,
-                progress_bar=config.progress_bar,
-                tb_log_name=config.algo,
-            )
-    except (KeyboardInterrupt, _Interrupted):
-        status = "interrupted"
-        model.num_timesteps = every.trained  # a half-collected PPO rollout is collected again
-        checkpoint()
-    finally:
-        signal.signal(signal.SIGTERM, previous)
-        card.pop("session", None)
-        card["wall_time_s"] = card.get("wall_time_s", 0.0) + time.perf_counter() - t0
-        card["sessions"] = card.get("sessions", 0) + 1
-        card["timesteps_done"] = int(model.num_timesteps)
-        card["status"] = status
-        card["last_session"] = {**session, "wall_time_s": time.perf_counter() - t0}
-        write_json(card_path, card, default=str)
-    if status == "finished":
-        checkpoint()  # a later, longer run of the same configuration resumes from here
-        write_with(out / "model.zip", model.save)
-        write_with(out / "vecnormalize.pkl", lambda f: pickle.dump(env, f))
+    write_json(run.card_path, card, default=str)
+    if run.learn() == "finished":
+        run.checkpoint()  # a later, longer run of the same configuration resumes from here
+        write_with(out / "model.zip", run.model.save)
+        write_with(out / "vecnormalize.pkl", lambda f: pickle.dump(run.env, f))
     return out / "model.zip"
+
+
+class _Run:
+    """One session of a run: the model (resumed from the latest checkpoint or built), its
+    checkpoints, the run card's heartbeat, and the learning until done or interrupted."""
+
+    def __init__(self, config: TrainConfig, out: Path, card: dict[str, Any]) -> None:
+        from stable_baselines3 import PPO, SAC
+        from stable_baselines3.common.vec_env import VecNormalize
+
+        self.config, self.card, self.card_path = config, card, out / "run_card.json"
+        self.sac = config.algo == "sac"
+        algo_cls: Any = {"ppo": PPO, "sac": SAC}[config.algo]
+        latest = _latest_checkpoint(out, self.sac)
+        self.done = latest[0] if latest else 0
+        env = make_env(config, config.seed + self.done)  # a resumed run draws new scenarios
+        self.store = Store(out / "checkpoints")
+        if latest is not None:
+            steps, path = latest
+            env = VecNormalize.load(str(self.store.path(f"vecnormalize_{steps}.pkl")), env.venv)
+            self.model = algo_cls.load(str(path), env=env, device="cpu")
+            if self.sac:
+                self.model.load_replay_buffer(str(self.store.path(f"replay_buffer_{steps}.pkl")))
+        else:
+            self.model = algo_cls(
+                "MlpPolicy",
+                env,
+                seed=config.seed,
+                device="cpu",
+                tensorboard_log=str(out / "tb"),
+                verbose=0,
+                **config.merged(),
+            )
+            if config.bc_dataset is not None:
+                card["bc"] = _warm_start(self.model, env, config)
+        self.env = env
+        self.t0 = time.perf_counter()
+        self.session: dict[str, Any] = {
+            "pid": os.getpid(),
+            **_where(),
+            "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+            "wall_time_s": 0.0,
+        }
+
+    def checkpoint(self) -> None:
+        steps, store = self.model.num_timesteps, self.store
+        store.put_with(f"model_{steps}.zip", self.model.save)  # a file object: no suffix added
+        if self.sac:
+            store.put_with(f"replay_buffer_{steps}.pkl", self.model.save_replay_buffer)
+        # last: a checkpoint with its normalisation is complete
+        store.put_with(f"vecnormalize_{steps}.pkl", lambda f: pickle.dump(self.env, f))
+        _prune(store.root, self.config.keep_checkpoints)
+
+    def heartbeat(self) -> None:
+        self.session["wall_time_s"] = time.perf_counter() - self.t0
+        self.session["timesteps_done"] = int(self.model.num_timesteps)
+        write_json(self.card_path, self.card, default=str)
+
+    def learn(self) -> str:
+        """Learn the remaining timesteps; "finished", or "interrupted" (Ctrl-C, SIGTERM) with a
+        checkpoint of the steps learned from. The run card is closed either way."""
+
+        def on_term(signum: int, frame: Any) -> None:
+            raise _Interrupted
+
+        every = _every(self)
+        previous = signal.signal(signal.SIGTERM, on_term)
+        status, model, card = "finished", self.model, self.card
+        try:
+            remaining = self.config.timesteps - model.num_timesteps
+            if remaining > 0:
+                model.learn(
+                    remaining,
+                    callback=every,
+                    reset_num_timesteps=False,
+                    progress_bar=self.config.progress_bar,
+                    tb_log_name=self.config.algo,
+                )
+        except (KeyboardInterrupt, _Interrupted):
+            status = "interrupted"
+            model.num_timesteps = every.trained  # a half-collected PPO rollout is collected again
+            self.checkpoint()
+        finally:
+            signal.signal(signal.SIGTERM, previous)
+            wall = time.perf_counter() - self.t0
+            card.pop("session", None)
+            card["wall_time_s"] = card.get("wall_time_s", 0.0) + wall
+            card["sessions"] = card.get("sessions", 0) + 1
+            card["timesteps_done"] = int(model.num_timesteps)
+            card["status"] = status
+            card["last_session"] = {**self.session, "wall_time_s": wall}
+            write_json(self.card_path, card, default=str)
+        return status
+
+
+def _every(run: _Run) -> Any:
+    """The callback of a session: checkpoints at whole updates (PPO's at the start of a rollout,
+    the previous one trained on; SAC's at any step, each step stored and trained on), a
+    heartbeat in the run card every ``HEARTBEAT_S`` seconds."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    every_steps = run.config.checkpoint_every
+
+    class Every(BaseCallback):
+        def __init__(self) -> None:
+            super().__init__()
+            self.next = (run.done // every_steps + 1) * every_steps
+            self.trained = run.done  # timesteps whose data the weights have learned from
+            self.beat = time.perf_counter()
+
+        def _maybe(self) -> None:
+            if self.num_timesteps >= self.next:
+                run.checkpoint()
+                self.next += every_steps
+                run.heartbeat()
+
+        def _on_rollout_start(self) -> None:
+            if not run.sac:
+                self.trained = self.num_timesteps
+                self._maybe()
+
+        def _on_step(self) -> bool:
+            if run.sac:
+                self.trained = self.num_timesteps
+                self._maybe()
+            if time.perf_counter() - self.beat > HEARTBEAT_S:
+                self.beat = time.perf_counter()
+                run.heartbeat()
+            return True
+
+    return Every()
 
 
 def _warm_start(model: Any, env: Any, config: TrainConfig) -> dict[str, Any]:

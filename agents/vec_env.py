@@ -30,7 +30,8 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices,
 
 import gearshift_env  # noqa: F401  (registers the envs)
 
-REWARD_TRANSFORMS = (None, "symlog", "scaled")
+from .config import REWARD_TRANSFORMS
+
 FAILURE_PENALTY = 1e4  # "scaled": charged on top when a shift fails (true-cost units)
 REWARD_CLIP = 1e4  # "scaled": the largest cost of one step (true-cost units)
 REWARD_SCALE = 100.0  # "scaled": costs are divided by this

@@ -20,14 +20,9 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-import yaml
 
-from .vec_env import REWARD_TRANSFORMS, learning_reward
-
-HYPERPARAMS = Path(__file__).resolve().parent / "hyperparams"
-ZOO_ENV = "GearshiftRandom-v0"  # the entry gearshift train reads (the training default)
-# keys of a zoo entry that say how to build the run, not arguments of the algorithm
-ZOO_KEYS = ("n_envs", "n_timesteps", "policy", "normalize", "env_wrapper")
+from .config import REWARD_TRANSFORMS
+from .vec_env import learning_reward
 
 
 class LearningReward(gym.Wrapper):
@@ -45,22 +40,6 @@ class LearningReward(gym.Wrapper):
         failed = bool((terminated or truncated) and not info["shift"]["success"])
         shaped = learning_reward(np.array([reward]), np.array([failed]), self.transform)
         return obs, float(shaped[0]), terminated, truncated, info
-
-
-def zoo_entry(algo: str, env_id: str = ZOO_ENV) -> dict[str, Any]:
-    """The hyperparameter file's entry for ``env_id`` (all of it, zoo keys too)."""
-    path = HYPERPARAMS / f"{algo}.yml"
-    if not path.is_file():
-        raise ValueError(f"invalid algo = {algo!r}: no {path.name} in {HYPERPARAMS}")
-    entries = yaml.safe_load(path.read_text())
-    if env_id not in entries:
-        raise ValueError(f"{path.name} has no entry for {env_id} (it has {sorted(entries)})")
-    return dict(entries[env_id])
-
-
-def algorithm_kwargs(algo: str, env_id: str = ZOO_ENV) -> dict[str, Any]:
-    """The entry's arguments of the algorithm itself (what ``gearshift train`` passes to SB3)."""
-    return {k: v for k, v in zoo_entry(algo, env_id).items() if k not in ZOO_KEYS}
 
 
 def zoo_run(path: Path) -> tuple[str, Path, Path | None] | None:

@@ -191,54 +191,63 @@ class HeuristicController:
         self, phase: Phase, t: float, t_phase: float, z: Any, u_prev: Any, dt: float
     ) -> list[float]:
         """Physical controls [u_mf, u_wg, P_gen] for the next interval of length dt."""
-        p, sc, d = self.p, self.sc, self.p.driveline
         tau = t_phase + dt  # the command is the control value at the interval end
-        durations = self.schedule.durations
-        w_e = z[S.W_E]
-        plan = self._plan
-        spec = PHASES[phase]
-        zdot = rhs(spec, z, u_prev, p, sc, FLOAT)  # the model's own rates at this state
-        m_ds, dw_w = shaft_torque_at(spec, z, zdot, p), zdot[S.W_W]
-        if phase == Phase.TORQUE and self.gains.unwind:
-            return self._fuel_and_gen(self._unwind(z, zdot, tau, durations), 0.0, z)
+        zdot = rhs(PHASES[phase], z, u_prev, self.p, self.sc, FLOAT)  # the model's own rates
         if phase == Phase.TORQUE:
-            if "m0" not in plan:
-                plan["m0"] = engine_torque(u_prev[S.U_MF], w_e, z[S.P_IM], z[S.P_EM], p.engine)
-            end = 0.0 if self.schedule.mode == "fixed" else -0.05 * plan["m0"]
-            # Pre-compensate the coming speed loss with a torque bump, then ramp down.
-            hold = self.gains.hold_fraction * durations[0]
-            bump = self.gains.boost * math.sin(math.pi * min(tau / hold, 1.0)) ** 2
-            s = (tau - hold) / (durations[0] - hold)
-            m_gs = plan["m0"] * (1.0 + bump) + (end - plan["m0"]) * _cosine_step(s)
-            return self._fuel_and_gen(m_gs, 0.0, z)
+            return self._torque(z, zdot, u_prev, tau)
         if phase == Phase.SYNC:
-            # Brake toward the synchronous speed predicted at the phase end, no faster than the
-            # generator torque may slew; fuel cut while braking.
-            target = sc.i_g2 * (z[S.W_TR] + d.i_fd * dw_w * max(durations[1] - tau, 0.0))
-            err = w_e - target
-            slew = 0.7 * p.limits.c_gen
-            m_gs = -math.copysign(
-                min(
-                    math.sqrt(2.0 * slew * d.j_genset * abs(err)),
-                    d.j_genset * self.gains.kp_sync * abs(err),
-                ),
-                err,
-            )
-            if self.gains.sync_fuel > 0.0:
-                # keep the turbo spinning: fuel on, the generator brakes the difference
-                m_fuel = engine_torque(self.gains.sync_fuel, w_e, z[S.P_IM], z[S.P_EM], p.engine)
-                p_brake = self.gen_power_for(max(m_fuel - m_gs, 0.0) * w_e, w_e)
-                return self._fuel_and_gen(m_gs, p_brake, z, assist=0.0)
-            m_drag = engine_torque(0.0, w_e, z[S.P_IM], z[S.P_EM], p.engine)
-            if m_gs < m_drag:
-                return [0.0, 0.0, self.gen_power_for((m_drag - m_gs) * w_e, w_e)]
-            m_full = engine_torque(fuel_cap(z, p, FLOAT), w_e, z[S.P_IM], z[S.P_EM], p.engine)
-            if m_gs > m_full:  # a down-shift's speed-up beyond the fuel: the generator motors
-                return self._fuel_and_gen(m_gs, 0.0, z)
-            return [self.fuel_for_torque(m_gs, z), 0.0, 0.0]
-        # Phases 3a and 3b: generator returns the banked energy along a half sine.
-        i_tot = sc.i_g2 * d.i_fd
-        j_e = d.j_genset + d.j_tr3
+            return self._sync(z, zdot, tau)
+        return self._engage(phase, t, t_phase, z, zdot, u_prev, dt)
+
+    def _torque(self, z: Any, zdot: Any, u_prev: Any, tau: float) -> list[float]:
+        """Phase 1: unload the driveline (the unwinding profile, or a bump and a ramp)."""
+        p, durations, plan = self.p, self.schedule.durations, self._plan
+        if self.gains.unwind:
+            return self._fuel_and_gen(self._unwind(z, zdot, tau, durations), 0.0, z)
+        if "m0" not in plan:
+            plan["m0"] = engine_torque(u_prev[S.U_MF], z[S.W_E], z[S.P_IM], z[S.P_EM], p.engine)
+        end = 0.0 if self.schedule.mode == "fixed" else -0.05 * plan["m0"]
+        # Pre-compensate the coming speed loss with a torque bump, then ramp down.
+        hold = self.gains.hold_fraction * durations[0]
+        bump = self.gains.boost * math.sin(math.pi * min(tau / hold, 1.0)) ** 2
+        s = (tau - hold) / (durations[0] - hold)
+        m_gs = plan["m0"] * (1.0 + bump) + (end - plan["m0"]) * _cosine_step(s)
+        return self._fuel_and_gen(m_gs, 0.0, z)
+
+    def _sync(self, z: Any, zdot: Any, tau: float) -> list[float]:
+        """Phase 2: brake toward the synchronous speed predicted at the phase end, no faster
+        than the generator torque may slew; fuel cut while braking."""
+        p, sc, d, durations = self.p, self.sc, self.p.driveline, self.schedule.durations
+        w_e, dw_w = z[S.W_E], zdot[S.W_W]
+        target = sc.i_g2 * (z[S.W_TR] + d.i_fd * dw_w * max(durations[1] - tau, 0.0))
+        err = w_e - target
+        slew = 0.7 * p.limits.c_gen
+        m_gs = -math.copysign(
+            min(
+                math.sqrt(2.0 * slew * d.j_genset * abs(err)),
+                d.j_genset * self.gains.kp_sync * abs(err),
+            ),
+            err,
+        )
+        if self.gains.sync_fuel > 0.0:
+            # keep the turbo spinning: fuel on, the generator brakes the difference
+            m_fuel = engine_torque(self.gains.sync_fuel, w_e, z[S.P_IM], z[S.P_EM], p.engine)
+            p_brake = self.gen_power_for(max(m_fuel - m_gs, 0.0) * w_e, w_e)
+            return self._fuel_and_gen(m_gs, p_brake, z, assist=0.0)
+        m_drag = engine_torque(0.0, w_e, z[S.P_IM], z[S.P_EM], p.engine)
+        if m_gs < m_drag:
+            return [0.0, 0.0, self.gen_power_for((m_drag - m_gs) * w_e, w_e)]
+        m_full = engine_torque(fuel_cap(z, p, FLOAT), w_e, z[S.P_IM], z[S.P_EM], p.engine)
+        if m_gs > m_full:  # a down-shift's speed-up beyond the fuel: the generator motors
+            return self._fuel_and_gen(m_gs, 0.0, z)
+        return [self.fuel_for_torque(m_gs, z), 0.0, 0.0]
+
+    def _engage(
+        self, phase: Phase, t: float, t_phase: float, z: Any, zdot: Any, u_prev: Any, dt: float
+    ) -> list[float]:
+        """Phases 3a and 3b: the generator returns the banked energy along a half sine while
+        the lash closes (``_close``), then traction recovers (``_recover``)."""
+        p, sc, durations, plan = self.p, self.sc, self.schedule.durations, self._plan
         t3 = durations[2] + durations[3]
         if "e0" not in plan:
             plan["e0"] = z[S.E_GEN]
@@ -260,17 +269,29 @@ class HeuristicController:
             plan["t_contact"], plan["ww_c"] = t, z[S.W_W]
         if phase == Phase.ACCEL and plan["t_contact"] > t - t_phase:
             plan["t_contact"] = t - t_phase  # the traverse ended before this controller saw it
-        g = self.gains
         if "t_contact" not in plan:
-            # Close twist and gap (beta/2 - theta_tw, mirrored coasting) with a braking-distance
-            # speed law.
-            v_des = min(g.v_close, math.sqrt(2.0 * g.a_close * gap)) + g.v_land
-            w_ref = i_tot * (z[S.W_W] + side * v_des)
-            m_gs = j_e * (g.kp_lash * (w_ref - w_e) + i_tot * dw_w) + m_ds / i_tot
-            return self._fuel_and_gen(m_gs, p_gen, z)
-        # Traction recovery: flatness feed-forward of a wheel-speed profile back to the start
-        # speed at the shift end, plus PD feedback on engine speed and shaft twist.
-        t_end = sum(durations)
+            m_ds = shaft_torque_at(PHASES[phase], z, zdot, p)
+            return self._close(z, zdot, m_ds, gap, p_gen)
+        return self._recover(t, dt, z, zdot, u_prev, p_gen, s3)
+
+    def _close(self, z: Any, zdot: Any, m_ds: float, gap: float, p_gen: float) -> list[float]:
+        """Close twist and gap (beta/2 - theta_tw, mirrored coasting) with a braking-distance
+        speed law."""
+        sc, d, g = self.sc, self.p.driveline, self.gains
+        i_tot, j_e = sc.i_g2 * d.i_fd, d.j_genset + d.j_tr3
+        v_des = min(g.v_close, math.sqrt(2.0 * g.a_close * gap)) + g.v_land
+        w_ref = i_tot * (z[S.W_W] + sc.drive * v_des)
+        m_gs = j_e * (g.kp_lash * (w_ref - z[S.W_E]) + i_tot * zdot[S.W_W]) + m_ds / i_tot
+        return self._fuel_and_gen(m_gs, p_gen, z)
+
+    def _recover(
+        self, t: float, dt: float, z: Any, zdot: Any, u_prev: Any, p_gen: float, s3: float
+    ) -> list[float]:
+        """Traction recovery: flatness feed-forward of a wheel-speed profile back to the start
+        speed at the shift end, plus PD feedback on engine speed and shaft twist."""
+        p, sc, d, g, plan = self.p, self.sc, self.p.driveline, self.gains, self._plan
+        i_tot, j_e = sc.i_g2 * d.i_fd, d.j_genset + d.j_tr3
+        t_end = sum(self.schedule.durations)
         need = 1.875 * abs(sc.w_w0(p) - plan["ww_c"]) / g.a_recover
         t_rec = max(t_end - plan["t_contact"], need, 0.05)
         s, ds, dds = _quintic((t + dt - plan["t_contact"]) / t_rec)

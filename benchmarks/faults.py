@@ -14,74 +14,32 @@ The test suite runs the same faults (``tests/gearshift_env/test_faults.py``); ``
 from __future__ import annotations
 
 import argparse
-import contextlib
-import json
 import os
 import signal
 import subprocess
 import sys
 import tempfile
-import textwrap
 import time
-from collections.abc import Callable, Iterator
-from dataclasses import asdict, dataclass
+from collections.abc import Callable
+from dataclasses import asdict
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
-PYTHON = sys.executable
-
-
-@dataclass
-class Row:
-    """One fault's outcome."""
-
-    fault: str
-    survived: bool
-    data_lost: int  # finished results that are missing or changed afterwards
-    note: str
-    seconds: float = 0.0
-
-
-def _env(cache: Path, **extra: str) -> dict[str, str]:
-    env = {**os.environ, "GEARSHIFT_CACHE": str(cache), "MPLBACKEND": "Agg"}
-    env.setdefault("OMP_NUM_THREADS", "1")
-    env.setdefault("GEARSHIFT_NLP_OPT", "-O0")  # faults need the library, not its speed
-    env.update(extra)
-    return env
-
-
-def _py(code: str, cache: Path, cwd: Path, **extra: str) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [PYTHON, "-c", textwrap.dedent(code)],
-        cwd=cwd,
-        env=_env(cache, **extra),
-        capture_output=True,
-        text=True,
-        timeout=1800,
-    )
-
-
-def _counting_compiler(folder: Path) -> tuple[Path, Path]:
-    """A ``CC`` that logs each call and runs gcc: (the script, its log)."""
-    log = folder / "cc.log"
-    cc = folder / "cc"
-    cc.write_text(f'#!/bin/sh\necho "$$" >> "{log}"\nexec gcc "$@"\n')
-    cc.chmod(0o755)
-    return cc, log
-
-
-def _calls(log: Path) -> int:
-    return len(log.read_text().splitlines()) if log.exists() else 0
-
-
-def _leftovers(cache: Path) -> list[str]:
-    """Temporaries and build folders anywhere in the cache."""
-    return sorted(
-        str(p.relative_to(cache))
-        for p in cache.rglob("*")
-        if p.name.endswith(".tmp") or p.name.startswith(".build-")
-    )
-
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # its sibling modules, however run
+from fault_kit import (
+    PYTHON,
+    ROOT,
+    Row,
+    calls,
+    counting_compiler,
+    damage,
+    env_for,
+    kill_when,
+    leftovers,
+    processes,
+    py,
+    scratch,
+)
+from faults_training import corrupt_checkpoint, killed_trainer, two_trainers
 
 _WARM: dict[str, Path] = {}
 
@@ -93,18 +51,13 @@ def _warm_nlp(work: Path) -> tuple[Path, str]:
 
     if "cache" not in _WARM:
         base = Path(tempfile.mkdtemp(prefix="gearshift-faults-warm-"))
-        first = _py(_SOLVE, base / "cache", ROOT)
+        first = py(_SOLVE, base / "cache", ROOT)
         if first.returncode != 0:
             raise RuntimeError(f"the reference solve failed: {first.stderr[-500:]}")
         _WARM["cache"], _WARM["result"] = base / "cache", Path(first.stdout.strip())
     cache = work / "cache"
     shutil.copytree(_WARM["cache"], cache)
     return cache, str(_WARM["result"])
-
-
-def _processes(pattern: str) -> list[int]:
-    out = subprocess.run(["pgrep", "-f", pattern], capture_output=True, text=True).stdout
-    return [int(pid) for pid in out.split()]
 
 
 # -- faults ----------------------------------------------------------------------------------
@@ -148,7 +101,7 @@ def concurrent_writers(work: Path) -> Row:
     folder = work / "store"
     for name, code in (("writer.py", _WRITER), ("reader.py", _READER)):
         (work / name).write_text(code)
-    env = _env(cache)
+    env = env_for(cache)
     reader = subprocess.Popen(
         [PYTHON, str(work / "reader.py"), str(folder), "25"],
         env=env,
@@ -183,7 +136,7 @@ def concurrent_writers(work: Path) -> Row:
 def compile_once(work: Path) -> Row:
     """Four processes build the env's compiled step on an empty cache at once."""
     cache = work / "cache"
-    cc, log = _counting_compiler(work)
+    cc, log = counting_compiler(work)
     code = (
         "import gymnasium as gym, gearshift_env; "
         "print(gym.make('Gearshift-v0').unwrapped.sim.backend)"
@@ -191,7 +144,7 @@ def compile_once(work: Path) -> Row:
     procs = [
         subprocess.Popen(
             [PYTHON, "-c", code],
-            env=_env(cache, CC=str(cc)),
+            env=env_for(cache, CC=str(cc)),
             stdout=subprocess.PIPE,
             text=True,
             cwd=ROOT,
@@ -199,18 +152,11 @@ def compile_once(work: Path) -> Row:
         for _ in range(4)
     ]
     backends = [p.communicate()[0].strip() for p in procs]
-    calls = _calls(log)
-    ok = calls == 1 and backends == ["compiled"] * 4
-    return Row("four processes, one kernel, empty cache", ok, 0, f"{calls} compile(s); {backends}")
-
-
-def _damage(path: Path, how: str) -> None:
-    data = bytearray(path.read_bytes())
-    if how == "truncated":
-        path.write_bytes(bytes(data[: len(data) // 2]))
-    else:  # altered: flip one byte in the middle (constants, code)
-        data[len(data) // 2] ^= 0x10
-        path.write_bytes(bytes(data))
+    compiles = calls(log)
+    ok = compiles == 1 and backends == ["compiled"] * 4
+    return Row(
+        "four processes, one kernel, empty cache", ok, 0, f"{compiles} compile(s); {backends}"
+    )
 
 
 _SHIFT_J = """
@@ -229,10 +175,10 @@ for w in caught:
 def damaged_kernel(work: Path, how: str) -> Row:
     """The env's compiled step library, truncated or with one byte altered."""
     cache = work / "cache"
-    first = _py(_SHIFT_J, cache, ROOT)
+    first = py(_SHIFT_J, cache, ROOT)
     (lib,) = (cache / "kernels").glob("*.so")
-    _damage(lib, how)
-    again = _py(_SHIFT_J, cache, ROOT)
+    damage(lib, how)
+    again = py(_SHIFT_J, cache, ROOT)
     named = str(lib) in again.stdout
     same = first.stdout.split()[:2] == again.stdout.split()[:2]
     ok = first.returncode == 0 and again.returncode == 0 and named and same
@@ -258,8 +204,8 @@ def damaged_nlp(work: Path, how: str) -> Row:
     """The compiled NLP library of the OCP, truncated or with one byte altered."""
     cache, before = _warm_nlp(work)
     lib = max((cache / "nlp").glob("*.so"), key=lambda p: p.stat().st_size)
-    _damage(lib, how)
-    again = _py(_SOLVE, cache, ROOT)
+    damage(lib, how)
+    again = py(_SOLVE, cache, ROOT)
     named = str(lib) in again.stderr
     same = before == again.stdout.strip()
     ok = again.returncode == 0 and named and same
@@ -282,12 +228,12 @@ def solve_out_suffixes(work: Path) -> Row:
         out = work / "out" / name
         proc = subprocess.run(
             [PYTHON, "-m", "gearshift_cli", *_SOLVE_CMD, "--out", str(out)],
-            env=_env(cache),
+            env=env_for(cache),
             capture_output=True,
             text=True,
             cwd=ROOT,
         )
-        check = _py(
+        check = py(
             "from baselines.ocp import load_solution; "
             f"print(load_solution({str(out)!r}).objective)",
             cache,
@@ -318,11 +264,11 @@ def corrupt_jstar(work: Path) -> Row:
 
     def ask(solve: bool) -> subprocess.CompletedProcess:
         cmd = [PYTHON, str(work / "jstar.py"), str(folder), str(int(solve))]
-        return subprocess.run(cmd, env=_env(cache), capture_output=True, text=True, cwd=ROOT)
+        return subprocess.run(cmd, env=env_for(cache), capture_output=True, text=True, cwd=ROOT)
 
     first = ask(True)
     entry = min(folder.glob("jstar-*.npz"), key=lambda p: p.stat().st_mtime)  # the first rung
-    _damage(entry, "truncated")
+    damage(entry, "truncated")
     flagged, solved = ask(False), ask(True)
     named = str(entry) in flagged.stderr
     same = solved.stdout.strip() == first.stdout.strip() != "None"
@@ -337,113 +283,10 @@ def corrupt_jstar(work: Path) -> Row:
     )
 
 
-_TRAIN = [
-    "train",
-    "--algo",
-    "ppo",
-    "--env",
-    "Gearshift-v0",
-    "--num-envs",
-    "2",
-    "--hyperparameters",
-    '{"n_steps": 64, "batch_size": 64, "n_epochs": 1}',
-    "--no-progress",
-]
-
-
-def _train(work: Path, cache: Path, out: Path, steps: int, every: int) -> subprocess.Popen:
-    cmd = [PYTHON, "-m", "gearshift_cli", *_TRAIN]
-    cmd += ["--timesteps", str(steps), "--checkpoint-every", str(every), "--out", str(out)]
-    return subprocess.Popen(
-        cmd, env=_env(cache), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
-    )
-
-
-def two_trainers(work: Path) -> Row:
-    """Two ``gearshift train --out X`` started together."""
-    cache, out = work / "cache", work / "run"
-    a, b = _train(work, cache, out, 512, 256), _train(work, cache, out, 512, 256)
-    codes = sorted([a.wait(), b.wait()])
-    errs = a.stderr.read() if a.stderr else ""  # type: ignore[union-attr]
-    errs += b.stderr.read() if b.stderr else ""  # type: ignore[union-attr]
-    card = json.loads((out / "run_card.json").read_text())
-    ok = codes == [0, 2] and "in use" in errs and card["timesteps_done"] == 512
-    return Row(
-        "two trainers on one run folder",
-        ok,
-        int(card["timesteps_done"] != 512),
-        f"exit codes {codes}; card {card['status']} at {card['timesteps_done']} steps",
-    )
-
-
-def corrupt_checkpoint(work: Path) -> Row:
-    """The newest checkpoint of a run truncated, then the run resumed."""
-    cache, out = work / "cache", work / "run"
-    first = _train(work, cache, out, 512, 128)
-    first.wait()
-    ckpt = out / "checkpoints"
-    newest = max(int(p.stem.split("_")[1]) for p in ckpt.glob("model_*.zip"))
-    _damage(ckpt / f"model_{newest}.zip", "truncated")
-    again = _train(work, cache, out, 768, 128)
-    code = again.wait()
-    err = again.stderr.read() if again.stderr else ""  # type: ignore[union-attr]
-    card = json.loads((out / "run_card.json").read_text())
-    ok = code == 0 and card["timesteps_done"] == 768 and f"model_{newest}.zip" in err
-    return Row(
-        "truncated newest checkpoint",
-        ok,
-        0,  # the damaged checkpoint's steps are trained again from the previous one
-        f"exit {code}; resumed to {card['timesteps_done']} steps; named: "
-        f"{f'model_{newest}.zip' in err}",
-    )
-
-
-def killed_trainer(work: Path) -> Row:
-    """``kill -9`` of a training run; its card read afterwards."""
-    cache, out = work / "cache", work / "run"
-    proc = _train(work, cache, out, 10**7, 10**6)
-    t_end = time.time() + 120
-    card: dict = {}
-    while time.time() < t_end:
-        time.sleep(1)
-        path = out / "run_card.json"
-        if path.exists():
-            card = json.loads(path.read_text())
-            if card.get("session", {}).get("wall_time_s", 0) > 0:
-                break
-    proc.kill()
-    proc.wait()
-    read = _py(
-        "from agents.train import read_card; import json; "
-        f"print(json.dumps(read_card({str(out)!r})))",
-        cache,
-        ROOT,
-    )
-    after = json.loads(read.stdout) if read.returncode == 0 else {}
-    ok = after.get("status") == "killed" and after.get("wall_time_s", 0) > 0
-    return Row(
-        "kill -9 of a training run",
-        ok,
-        0,
-        f"card: {after.get('status')}, wall time {after.get('wall_time_s', 0):.0f} s",
-    )
-
-
-def _kill_when(proc: subprocess.Popen, pattern: str, timeout: float) -> bool:
-    t_end = time.time() + timeout
-    while time.time() < t_end:
-        if _processes(pattern):
-            os.kill(proc.pid, signal.SIGKILL)
-            proc.wait()
-            return True
-        time.sleep(0.2)
-    return False
-
-
 def killed_compile(work: Path, what: str) -> Row:
     """``kill -9`` of a process while its compiler runs (the env kernel or the NLP)."""
     cache = work / "cache"
-    cc, _ = _counting_compiler(work)
+    cc, _ = counting_compiler(work)
     marker = f"gearshift-fault-{os.getpid()}-{what}"
     code = (
         "import gymnasium as gym, gearshift_env; gym.make('Gearshift-v0')"
@@ -454,22 +297,22 @@ def killed_compile(work: Path, what: str) -> Row:
     wrapped.write_text(code)
     proc = subprocess.Popen(
         [PYTHON, str(wrapped)],
-        env=_env(cache, CC=str(cc), GEARSHIFT_NLP_OPT="-O0"),
+        env=env_for(cache, CC=str(cc), GEARSHIFT_NLP_OPT="-O0"),
         cwd=ROOT,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
     )
-    killed = _kill_when(proc, str(cache), 600)
+    killed = kill_when(proc, str(cache), 600)
     time.sleep(2.0)
-    orphans = _processes(str(cache))
-    _py(
+    orphans = processes(str(cache))
+    py(
         "from gearshift_env.infra.files import Store; "
         "from gearshift_env.infra.codegen import cache_root; "
         "[Store(cache_root() / k) for k in ('kernels', 'nlp')]",
         cache,
         ROOT,
     )
-    left = _leftovers(cache)
+    left = leftovers(cache)
     ok = killed and not orphans and not left
     return Row(
         f"kill -9 during the {what} compile",
@@ -487,14 +330,14 @@ def killed_solve(work: Path) -> Row:
         "from baselines.ocp import OcpOptions, ShiftOcp\n"
         f"cached_solve(ShiftOcp(options=OcpOptions(problem='min-jerk')), {str(work / 'sol')!r})\n"
     )
-    proc = subprocess.Popen([PYTHON, str(work / "solve.py")], env=_env(cache), cwd=ROOT)
+    proc = subprocess.Popen([PYTHON, str(work / "solve.py")], env=env_for(cache), cwd=ROOT)
     time.sleep(8.0)
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     Path(work / "sol").mkdir(exist_ok=True)
-    _py(f"from gearshift_env.infra.files import Store; Store({str(work / 'sol')!r})", cache, ROOT)
+    py(f"from gearshift_env.infra.files import Store; Store({str(work / 'sol')!r})", cache, ROOT)
     left = [p.name for p in (work / "sol").iterdir() if p.name != ".locks"]
-    orphans = _processes(str(work / "solve.py"))
+    orphans = processes(str(work / "solve.py"))
     ok = not left and not orphans
     return Row("kill -9 during a solve", ok, 0, f"orphans: {len(orphans)}; files left: {left}")
 
@@ -510,8 +353,8 @@ print(r["rows"][0]["jstar"])
 def no_solve_compiles_nothing(work: Path) -> Row:
     """``evaluate`` (no solving) on a cold cache with every J* shipped."""
     cache = work / "cache"
-    cc, log = _counting_compiler(work)
-    proc = _py(
+    cc, log = counting_compiler(work)
+    proc = py(
         _COLD.format(folder=str(ROOT / "results" / "jstar")),
         cache,
         ROOT,
@@ -550,7 +393,7 @@ def auto_backend_fallback(work: Path) -> Row:
         ("failing compiler", work / "cache", {"CC": "false"}),
         ("unwritable cache", blocked / "cache", {}),
     ):
-        proc = _py(_FALLBACK, cache, ROOT, **extra)
+        proc = py(_FALLBACK, cache, ROOT, **extra)
         words = proc.stdout.split()
         ok = ok and proc.returncode == 0 and words[:2] == ["reference", "1"]
         notes.append(f"{label}: {' '.join(words) or proc.stderr[-200:]}")
@@ -570,13 +413,13 @@ def stale_key(work: Path) -> Row:
         "import sys; sys.path.insert(0, {t!r}); import gearshift_env.infra.codekey as c; "
         "print(c.code_digest('baselines.ocp'))"
     )
-    key0 = _py(probe.format(t=str(tree)), work / "cache", tree).stdout.strip()
+    key0 = py(probe.format(t=str(tree)), work / "cache", tree).stdout.strip()
     steady = tree / "gearshift_env" / "steady.py"
     text = steady.read_text()
     steady.write_text(text.replace('"""Steady operating points', '"""Steady  operating points'))
-    key_doc = _py(probe.format(t=str(tree)), work / "cache", tree).stdout.strip()
+    key_doc = py(probe.format(t=str(tree)), work / "cache", tree).stdout.strip()
     steady.write_text(text.replace("CREEP_TOL = 1e-9", "CREEP_TOL = 2e-9"))
-    key_code = _py(probe.format(t=str(tree)), work / "cache", tree).stdout.strip()
+    key_code = py(probe.format(t=str(tree)), work / "cache", tree).stdout.strip()
     ok = bool(key0) and key0 == key_doc and key_code != key0
     return Row(
         "edit of steady.py",
@@ -605,12 +448,6 @@ FAULTS: dict[str, Callable[[Path], Row]] = {
     "auto-backend": auto_backend_fallback,
     "stale-key": stale_key,
 }
-
-
-@contextlib.contextmanager
-def scratch() -> Iterator[Path]:
-    with tempfile.TemporaryDirectory(prefix="gearshift-faults-") as tmp:
-        yield Path(tmp)
 
 
 def run(name: str) -> Row:

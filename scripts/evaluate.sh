@@ -14,4 +14,4 @@ for policy in heuristic results/heuristic/heuristic-tuned.json random ocp-replay
   .venv/bin/gearshift evaluate "$policy" --no-plots --jstar-cache "$jstar" \
     --out "results/evaluate/$name" "$@" > /dev/null
 done
-.venv/bin/python -c "from agents.evaluate import overview; print(overview('results/evaluate'))"
+.venv/bin/python -c "from agents.report import overview; print(overview('results/evaluate'))"

@@ -108,3 +108,34 @@ def test_the_tests_mirror_the_packages():
     assert folders == set(LAYERS)
     loose = {p.name for p in (ROOT / "tests").glob("test_*.py")} - {Path(__file__).name}
     assert not loose, loose
+
+
+def _long(path: Path, limit: int, root: Path = ROOT) -> list[str]:
+    """The functions of a module longer than ``limit`` lines, with their lengths."""
+    tree = ast.parse(path.read_text(), str(path))
+    return [
+        f"{path.relative_to(root)}:{node.name} {node.end_lineno - node.lineno + 1}"
+        for node in ast.walk(tree)
+        if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef)
+        and (node.end_lineno or node.lineno) - node.lineno + 1 > limit
+    ]
+
+
+def test_rooms_stay_small():
+    """No module of the packages or the benchmarks over 500 lines, no function over 80 lines
+    outside ``gearshift_env/model`` (the model's equations, written as the paper writes them)."""
+    modules = [p for package in (*LAYERS, "benchmarks") for p in _modules(package)]
+    large = [
+        f"{p.relative_to(ROOT)} {n}"
+        for p in modules
+        if (n := len(p.read_text().splitlines())) > 500
+    ]
+    long = [f for p in modules if "model" not in p.relative_to(ROOT).parts for f in _long(p, 80)]
+    assert not large and not long, (large, long)
+
+
+def test_the_size_check_can_fail(tmp_path):
+    """A function of 81 lines is seen as long, one of 80 is not."""
+    fake = tmp_path / "probe.py"
+    fake.write_text("def f():\n" + "    x = 1\n" * 80 + "\n\ndef g():\n" + "    x = 1\n" * 79)
+    assert _long(fake, 80, tmp_path) == ["probe.py:f 81"]

@@ -68,16 +68,23 @@ class StageNlp(WholeNlp):
 
     # -- construction --------------------------------------------------------------------
     def _build(self, start: ca.Function, final: ca.Function | None, parallel: str) -> None:
-        nz, nu, m = self.n_z, self.n_u, len(self.blocks)
-        zs, us = ca.DM(self.z_scale), ca.DM(self.u_scale)
         self.p = ca.MX.sym("p", self.n_p)
+        stages = self._stages()
+        objective, jerks, costs, results = self._phase_maps(stages, parallel)
+        w, rows = self._rows(stages, results, start, final)
+        self.T = stages[0]["T"]
+        self._assemble(w, rows, objective, jerks, costs)
+        self.n_x = len(self._index)
 
-        # the phase-wise layout, which pack and bounds go through
+    def _stages(self) -> list[dict[str, Any]]:
+        """The stage variables (per stage: z, u, T scaled, and v or None), in stage order; where
+        each entry sits in the canonical (phase-wise) vector, which pack and bounds go
+        through. A phase's first node (k = 0, j > 0) is a stage of its own, linked to the
+        previous phase's last node by the transition dynamics (the state map ``enter``)."""
+        nz, nu, m = self.n_z, self.n_u, len(self.blocks)
         self._canon_lo, self._canon_hi = self.lbw.copy(), self.ubw.copy()
         t_at = self._canon_lo.size - m + np.arange(m)
-
-        # stage variables, and where each entry sits in the canonical vector
-        stages: list[dict[str, Any]] = []  # per stage: z, u, T (scaled) and v (or None)
+        stages: list[dict[str, Any]] = []
         index: list[np.ndarray] = []
         for j, b in enumerate(self.blocks):
             lay, n = self.layout[j], b.intervals
@@ -101,16 +108,14 @@ class StageNlp(WholeNlp):
                 if has_v:
                     index.append(v_at)
                 stages.append(stage)
-        # a phase's first node (k = 0, j > 0) is a stage of its own, linked to the previous
-        # phase's last node by the transition dynamics (the state map ``enter``)
         self._index = np.concatenate(index)
         self.lbw, self.ubw = self._canon_lo[self._index], self._canon_hi[self._index]
+        return stages
 
-        w: list[ca.MX] = []
-        rows = GraphRows()
-        add = rows.add_expr
-
-        # the mapped interval and node functions of each phase, on the stage variables
+    def _phase_maps(self, stages: list[dict[str, Any]], parallel: str) -> tuple[Any, ...]:
+        """The mapped interval and node functions of each phase on the stage variables: the
+        objective, each phase's jerk and cost, and (end states, node rows) by phase."""
+        zs, us = ca.DM(self.z_scale), ca.DM(self.u_scale)
         first_of_phase = [i for i, st in enumerate(stages) if st["node"] == 0]
         results: dict[int, tuple[Any, Any]] = {}
         costs, jerks = [], []
@@ -130,16 +135,26 @@ class StageNlp(WholeNlp):
             costs.append(cost)
             jerks.append(ca.sum2(res[2]))
             results[j] = (res[0], node)
+        return objective, jerks, costs, results
 
-        outs_z: list[list[ca.MX]] = [[] for _ in self.blocks]
-        outs_u: list[list[ca.MX]] = [[] for _ in self.blocks]
+    def _rows(
+        self,
+        stages: list[dict[str, Any]],
+        results: dict[int, tuple[Any, Any]],
+        start: ca.Function,
+        final: ca.Function | None,
+    ) -> tuple[list[ca.MX], GraphRows]:
+        """The variables in stage order and the rows: each stage's dynamics to the next one
+        first, then the start, the path rows, the end conditions and the final node."""
+        zs, us = ca.DM(self.z_scale), ca.DM(self.u_scale)
+        w: list[ca.MX] = []
+        rows = GraphRows()
+        add = rows.add_expr
         for i, st in enumerate(stages):
             j, k = st["phase"], st["node"]
             b, n = self.blocks[j], self.blocks[j].intervals
             w += [st["z"], st["u"], st["T"]] + ([st["v"]] if st["v"] is not None else [])
             z_phys, u_phys = zs * st["z"], us * st["u"]
-            outs_z[j].append(z_phys)
-            outs_u[j].append(u_phys)
             z_end, node = results[j]
             if i + 1 < len(stages):  # the dynamics to the next stage, first
                 nxt = stages[i + 1]
@@ -167,10 +182,7 @@ class StageNlp(WholeNlp):
                         add(r[e], 0.0, 0.0 if kind == "eq" else np.inf, f"{b.name}: end {e}")
                 if j + 1 == len(self.blocks) and final is not None:
                     add(final(z_phys, u_phys, self.p), -np.inf, 0.0, "final node")
-
-        self.T = stages[0]["T"]
-        self._assemble(w, rows, objective, jerks, costs)
-        self.n_x = len(self._index)
+        return w, rows
 
     # -- layout --------------------------------------------------------------------------
     def bounds(

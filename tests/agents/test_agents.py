@@ -11,7 +11,9 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
-from agents.evaluate import N_HELD_OUT, evaluate, held_out_scenarios, load_policy, table
+from agents.evaluate import evaluate, load_policy
+from agents.protocol import N_HELD_OUT, held_out_scenarios
+from agents.report import table
 from agents.train import TrainConfig, train
 from gearshift_env.model.cost import Weights
 
@@ -265,7 +267,7 @@ def test_a_residual_run_trains_and_is_evaluated_on_the_heuristic(tmp_path, jstar
 
 
 def test_overview_gives_the_spread_of_an_agent_over_its_seeds(tmp_path):
-    from agents.evaluate import _summarise, _write_csv, overview
+    from agents.report import overview, summarise, write_csv
 
     for seed, (gap_default, gap_held) in enumerate([(0.5, 1.0), (1.5, 3.0)]):
         name = f"ppo-x-s{seed}"
@@ -277,8 +279,8 @@ def test_overview_gives_the_spread_of_an_agent_over_its_seeds(tmp_path):
         for r, gap in zip(rows, (gap_default, gap_held, math.nan), strict=True):
             r["gap"] = gap
         (tmp_path / "ev" / name).mkdir(parents=True)
-        (tmp_path / "ev" / name / "summary.json").write_text(json.dumps(_summarise(name, rows)))
-        _write_csv(tmp_path / "ev" / name / "results.csv", rows)
+        (tmp_path / "ev" / name / "summary.json").write_text(json.dumps(summarise(name, rows)))
+        write_csv(tmp_path / "ev" / name / "results.csv", rows)
         (tmp_path / "agents" / name).mkdir(parents=True)
         card = {"wall_time_s": 600.0 * (seed + 1), "timesteps_done": 2_000_000}
         (tmp_path / "agents" / name / "run_card.json").write_text(json.dumps(card))

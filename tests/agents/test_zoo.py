@@ -16,7 +16,7 @@ from agents.zoo import HYPERPARAMS, LearningReward, algorithm_kwargs, zoo_entry,
 
 
 def test_train_defaults_are_the_hyperparameter_files():
-    from agents.train import DEFAULTS, NUM_ENVS, TrainConfig
+    from agents.config import DEFAULTS, NUM_ENVS, TrainConfig
 
     for algo in ("ppo", "sac"):
         assert DEFAULTS[algo] == algorithm_kwargs(algo)
@@ -70,7 +70,8 @@ def test_rl_zoo3_trains_from_the_file_and_the_run_is_evaluated(tmp_path):
 
 def test_training_leaves_the_defaults_as_the_files_say(tmp_path):
     """SB3 adds entries to the policy_kwargs it is given; the defaults must not change."""
-    from agents.train import DEFAULTS, TrainConfig, train
+    from agents.config import DEFAULTS, TrainConfig
+    from agents.train import train
 
     config = TrainConfig(
         algo="sac",

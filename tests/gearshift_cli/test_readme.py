@@ -1,7 +1,7 @@
 """The README is a user's manual whose numbers are the shipped results'; the docs follow the code.
 
 Its headline tables must be what the shipped files give: the agents' overview as
-``agents.evaluate.overview`` prints it from ``results/evaluate``, Table 3 from
+``agents.report.overview`` prints it from ``results/evaluate``, Table 3 from
 ``results/reproduce/table3.csv``, the main job's line from ``results/simulate/summary.json``.
 """
 
@@ -28,7 +28,7 @@ def test_every_file_the_readme_links_exists():
 
 
 def test_the_agents_table_is_the_overview_of_the_shipped_evaluations():
-    from agents.evaluate import overview
+    from agents.report import overview
 
     rows = [line for line in overview(ROOT / "results" / "evaluate").splitlines() if line]
     assert len(rows) > 6

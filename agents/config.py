@@ -1,0 +1,124 @@
+"""The configuration of a training run, importable without the learners (the command line
+reads its flags from it): the rl-zoo3 hyperparameter files' defaults, the residual learner's
+constants, ``TrainConfig``."""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from baselines.heuristic import Gains
+
+HYPERPARAMS = Path(__file__).resolve().parent / "hyperparams"
+ZOO_ENV = "GearshiftRandom-v0"  # the entry gearshift train reads (the training default)
+# keys of a zoo entry that say how to build the run, not arguments of the algorithm
+ZOO_KEYS = ("n_envs", "n_timesteps", "policy", "normalize", "env_wrapper")
+REWARD_TRANSFORMS = (None, "symlog", "scaled")  # what a learner sees (agents.vec_env)
+BASES = ("heuristic",)  # what a residual learner corrects (agents.residual)
+SCALE = 0.4  # default reach of the residual, in action-range units (the best agents; README)
+EVERY = 10  # default env steps per residual decision
+
+
+def zoo_entry(algo: str, env_id: str = ZOO_ENV) -> dict[str, Any]:
+    """The hyperparameter file's entry for ``env_id`` (all of it, zoo keys too)."""
+    path = HYPERPARAMS / f"{algo}.yml"
+    if not path.is_file():
+        raise ValueError(f"invalid algo = {algo!r}: no {path.name} in {HYPERPARAMS}")
+    entries = yaml.safe_load(path.read_text())
+    if env_id not in entries:
+        raise ValueError(f"{path.name} has no entry for {env_id} (it has {sorted(entries)})")
+    return dict(entries[env_id])
+
+
+def algorithm_kwargs(algo: str, env_id: str = ZOO_ENV) -> dict[str, Any]:
+    """The entry's arguments of the algorithm itself (what ``gearshift train`` passes to SB3)."""
+    return {k: v for k, v in zoo_entry(algo, env_id).items() if k not in ZOO_KEYS}
+
+
+def check_scale(scale: float) -> float:
+    if not isinstance(scale, int | float) or not 0.0 < scale <= 2.0:
+        raise ValueError(f"invalid residual scale = {scale!r}: in (0, 2]")
+    return float(scale)
+
+
+def check_every(every: int) -> int:
+    if not isinstance(every, int) or every < 1:
+        raise ValueError(f"invalid residual decision interval = {every!r}: an int >= 1")
+    return every
+
+
+# Defaults for this task: the rl-zoo3 hyperparameter files agents/hyperparams/{ppo,sac}.yml
+# (their reasons are written there), which rl-zoo3 itself can train from (agents.zoo).
+DEFAULTS: dict[str, dict[str, Any]] = {algo: algorithm_kwargs(algo) for algo in ("ppo", "sac")}
+# A residual learner (agents.residual) starts from shifts that complete, and decides every 10
+# steps, so a shift is 40 decisions: PPO looks 100 decisions ahead and explores with std 0.37
+# of the residual's reach (a sweep of reach, decision interval, exploration and gSDE at 0.6 to
+# 1.5 M decisions; README, "Agents").
+RESIDUAL_DEFAULTS: dict[str, dict[str, Any]] = {
+    "ppo": {
+        "gamma": 0.99,
+        "policy_kwargs": {**DEFAULTS["ppo"]["policy_kwargs"], "log_std_init": -1.0},
+    },
+    "sac": {"gamma": 0.99},
+}
+NUM_ENVS = {algo: int(zoo_entry(algo)["n_envs"]) for algo in DEFAULTS}
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class TrainConfig:
+    """One training run."""
+
+    algo: str = "ppo"  # algorithm
+    env_id: str = "GearshiftRandom-v0"  # env id
+    env_kwargs: dict[str, Any] = field(default_factory=dict)  # the env's keyword arguments
+    num_envs: int | None = None  # batched envs (default: per algorithm, NUM_ENVS)
+    timesteps: int = 1_000_000  # env steps (a residual learner's: decisions)
+    seed: int = 0  # seed
+    hyperparameters: dict[str, Any] = field(default_factory=dict)  # overrides of DEFAULTS
+    checkpoint_every: int = 100_000  # env steps between checkpoints
+    keep_checkpoints: int = 3  # the newest ones; older checkpoints are deleted
+    # what the learner sees of the reward (the env keeps the true cost; agents.vec_env)
+    reward_transform: str | None = "scaled"
+    bc_dataset: str | None = None  # behaviour-clone from this dataset folder first
+    bc_epochs: int = 1000  # epochs of behaviour cloning
+    bc_log_std: float = -1.6  # PPO's exploration after BC: std 0.2 of the action range
+    residual: str | None = None  # learn a correction of this base (heuristic; agents.residual)
+    residual_gains: dict[str, Any] | None = None  # the heuristic base's gains (default: its own)
+    residual_scale: float = SCALE  # the residual's reach, in action-range units
+    residual_every: int = EVERY  # env steps per residual decision (ramped between)
+    progress_bar: bool = True  # a progress bar
+
+    def __post_init__(self) -> None:
+        if self.algo not in DEFAULTS:
+            raise ValueError(f"invalid algo = {self.algo!r}: one of {sorted(DEFAULTS)}")
+        if self.reward_transform not in REWARD_TRANSFORMS:
+            raise ValueError(
+                f"invalid reward_transform = {self.reward_transform!r}: one of {REWARD_TRANSFORMS}"
+            )
+        for name in ("timesteps", "checkpoint_every", "keep_checkpoints"):
+            if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
+                raise ValueError(f"invalid {name} = {getattr(self, name)!r}: an int >= 1")
+        if self.residual is not None:
+            if self.residual not in BASES:
+                raise ValueError(f"invalid residual = {self.residual!r}: one of {BASES}")
+            if self.residual_gains is not None:
+                Gains.from_dict(self.residual_gains)  # checks the names and values
+            check_scale(self.residual_scale)
+            check_every(self.residual_every)
+        unknown = set(self.hyperparameters) - set(DEFAULTS[self.algo])
+        if unknown:
+            raise ValueError(f"unknown {self.algo} hyperparameters {sorted(unknown)}")
+
+    @property
+    def envs(self) -> int:
+        return self.num_envs or NUM_ENVS[self.algo]
+
+    def merged(self) -> dict[str, Any]:
+        """The hyperparameters used: the defaults (a residual learner's) with the overrides; a
+        deep copy (SB3 adds entries to the ``policy_kwargs`` it is given)."""
+        residual = RESIDUAL_DEFAULTS[self.algo] if self.residual is not None else {}
+        return copy.deepcopy({**DEFAULTS[self.algo], **residual, **self.hyperparameters})

@@ -1,0 +1,156 @@
+"""The evaluation protocol's reports: a policy's summary by scenario group, its Markdown
+table and CSV, and the overview of every evaluated policy (the README's agents table)."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gearshift_env.infra.files import atomic
+from gearshift_env.model.phases import Phase
+
+from .protocol import PROTOCOL, below_jstar, name_prefix
+
+
+def summarise(policy: str, rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """The default and the held-out scenarios' scores (of any family: ``default`` and
+    ``downshift-default``, ``held-out-3`` and ``downshift-held-out-3``)."""
+
+    def group(role: str) -> dict[str, Any]:
+        sel = [
+            r
+            for r in rows
+            if r["scenario"].removeprefix(name_prefix(r.get("family", "upshift"))).startswith(role)
+        ]
+        scored = [r["gap"] for r in sel if not math.isnan(r["gap"])]
+        ran = [r for r in sel if r["success"] is not None]
+        return {
+            "scenarios": len(sel),
+            "scored": len(scored),
+            "success_rate": sum(bool(r["success"]) for r in ran) / len(ran) if ran else math.nan,
+            "mean_gap": float(np.mean(scored)) if scored else math.nan,
+            "flagged": [r["scenario"] for r in sel if math.isnan(r["jstar"])],
+            "certified": sum(bool(r.get("jstar_certified")) for r in sel),
+            "below_jstar": [r["scenario"] for r in sel if below_jstar(r)],
+        }
+
+    return {
+        "protocol": PROTOCOL,
+        "policy": policy,
+        "default": group("default"),
+        "held_out": group("held-out"),
+    }
+
+
+def table(rows: list[dict[str, Any]], summary: dict[str, Any]) -> str:
+    """A Markdown table of the rows, with the summary underneath."""
+    head = (
+        "| scenario | success | J | J* | gap | torque | sync | 3a | 3b | of jerk | of fuel "
+        "| of misses | duration s | jerk | fuel g | osc. N m |"
+    )
+    lines = [head, "|" + "---|" * 16]
+    for r in rows:
+        if r["success"] is None:
+            lines.append(
+                f"| {r['scenario']} | – | – | unsolved ({r['jstar_status']}) |" + " – |" * 12
+            )
+            continue
+        keys = [p.name.lower() for p in Phase] + ["jerk", "fuel", "misses"]
+        parts = [f"{100 * r[f'gap_{k}']:+.0f} %" for k in keys]
+        jstar = f"{r['jstar']:.4g}" if math.isfinite(r["jstar"]) else r["jstar_status"]
+        if math.isfinite(r["jstar"]) and not r["jstar_certified"]:
+            jstar += " (best known)"
+        if not math.isfinite(r["gap"]):
+            parts = ["–"] * len(parts)
+        gap = f"{100 * r['gap']:+.1f} %" if math.isfinite(r["gap"]) else "–"
+        lines.append(
+            f"| {r['scenario']} | {'yes' if r['success'] else 'no'} | {r['J']:.4g} | "
+            f"{jstar} | {gap} | " + " | ".join(parts) + " | "
+            f"{r['duration']:.3f} | {r['jerk']:.3g} | {r['fuel_g']:.3f} | "
+            f"{r['torque_oscillation']:.0f} |"
+        )
+    for key in ("default", "held_out"):
+        g = summary[key]
+        if not g["scenarios"]:
+            continue  # that group was not asked for
+        lines.append(
+            f"\n{key}: {g['scored']}/{g['scenarios']} scored, success rate "
+            f"{100 * g['success_rate']:.0f} %, mean gap {100 * g['mean_gap']:+.1f} %"
+            + (f"; flagged (J* unsolved): {', '.join(g['flagged'])}" if g["flagged"] else "")
+            + f"; J* certified for {g['certified']}/{g['scored']}"
+            + (f"; BELOW J*: {', '.join(g['below_jstar'])}" if g["below_jstar"] else "")
+        )
+    return "\n".join(lines) + "\n"
+
+
+def write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
+    keys: list[str] = []
+    for r in rows:
+        keys += [k for k in r if k not in keys]
+    with atomic(path) as tmp, tmp.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=keys)
+        w.writeheader()
+        w.writerows(rows)
+
+
+def _pct(x: float | None) -> str:
+    return "–" if x is None or not math.isfinite(x) else f"{100 * x:+.1f} %"
+
+
+def overview(root: str | Path, agents: str | Path = "results/agents") -> str:
+    """Markdown tables of the policies evaluated under ``root``: one row per policy (its
+    ``summary.json`` and rows), then one per agent trained over several seeds (folders
+    ``NAME-sK``): the mean gap and its spread (sample standard deviation) over the seeds, the
+    success rate, and the training wall time and steps from the run cards under ``agents``."""
+    lines = [
+        "| policy | default: success | default: J | default: gap | held-out: success "
+        "| held-out: scored | held-out: mean gap |",
+        "|---|---:|---:|---:|---:|---:|---:|",
+    ]
+    seeds: dict[str, list[dict[str, Any]]] = {}
+    for folder in sorted(p for p in Path(root).iterdir() if (p / "summary.json").exists()):
+        s = json.loads((folder / "summary.json").read_text())
+        with (folder / "results.csv").open() as f:
+            default = next(r for r in csv.DictReader(f) if r["scenario"] == "default")
+        d, h = s["default"], s["held_out"]
+        rate = "–" if not math.isfinite(h["success_rate"]) else f"{100 * h['success_rate']:.0f} %"
+        lines.append(
+            f"| {s['policy']} | {100 * d['success_rate']:.0f} % | {float(default['J']):.4g} | "
+            f"{_pct(d['mean_gap'])} | {rate} | {h['scored']}/{h['scenarios']} | "
+            f"{_pct(h['mean_gap'])} |"
+        )
+        name, _, seed = folder.name.rpartition("-s")
+        if name and seed.isdigit():
+            card = Path(agents) / folder.name / "run_card.json"
+            run = json.loads(card.read_text()) if card.exists() else {}
+            seeds.setdefault(name, []).append({"summary": s, "run": run})
+    groups = {k: v for k, v in seeds.items() if len(v) > 1}
+    if groups:
+        lines += [
+            "",
+            "| agent (seeds) | default: gap, mean ± sd | held-out: mean gap, mean ± sd "
+            "| success (all) | training per seed |",
+            "|---|---:|---:|---:|---:|",
+        ]
+    for name, runs in groups.items():
+
+        def spread(key: str, runs: list[dict[str, Any]] = runs) -> str:
+            x = np.array([r["summary"][key]["mean_gap"] for r in runs], dtype=float)
+            if not np.all(np.isfinite(x)):
+                return "–"
+            return f"{100 * x.mean():+.1f} ± {100 * x.std(ddof=1):.1f} %"
+
+        ok = [r["summary"][k]["success_rate"] for r in runs for k in ("default", "held_out")]
+        lo, hi = (f(r["run"].get("wall_time_s", math.nan) / 60 for r in runs) for f in (min, max))
+        minutes = f"{lo:.0f}" if round(lo) == round(hi) else f"{lo:.0f}-{hi:.0f}"
+        steps = max(r["run"].get("timesteps_done", 0) for r in runs)
+        lines.append(
+            f"| {name} ({len(runs)}) | {spread('default')} | {spread('held_out')} | "
+            f"{100 * min(ok):.0f} % (lowest) | {minutes} min, {steps / 1e6:.1f} M learner steps |"
+        )
+    return "\n".join(lines)

@@ -1,0 +1,1 @@
+"""The sub-commands of ``gearshift``, one module per job; each ``register`` adds its parsers."""

@@ -1,0 +1,147 @@
+"""``gearshift train``, ``tune`` and ``demonstrations``: learning agents, tuning the heuristic,
+recording optimal demonstrations."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from agents.config import DEFAULTS, TrainConfig
+from agents.expert_data import demonstration_scenarios, record_demonstrations
+from baselines.tune import tune as tune_gains
+from gearshift_cli.common import gains_file, json_object, stderr
+from gearshift_cli.options import Opt, add, values
+
+TRAIN = (
+    Opt("algo", choices=sorted(DEFAULTS)),
+    Opt("timesteps"),
+    Opt("seed"),
+    Opt("env_id", flag="--env"),
+    Opt("num_envs"),
+    Opt("checkpoint_every"),
+    Opt(
+        "reward_transform",
+        choices=("symlog", "scaled", None),
+        parse=lambda text: None if text == "none" else text,
+        metavar="{symlog,scaled,none}",
+    ),
+    Opt("hyperparameters", parse=json_object, help="JSON overrides of the defaults"),
+    Opt("bc_dataset", flag="--bc"),
+    Opt("bc_epochs"),
+    Opt("residual"),
+    Opt(
+        "residual_gains",
+        parse=gains_file,
+        help="gains file of the heuristic base (gearshift tune; default: its own gains)",
+    ),
+    Opt("residual_scale"),
+    Opt("residual_every"),
+    Opt("progress_bar", flag="--no-progress", help="no progress bar"),
+)
+TUNE = (
+    Opt("generations", help="CMA-ES generations"),
+    Opt("n_scenarios", help="training-pool scenarios"),
+    Opt("pool_seed", help="seed of the training pool"),
+    Opt("seed", help="seed of the search"),
+)
+DEMONSTRATE = (
+    Opt("n", help="training-pool scenarios"),
+    Opt("pool_seed", help="seed of the training pool"),
+)
+RECORD = (
+    Opt("solve", flag="--no-solve", help="use only the J* cached so far"),
+    Opt("jobs", help="CPUs of the embedded Ray (default: all; 1: serial)"),
+    Opt("address", help="Ray cluster: auto or HOST:PORT"),
+)
+
+
+def register(command: Any) -> None:
+    p = command("train", "train PPO or SAC on the batched env (resumable)")
+    add(p, TrainConfig, TRAIN)
+    p.add_argument(
+        "--seeds", type=int, nargs="+", default=None, help="several seeds at once, as Ray tasks"
+    )
+    p.add_argument("--address", default=None, help="Ray cluster for --seeds: auto or HOST:PORT")
+    p.add_argument("--out", default=None, help="run folder (default runs/ALGO-seedS)")
+    p.set_defaults(func=train)
+    p = command("tune", "tune the heuristic's gains by CMA-ES (resumable)")
+    p.add_argument("--out", default="out/tune/heuristic-tuned.json", help="gains file")
+    add(p, tune_gains, TUNE)
+    p.set_defaults(func=tune)
+    p = command("demonstrations", "OCP demonstrations as a Minari dataset")
+    add(p, demonstration_scenarios, DEMONSTRATE)
+    p.add_argument("--out", default="out/expert", help="dataset folder")
+    add(p, record_demonstrations, RECORD)
+    p.set_defaults(func=demonstrations)
+
+
+def train(args: argparse.Namespace) -> int:
+    """Train PPO or SAC (resumes the run in --out if it has checkpoints)."""
+    from agents.train import train
+
+    config = TrainConfig(**values(args, TRAIN))
+    command = ["gearshift", *sys.argv[1:]]
+    if args.seeds is None:
+        out = args.out or f"runs/{config.algo}-seed{config.seed}"
+        path = train(config, out, command=command)
+        return _report_run(Path(out), path)
+    return _train_seeds(args, config, command)
+
+
+def _report_run(out: Path, path: Any) -> int:
+    card = json.loads((out / "run_card.json").read_text())
+    print(f"{card['status']}: {card['timesteps_done']} steps, {card['wall_time_s']:.0f} s; {path}")
+    return 0 if card["status"] == "finished" else 130
+
+
+def _train_seeds(args: argparse.Namespace, config: Any, command: list[str]) -> int:
+    """One Ray task per seed, one run folder each (``--out``/seedS, default runs/ALGO-seedS)."""
+    from agents.train import train_task
+    from gearshift_env.infra import sweep
+
+    if len(set(args.seeds)) != len(args.seeds):
+        raise ValueError(f"invalid --seeds {args.seeds}: each seed once")
+    items = []
+    for seed in args.seeds:
+        out = f"{args.out}/seed{seed}" if args.out else f"runs/{config.algo}-seed{seed}"
+        cfg = dataclasses.replace(config, seed=seed, progress_bar=False)
+        items.append((cfg, out, command))
+    tally = sweep.Tally(len(items))
+    worst = 0
+    for outcome in sweep.run(train_task, items, address=args.address, tally=tally):
+        folder = Path(outcome.item[1])
+        if outcome.error is not None:
+            print(f"seed {outcome.item[0].seed} ({folder}) failed: {outcome.error}", flush=True)
+            worst = 1
+            continue
+        print(f"seed {outcome.item[0].seed} ({folder}): ", end="")
+        worst = max(worst, _report_run(folder, outcome.result))
+        print(f"  {tally.done}/{tally.total} seeds done, {tally.retried} retried", flush=True)
+    return worst
+
+
+def tune(args: argparse.Namespace) -> int:
+    """CMA-ES search of the heuristic's gains on training-pool scenarios (resumable)."""
+    tune_gains(args.out, **values(args, TUNE))
+    print(f"wrote {args.out}")
+    return 0
+
+
+def demonstrations(args: argparse.Namespace) -> int:
+    """Optimal demonstrations over training scenarios, as a Minari dataset."""
+    from agents.expert_data import export_minari
+
+    scenarios = demonstration_scenarios(**values(args, DEMONSTRATE))
+    demos, failed = record_demonstrations(scenarios, progress=stderr, **values(args, RECORD))
+    for sc, status in failed:
+        print(f"J* not solved ({status}), left out: {sc}")
+    dataset = export_minari(demos, args.out)
+    print(
+        f"{dataset.total_episodes} optimal episodes, {dataset.total_steps} steps "
+        f"({len(failed)} scenarios left out); wrote {args.out}"
+    )
+    return 0
