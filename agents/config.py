@@ -122,3 +122,23 @@ class TrainConfig:
         deep copy (SB3 adds entries to the ``policy_kwargs`` it is given)."""
         residual = RESIDUAL_DEFAULTS[self.algo] if self.residual is not None else {}
         return copy.deepcopy({**DEFAULTS[self.algo], **residual, **self.hyperparameters})
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class DaggerConfig:
+    """One DAgger run (agents.dagger)."""
+
+    rounds: int = 6  # DAgger rounds
+    episodes: int = 4  # rollouts per round
+    beta: float = 1.0  # the expert's share in the first round (halved each round)
+    noise: float = 0.01  # white action noise of the rollouts (share of the range)
+    epochs: int = 300  # full-batch Adam steps per refit
+    learning_rate: float = 1e-3  # learning rate of Adam
+    hidden: tuple[int, ...] = (128, 128)  # the learner's hidden layers
+    seed: int = 0  # seed of the rollouts and of the network's initial weights
+
+    def __post_init__(self) -> None:
+        if self.rounds < 1 or self.episodes < 1 or self.epochs < 1:
+            raise ValueError("rounds, episodes and epochs must be >= 1")
+        if not 0.0 <= self.beta <= 1.0 or self.noise < 0.0:
+            raise ValueError(f"invalid beta = {self.beta} or noise = {self.noise}")

@@ -14,7 +14,7 @@ needs.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -22,26 +22,9 @@ import numpy as np
 import torch
 
 from baselines.tvlqr import state_of
+from gearshift_env.infra.files import write_with
 
-
-@dataclass(frozen=True, slots=True, kw_only=True)
-class DaggerConfig:
-    """One DAgger run."""
-
-    rounds: int = 6
-    episodes: int = 4  # rollouts per round
-    beta: float = 1.0  # the expert's share in the first round (halved each round)
-    noise: float = 0.01  # white action noise of the rollouts (share of the range)
-    epochs: int = 300  # full-batch Adam steps per refit
-    learning_rate: float = 1e-3
-    hidden: tuple[int, ...] = (128, 128)
-    seed: int = 0
-
-    def __post_init__(self) -> None:
-        if self.rounds < 1 or self.episodes < 1 or self.epochs < 1:
-            raise ValueError("rounds, episodes and epochs must be >= 1")
-        if not 0.0 <= self.beta <= 1.0 or self.noise < 0.0:
-            raise ValueError(f"invalid beta = {self.beta} or noise = {self.noise}")
+from .config import DaggerConfig
 
 
 class Learner(torch.nn.Module):
@@ -154,3 +137,33 @@ def dagger(env: gym.Env, expert: Any, config: DaggerConfig) -> tuple[Learner, li
         )
         beta *= 0.5
     return learner, history
+
+
+LEARNER_FILE = "learner.npz"  # the weights and the observation statistics, as arrays
+RUN_FILE = "dagger.json"  # the configuration, the scenario and the rounds
+
+
+def save_learner(learner: Learner, config: DaggerConfig, folder: str | Path) -> Path:
+    """Write the learner's tensors as arrays (no pickle: loading it runs no code), atomically."""
+    path = Path(folder) / LEARNER_FILE
+    path.parent.mkdir(parents=True, exist_ok=True)
+    arrays = {k: v.detach().numpy() for k, v in learner.state_dict().items()}
+    arrays["hidden"] = np.asarray(config.hidden, np.int64)
+    write_with(path, lambda f: np.savez(f, **arrays))
+    return path
+
+
+def load_learner(folder: str | Path) -> Learner:
+    """The learner ``save_learner`` wrote into ``folder``."""
+    with np.load(Path(folder) / LEARNER_FILE, allow_pickle=False) as data:
+        arrays = {k: data[k] for k in data.files}
+    hidden = tuple(int(h) for h in arrays.pop("hidden"))
+    learner = Learner(int(arrays["mean"].shape[0]), hidden)
+    learner.load_state_dict({k: torch.as_tensor(v) for k, v in arrays.items()})
+    learner.eval()
+    return learner
+
+
+def is_run(folder: str | Path) -> bool:
+    """Whether ``folder`` holds a DAgger learner."""
+    return (Path(folder) / LEARNER_FILE).is_file() and (Path(folder) / RUN_FILE).is_file()

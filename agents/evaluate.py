@@ -143,11 +143,16 @@ def load_policy(spec: str, seed: int = 0) -> PolicySpec:
 
         gains = load_gains(path)
         return PolicySpec(path.stem, lambda env, j: _info_policy(HeuristicPolicy(env, gains)))
+    if path.is_dir() and (path / "dagger.json").is_file():
+        from .dagger import load_learner
+
+        learner = load_learner(path)
+        return PolicySpec(path.name, lambda env, j: lambda obs, info: learner.act(obs))
     if path.exists():
         return _sb3_policy(path)
     raise ValueError(
-        f"unknown policy {spec!r}: a model path, a gains file, heuristic, ocp-replay, "
-        "shrinking-horizon, random"
+        f"unknown policy {spec!r}: a model path, a DAgger folder (gearshift dagger), a gains "
+        "file, heuristic, ocp-replay, shrinking-horizon, random"
     )
 
 

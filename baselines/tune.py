@@ -73,79 +73,59 @@ def episode_costs(gains: Gains, scenarios: Sequence[Scenario]) -> np.ndarray:
 
 
 class Cma:
-    """CMA-ES on R^n: ``ask`` a population, ``tell`` its values (smaller is better)."""
+    """CMA-ES of the ``cma`` package on R^n (its defaults: population 4 + 3 ln n, weights,
+    learning rates), resumable from plain data: ``state`` is the values told so far, and
+    ``restore`` replays them through a strategy of the same seed, whose samples come from a
+    generator of its own (``numpy.random.default_rng(seed)``), so the replay is exact."""
 
     def __init__(self, mean: Sequence[float] | np.ndarray, sigma: float, seed: int = 0) -> None:
-        n = len(mean)
-        self.mean = np.asarray(mean, float)
-        self.sigma = float(sigma)
-        self.cov = np.eye(n)
-        self.path_c = np.zeros(n)
-        self.path_s = np.zeros(n)
-        self.generation = 0
-        self.rng = np.random.default_rng(seed)
-        self.lam = 4 + int(3 * math.log(n))
-        mu = self.lam // 2
-        w = math.log(mu + 0.5) - np.log(np.arange(1, mu + 1))
-        self.weights = w / w.sum()
-        self.mueff = 1.0 / float((self.weights**2).sum())
-        me = self.mueff
-        self.cc = (4 + me / n) / (n + 4 + 2 * me / n)
-        self.cs = (me + 2) / (n + me + 5)
-        self.c1 = 2 / ((n + 1.3) ** 2 + me)
-        self.cmu = min(1 - self.c1, 2 * (me - 2 + 1 / me) / ((n + 2) ** 2 + me))
-        self.damps = 1 + 2 * max(0.0, math.sqrt((me - 1) / (n + 1)) - 1) + self.cs
-        self.chi_n = math.sqrt(n) * (1 - 1 / (4 * n) + 1 / (21 * n * n))
+        import cma
 
-    def _eig(self) -> tuple[np.ndarray, np.ndarray]:
-        d2, b = np.linalg.eigh(self.cov)
-        return np.sqrt(np.maximum(d2, 1e-20)), b
+        rng = np.random.default_rng(seed)
+        options = {
+            "randn": lambda *shape: rng.standard_normal(shape),
+            "verbose": -9,
+            "verb_disp": 0,
+            "verb_log": 0,
+        }
+        self._es = cma.CMAEvolutionStrategy(np.asarray(mean, float).tolist(), sigma, options)
+        self.told: list[list[float]] = []
+
+    @property
+    def mean(self) -> np.ndarray:
+        return np.asarray(self._es.mean, float)
+
+    @property
+    def sigma(self) -> float:
+        return float(self._es.sigma)
+
+    @property
+    def lam(self) -> int:
+        return int(self._es.popsize)
+
+    @property
+    def generation(self) -> int:
+        return len(self.told)
 
     def ask(self) -> np.ndarray:
         """A population of ``lam`` points, shape (lam, n)."""
-        d, b = self._eig()
-        steps = self.rng.standard_normal((self.lam, len(self.mean))) * d @ b.T
-        return self.mean + self.sigma * steps
+        return np.asarray(self._es.ask(), float)
 
     def tell(self, points: np.ndarray, values: Sequence[float]) -> None:
-        """Update mean, step size and covariance from the population's values."""
-        n, mu = len(self.mean), len(self.weights)
-        order = np.argsort(np.asarray(values, float))
-        steps = (points[order[:mu]] - self.mean) / self.sigma
-        step = self.weights @ steps
-        self.mean = self.mean + self.sigma * step
-        d, b = self._eig()
-        whiten = b @ np.diag(1 / d) @ b.T
-        cs, cc = self.cs, self.cc
-        self.path_s = (1 - cs) * self.path_s + math.sqrt(cs * (2 - cs) * self.mueff) * whiten @ step
-        self.generation += 1
-        norm_s = float(np.linalg.norm(self.path_s))
-        stalled = norm_s / math.sqrt(1 - (1 - cs) ** (2 * self.generation))
-        h = float(stalled < (1.4 + 2 / (n + 1)) * self.chi_n)
-        self.path_c = (1 - cc) * self.path_c + h * math.sqrt(cc * (2 - cc) * self.mueff) * step
-        rank_one = np.outer(self.path_c, self.path_c) + (1 - h) * cc * (2 - cc) * self.cov
-        rank_mu = (steps.T * self.weights) @ steps
-        self.cov = (1 - self.c1 - self.cmu) * self.cov + self.c1 * rank_one + self.cmu * rank_mu
-        self.sigma *= math.exp(self.cs / self.damps * (norm_s / self.chi_n - 1))
+        """Update the strategy from the population's values (smaller is better)."""
+        self._es.tell(list(np.asarray(points, float)), [float(v) for v in values])
+        self.told.append([float(v) for v in values])
 
     def state(self) -> dict[str, Any]:
         """Everything ``restore`` needs to continue the search exactly."""
-        return {
-            "mean": self.mean.tolist(),
-            "sigma": self.sigma,
-            "cov": self.cov.tolist(),
-            "path_c": self.path_c.tolist(),
-            "path_s": self.path_s.tolist(),
-            "generation": self.generation,
-            "rng": self.rng.bit_generator.state,
-        }
+        return {"told": self.told}
 
     def restore(self, s: dict[str, Any]) -> None:
-        self.mean, self.sigma = np.asarray(s["mean"]), float(s["sigma"])
-        self.cov = np.asarray(s["cov"])
-        self.path_c, self.path_s = np.asarray(s["path_c"]), np.asarray(s["path_s"])
-        self.generation = int(s["generation"])
-        self.rng.bit_generator.state = s["rng"]
+        """Continue from ``state`` of a search started like this one (and told nothing yet)."""
+        if self.told:
+            raise ValueError("restore into a fresh search only")
+        for values in s["told"]:
+            self.tell(self.ask(), values)
 
 
 def tune(

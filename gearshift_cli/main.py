@@ -21,7 +21,7 @@ exit codes: 0 success, 1 a failed solve or evaluation, 2 a usage or input error,
 
 
 def _parser() -> argparse.ArgumentParser:
-    from gearshift_cli.commands import bench, evaluate, jstar, ocp, simulate, train
+    from gearshift_cli.commands import bench, dagger, evaluate, jstar, ocp, simulate, train
     from gearshift_env import __version__
 
     parser = argparse.ArgumentParser(
@@ -33,7 +33,7 @@ def _parser() -> argparse.ArgumentParser:
     def command(name: str, text: str) -> argparse.ArgumentParser:
         return sub.add_parser(name, help=text, description=text, formatter_class=Defaults)
 
-    for module in (simulate, ocp, bench, train, jstar, evaluate):
+    for module in (simulate, ocp, bench, train, dagger, jstar, evaluate):
         module.register(command)
     return parser
 

@@ -33,9 +33,10 @@ def test_a_restored_search_continues_exactly_as_the_uninterrupted_one():
     for _ in range(5):
         points = a.ask()
         a.tell(points, [_ellipsoid(x) for x in points])
-    b = Cma(np.zeros(4), 0.5, seed=99)
+    b = Cma(np.zeros(4), 0.5, seed=2)
     b.restore(json.loads(json.dumps(a.state())))  # through JSON, as on disk
     np.testing.assert_array_equal(a.ask(), b.ask())
+    np.testing.assert_array_equal(a.mean, b.mean)
 
 
 def test_tuning_lowers_the_cost_and_an_interrupted_search_resumes(tmp_path):

@@ -69,7 +69,8 @@ def test_a_dagger_round_lowers_the_imitation_loss_on_relabelled_states(setting):
     second round's states being the learner's own (relabelled by the expert)."""
     import torch
 
-    from agents.dagger import DaggerConfig, dagger
+    from agents.config import DaggerConfig
+    from agents.dagger import dagger
 
     torch.set_num_threads(1)
     env, _, expert = setting
@@ -82,3 +83,22 @@ def test_a_dagger_round_lowers_the_imitation_loss_on_relabelled_states(setting):
     assert learner.act(obs).shape == (3,) and np.all(np.abs(learner.act(obs)) <= 1.0)
     with pytest.raises(ValueError, match="beta"):
         DaggerConfig(beta=1.5)
+
+
+def test_gearshift_dagger_writes_a_learner_that_the_protocol_scores(tmp_path, capsys):
+    """``gearshift dagger`` on the shipped default J*: the learner is written as arrays (no
+    pickle), read back to the same actions, and ``gearshift evaluate FOLDER`` scores it."""
+    from agents.dagger import load_learner
+    from agents.evaluate import evaluate, load_policy
+    from gearshift_cli.main import main
+
+    out = tmp_path / "dagger"
+    args = ["dagger", "--rounds", "1", "--episodes", "1", "--epochs", "20", "--out", str(out)]
+    assert main([*args, "--jstar-cache", str(SHIPPED)]) == 0
+    assert "round 0:" in capsys.readouterr().out
+    learner = load_learner(out)
+    obs, _ = gym.make("Gearshift-v0").reset(seed=0)
+    assert learner.act(obs).shape == (3,)
+    spec = load_policy(str(out))
+    result = evaluate(spec, "default", SHIPPED, tmp_path / "ev", plots=False, solve=False)
+    assert result["rows"][0]["scenario"] == "default" and np.isfinite(result["rows"][0]["J"])
