@@ -375,6 +375,14 @@ def trajectory_start(
     return Start(f"policy-{name}-{digest}", "trajectory"), x0
 
 
+def solution_start(ocp: ShiftOcp, sol: Solution) -> tuple[Start, np.ndarray]:
+    """A start from a stored solution of the same scenario (an optimum of earlier code, or of
+    another machine), for ``multistart(extra=...)``."""
+    x0 = ocp.guess_from_solution(sol)
+    digest = hashlib.sha256(np.ascontiguousarray(x0).tobytes()).hexdigest()[:8]
+    return Start(f"solution-{digest}", "trajectory"), x0
+
+
 __all__ = [
     "CERTIFY_MIN",
     "Certificate",
@@ -384,6 +392,7 @@ __all__ = [
     "guess",
     "multistart",
     "perturbed",
+    "solution_start",
     "start_plan",
     "stored_starts",
     "trajectory_start",

@@ -28,6 +28,13 @@ def register(command: Any) -> None:
     add(p, multistart, OPTS)
     p.add_argument("--jstar-cache", default=None, help="solution folder (default ~/.cache)")
     p.add_argument("--from-policy", default=None, help="also start from this policy's rollout")
+    p.add_argument(
+        "--from-solution",
+        nargs="+",
+        default=(),
+        metavar="FILE",
+        help="also start from these solution files (each for the scenario it solves)",
+    )
     p.add_argument("-q", "--quiet", action="store_true", help="no per-start progress")
     p.set_defaults(func=run)
 
@@ -36,7 +43,8 @@ def run(args: argparse.Namespace) -> int:
     """Multistart J* of protocol scenarios: every start solved and kept, a certificate each."""
     from agents.evaluate import load_policy, run_episode
     from agents.protocol import scenarios
-    from baselines.multistart import trajectory_start
+    from baselines.multistart import solution_start, trajectory_start
+    from baselines.ocp import load_solution
     from gearshift_env.infra import sweep
 
     chosen = scenarios(args.scenarios)
@@ -45,15 +53,21 @@ def run(args: argparse.Namespace) -> int:
     if args.jobs is not None and args.jobs < 1:
         raise ValueError(f"invalid --jobs {args.jobs}: must be >= 1")
     spec = load_policy(args.from_policy) if args.from_policy else None
+    previous = [load_solution(path) for path in args.from_solution]
     started = False  # one Ray session for every scenario's starts
     if args.address is not None or (args.jobs != 1 and sweep.available()):
         started = sweep.connect(args.address, args.jobs)
-    bar = _SweepBar(len(chosen) * (args.k + (spec is not None)), args.quiet)
+    bar = _SweepBar(len(chosen) * (args.k + (spec is not None)) + len(previous), args.quiet)
     failed = 0
     tables: dict[str, Any] = {}
     try:
         for name, sc in chosen:
             extra = []
+            for sol in (s for s in previous if s.scenario == sc):
+                from baselines.expert import jstar_options
+                from baselines.ocp import ShiftOcp
+
+                extra.append(solution_start(ShiftOcp(scenario=sc, options=jstar_options()), sol))
             if spec is not None:
                 import gymnasium as gym
 
