@@ -81,15 +81,18 @@ def compile_cached(source: Path, name: str, cflags: Sequence[str], kind: str) ->
     return str(store.get(f"{name}-{key[:20]}.so", make, lambda path: path, key=key))
 
 
-# seconds of one core per MB of C, measured with gcc 12 on an AMD EPYC (the NLP's 52 MB: -O0
-# 49 s, -O1 4.6 min; -O2 taken as -O1; the env kernel's 0.6 MB at -O3, vectorised, 47 s)
+# seconds of one core per MB of C, measured with gcc 12 on an AMD EPYC: the whole NLP's 52 MB
+# at -O0 49 s and at -O1 4.6 min (5.3 s/MB); the per-interval blocks' files of 0.4 to 1.6 MB at
+# -O1 6 to 39 s (up to 32 s/MB: second-order functions, one per substep); -O2 taken as -O1; the
+# env kernel's 0.6 MB at -O3, vectorised, 47 s
 _SECONDS_PER_MB = {"-O0": 1.0, "-Og": 1.0, "-O3": 80.0}  # -O3: the vectorised env kernel
-_SECONDS_PER_MB_OPTIMISED = 5.3
+_SECONDS_PER_MB_OPTIMISED = {"small": 32.0, "large": 5.3}  # under 5 MB, and over it
 
 
 def _build_estimate(size_mb: float, cflags: Sequence[str]) -> str:
     """Roughly how long a compile of ``size_mb`` MB of C takes (one quiet core)."""
-    seconds = size_mb * _SECONDS_PER_MB.get(cflags[0], _SECONDS_PER_MB_OPTIMISED)
+    rate = _SECONDS_PER_MB_OPTIMISED["small" if size_mb < 5 else "large"]
+    seconds = size_mb * _SECONDS_PER_MB.get(cflags[0], rate)
     if seconds < 20:
         return "a few seconds"
     if seconds < 90:

@@ -50,11 +50,11 @@ def test_tuning_lowers_the_cost_and_an_interrupted_search_resumes(tmp_path):
     resumed = json.loads(out.with_name("tuned.state.json").read_text())
     assert resumed["history"][:2] == state["history"] and len(resumed["history"]) == 3
     assert any(line.startswith("resumed at generation 2") for line in lines)
-    gains = load_gains(out)
+    gains, meta = load_gains(out), json.loads(out.read_text())["meta"]  # the resumed search's
     env = gym.make("Gearshift-v0")
     first = {"scenario": training_pool(2, 7)[0]}
     summary = run_episode(env, HeuristicPolicy(env, gains), options=first)
-    assert summary["J"] == pytest.approx(meta["J"][0], rel=1e-12)
+    assert summary["J"] == pytest.approx(meta["J"][0], rel=1e-12) and meta["generations"] == 3
     with pytest.raises(ValueError, match="other settings"):
         tune(out, generations=3, n_scenarios=2, pool_seed=8)
 
