@@ -349,8 +349,8 @@ def test_refresh_rekeys_an_unchanged_optimum_and_resolves_a_changed_one(
     a solve; where they differ (a stored objective off by 1e-6 stands for a changed problem),
     it is re-solved on the current NLP from its own point and multipliers, to an optimum of the
     same basin (within 0.1 %: the warm polish may slide along the flat directions of the
-    reduced Hessian, by 0.03 % on one CI machine). Either way the file under the current key replaces it; a second refresh finds
-    nothing stale."""
+    reduced Hessian, by 0.03 % on one CI machine). Either way the file under the current key
+    replaces it; a second refresh finds nothing stale."""
     from baselines.expert import refresh, solution_path
 
     sol, _ = min_jerk_solution
