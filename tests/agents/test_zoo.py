@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 
 import gearshift_env  # noqa: F401
+from agents.config import HYPERPARAMS, algorithm_kwargs, zoo_entry
 from agents.vec_env import FAILURE_PENALTY, REWARD_CLIP, REWARD_SCALE
-from agents.zoo import HYPERPARAMS, LearningReward, algorithm_kwargs, zoo_entry, zoo_run
+from agents.zoo import LearningReward, zoo_run
 
 
 def test_train_defaults_are_the_hyperparameter_files():
