@@ -39,6 +39,18 @@ def algorithm_kwargs(algo: str, env_id: str = ZOO_ENV) -> dict[str, Any]:
     return {k: v for k, v in zoo_entry(algo, env_id).items() if k not in ZOO_KEYS}
 
 
+def _check_env_id(env_id: str) -> None:
+    """An env id Gymnasium knows (the project's are registered on import)."""
+    import gymnasium as gym
+
+    import gearshift_env  # noqa: F401  (registers the envs)
+
+    try:
+        gym.spec(env_id)
+    except gym.error.Error as exc:
+        raise ValueError(f"unknown env id {env_id!r}: {exc}") from exc
+
+
 def check_scale(scale: float) -> float:
     if not isinstance(scale, int | float) or not 0.0 < scale <= 2.0:
         raise ValueError(f"invalid residual scale = {scale!r}: in (0, 2]")
@@ -95,6 +107,10 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if self.algo not in DEFAULTS:
             raise ValueError(f"invalid algo = {self.algo!r}: one of {sorted(DEFAULTS)}")
+        n = self.num_envs
+        if n is not None and (isinstance(n, bool) or not isinstance(n, int) or n < 1):
+            raise ValueError(f"invalid num_envs = {self.num_envs!r}: an int >= 1")
+        _check_env_id(self.env_id)
         if self.reward_transform not in REWARD_TRANSFORMS:
             raise ValueError(
                 f"invalid reward_transform = {self.reward_transform!r}: one of {REWARD_TRANSFORMS}"

@@ -142,6 +142,8 @@ def refresh(folder: str | Path) -> list[dict[str, Any]]:
     The current file replaces the stale one. Returns one row per stale file.
     """
     folder = Path(folder)
+    if not folder.is_dir():
+        raise FileNotFoundError(f"no solution folder {folder}")
     store = Store(folder)
     rows = []
     for path in sorted(folder.glob("*.npz")):
@@ -241,10 +243,48 @@ def _jstar_stages(
     """J*: a multistart's best (``store_best``, its certificate describing it: the multistart
     counts the single-path optimum known before it as one of its starts) where a multistart
     ran, else the single-path optimum."""
-    best = cached_solution(params, scenario, jstar_options(), folder, BEST)
+    best = _best_entry(params, scenario, folder)
     if best is not None and best.stats.success:
         return best
     return single_path_jstar(scenario, params, folder, solve)
+
+
+class DamagedYardstick(RuntimeError):
+    """A multistart's best J* exists but cannot be used: scoring against another optimum
+    would change every gap silently."""
+
+
+def _best_entry(
+    params: Params | None, scenario: Scenario | None, folder: str | Path | None
+) -> Solution | None:
+    """The multistart's best entry, checked; None where there is none. A damaged one is an
+    error naming the file and its repair, and is left where it is (a read moves nothing)."""
+    store, entry, key = _entry(params, scenario, jstar_options(), folder, BEST)
+    path = store.path(entry)
+    if not path.exists():
+        return None
+    try:
+        return _read_checked(store, entry, key)
+    except Exception:
+        try:  # a read racing with the writer: checked again under the entry's lock
+            with store.lock(entry):
+                return _read_checked(store, entry, key)
+        except Exception as exc:
+            raise DamagedYardstick(
+                f"the J* {path} is damaged ({_first_line(exc)}): restore it "
+                f"(`git checkout -- {path}` for a shipped one) or solve it again "
+                f"(`gearshift jstar --jstar-cache {path.parent}`)"
+            ) from exc
+
+
+def _read_checked(store: Store, entry: str, key: str) -> Solution:
+    sol = load_solution(store.check(entry, key))
+    sol.meta["cached"] = str(store.path(entry))
+    return sol
+
+
+def _first_line(exc: BaseException) -> str:
+    return (str(exc).strip().splitlines() or [type(exc).__name__])[0]
 
 
 def single_path_jstar(

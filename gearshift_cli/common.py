@@ -7,6 +7,7 @@ import argparse
 import dataclasses
 import json
 import sys
+import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -51,6 +52,23 @@ def gains_file(path: str) -> dict[str, Any]:
     from baselines.tune import load_gains
 
     return dataclasses.asdict(load_gains(path))
+
+
+def writable(path: str | Path, folder: bool = False) -> Path:
+    """``path`` (a file, or with ``folder`` a folder) checked writable before any work: its
+    folder is created and a probe file written and removed there. A place that cannot be
+    written is a one-line error now, not after the solve."""
+    path = Path(path)
+    where = path if folder else path.parent
+    try:
+        where.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=where, prefix=".gearshift-probe-"):
+            pass
+    except OSError as exc:
+        raise PermissionError(f"cannot write {path}: {exc.strerror or exc}") from exc
+    if not folder and path.is_dir():
+        raise IsADirectoryError(f"{path} is a folder; give a file name")
+    return path
 
 
 def stderr(line: str) -> None:

@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from gearshift_cli.bench import run as bench
-from gearshift_cli.common import stderr
+from gearshift_cli.common import stderr, writable
 from gearshift_cli.options import Opt, add, values
 from gearshift_env.infra.files import write_json
 
@@ -35,6 +35,8 @@ def run(args: argparse.Namespace) -> int:
     """Env throughput against peers measured in the same run; table + JSON."""
     from gearshift_cli.bench import table
 
+    if args.out:
+        writable(args.out)
     result = bench(progress=stderr, **values(args, OPTS))
     print(table(result))
     if args.out:

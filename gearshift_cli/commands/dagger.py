@@ -7,7 +7,7 @@ import dataclasses
 from pathlib import Path
 from typing import Any
 
-from gearshift_cli.common import SHIPPED_JSTAR, scenario_arg
+from gearshift_cli.common import SHIPPED_JSTAR, scenario_arg, writable
 from gearshift_cli.options import Opt, add, values
 
 OPTS = tuple(
@@ -42,6 +42,7 @@ def run(args: argparse.Namespace) -> int:
     from gearshift_env.model.scenario import scenario_from
 
     config = DaggerConfig(**values(args, OPTS))
+    writable(args.out, folder=True)
     scenario = scenario_from(args.scenario or None)
     folder = args.jstar_cache or (SHIPPED_JSTAR if SHIPPED_JSTAR.is_dir() else None)
     sol = jstar(scenario, folder, solve=False)

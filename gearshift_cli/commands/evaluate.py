@@ -7,7 +7,7 @@ import math
 from typing import Any
 
 from agents.evaluate import evaluate
-from gearshift_cli.common import SHIPPED_JSTAR, stderr
+from gearshift_cli.common import SHIPPED_JSTAR, stderr, writable
 from gearshift_cli.options import Opt, add, values
 
 OPTS = (
@@ -52,7 +52,7 @@ def run(args: argparse.Namespace) -> int:
     from agents.report import table
 
     spec = load_policy(args.policy, seed=args.seed)
-    out = args.out or f"out/evaluate/{spec.name}"
+    out = writable(args.out or f"out/evaluate/{spec.name}", folder=True)
     folder = args.jstar_cache or (SHIPPED_JSTAR if SHIPPED_JSTAR.is_dir() else None)
     result = evaluate(spec, jstar_folder=folder, out=out, progress=stderr, **values(args, OPTS))
     print(table(result["rows"], result["summary"]))

@@ -7,7 +7,7 @@ import time
 from typing import Any
 
 from baselines.ocp.config import HESSIANS, PROBLEMS, TRANSCRIPTIONS, OcpOptions
-from gearshift_cli.common import scenario_arg
+from gearshift_cli.common import scenario_arg, writable
 from gearshift_cli.options import Opt, add, values
 from gearshift_env.model.scenario import FAMILIES
 
@@ -54,6 +54,8 @@ def solve(args: argparse.Namespace) -> int:
     from gearshift_env.model.scenario import scenario_from
 
     options = OcpOptions(**values(args, SOLVE))
+    if args.out:
+        writable(args.out)
     t0 = time.perf_counter()
 
     def progress(iteration: int, objective: float, violation: float) -> None:
@@ -99,6 +101,8 @@ def reproduce(args: argparse.Namespace) -> int:
     """Solve the paper's problems and write its figures and Table 3."""
     from baselines.reproduce import reproduce, reproduce_family
 
+    if args.out:
+        writable(args.out, folder=True)
     if args.family is not None:
         summary = reproduce_family(args.family, args.out)
     else:

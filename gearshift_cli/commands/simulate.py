@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from gearshift_cli.common import outcome, scenario_arg
+from gearshift_cli.common import outcome, scenario_arg, writable
 from gearshift_env.infra.files import write_json
 
 
@@ -42,6 +42,7 @@ def run(args: argparse.Namespace) -> int:
     from gearshift_env.observation import physical_to_action
     from gearshift_env.render import draw_shift
 
+    writable(args.out, folder=True)
     env = gym.make(
         "Gearshift-v0", timing=args.timing, scenario=args.scenario or None, render_mode="rgb_array"
     )

@@ -13,7 +13,7 @@ from typing import Any
 from agents.config import DEFAULTS, TrainConfig
 from agents.expert_data import demonstration_scenarios, record_demonstrations
 from baselines.tune import tune as tune_gains
-from gearshift_cli.common import gains_file, json_object, stderr
+from gearshift_cli.common import gains_file, json_object, stderr, writable
 from gearshift_cli.options import Opt, add, values
 
 TRAIN = (
@@ -87,6 +87,7 @@ def train(args: argparse.Namespace) -> int:
     command = ["gearshift", *sys.argv[1:]]
     if args.seeds is None:
         out = args.out or f"runs/{config.algo}-seed{config.seed}"
+        writable(out, folder=True)
         path = train(config, out, command=command)
         return _report_run(Path(out), path)
     return _train_seeds(args, config, command)
@@ -126,6 +127,7 @@ def _train_seeds(args: argparse.Namespace, config: Any, command: list[str]) -> i
 
 def tune(args: argparse.Namespace) -> int:
     """CMA-ES search of the heuristic's gains on training-pool scenarios (resumable)."""
+    writable(args.out)
     tune_gains(args.out, **values(args, TUNE))
     print(f"wrote {args.out}")
     return 0
@@ -135,6 +137,7 @@ def demonstrations(args: argparse.Namespace) -> int:
     """Optimal demonstrations over training scenarios, as a Minari dataset."""
     from agents.expert_data import export_minari
 
+    writable(args.out, folder=True)
     scenarios = demonstration_scenarios(**values(args, DEMONSTRATE))
     demos, failed = record_demonstrations(scenarios, progress=stderr, **values(args, RECORD))
     for sc, status in failed:

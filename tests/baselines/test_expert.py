@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import gymnasium as gym
 import pytest
 
@@ -37,3 +39,34 @@ def test_shrinking_horizon_corrects_a_heavier_truck(tmp_path):
 
     assert boundary(closed_loop) < 0.5 * boundary(open_loop)
     assert closed_loop["J"] < open_loop["J"]
+
+
+@pytest.mark.parametrize("damage", ["truncated", "flipped"])
+def test_a_damaged_best_jstar_stops_the_evaluation_and_names_its_repair(
+    jstar_folder, tmp_path, capsys, damage
+):
+    """A multistart's best J* that fails its check is an error (exit 1, the file and its repair
+    named), never a quiet fallback to another optimum; the damaged file stays where it is."""
+    import shutil
+
+    from baselines.expert import BEST, DamagedYardstick, jstar
+    from gearshift_cli.main import main
+
+    folder = tmp_path / "jstar"
+    shutil.copytree(jstar_folder, folder)
+    good = jstar(None, folder, solve=False)
+    path = Path(good.meta["cached"])
+    assert path.name.startswith(BEST)
+    data = bytearray(path.read_bytes())
+    if damage == "truncated":
+        data = data[: len(data) // 2]
+    else:
+        data[len(data) // 2] ^= 0xFF
+    path.write_bytes(bytes(data))
+    with pytest.raises(DamagedYardstick, match=path.name):
+        jstar(None, folder, solve=False)
+    args = ["evaluate", "heuristic", "--scenarios", "default", "--no-plots"]
+    assert main([*args, "--jstar-cache", str(folder), "--out", str(tmp_path / "ev")]) == 1
+    err = capsys.readouterr().err
+    assert path.name in err and "git checkout" in err and "gearshift jstar" in err
+    assert path.exists() and not list(folder.glob("*.corrupt-*"))

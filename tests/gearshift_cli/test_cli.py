@@ -1,0 +1,38 @@
+"""The command line refuses what it cannot do before it works: one line on stderr, exit 2,
+nothing left behind."""
+
+from __future__ import annotations
+
+import pytest
+
+from gearshift_cli.main import main
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["solve", "--out", "/proc/gearshift/sol.npz"], "cannot write /proc/gearshift/sol.npz"),
+        (["bench", "--out", "/proc/gearshift/x.json"], "cannot write /proc/gearshift/x.json"),
+        (["reproduce", "--out", "/proc/gearshift"], "cannot write /proc/gearshift"),
+        (["refresh", "/nonexistent/solutions"], "no solution folder /nonexistent/solutions"),
+    ],
+)
+def test_an_output_or_input_that_cannot_work_is_refused_before_the_work(args, message, capsys):
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--num-envs", "0"], "invalid num_envs = 0"),
+        (["--env", "Nope-v0"], "unknown env id 'Nope-v0'"),
+    ],
+)
+def test_training_settings_out_of_range_leave_no_run_folder(args, message, tmp_path, capsys):
+    run = tmp_path / "run"
+    assert main(["train", *args, "--out", str(run)]) == 2
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1
+    assert not run.exists()
