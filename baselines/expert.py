@@ -43,16 +43,24 @@ _TRANSCRIPTION = "baselines.ocp.closure"
 def solution_key(
     params: Params, scenario: Scenario, options: OcpOptions, schedule: Schedule | None = None
 ) -> str:
-    """Hash of everything that determines an optimum (the solver's own options included, and
-    the code of every module the transcription imports)."""
+    """Hash of everything that determines an optimum (the solver's own options included, the
+    solver's version, and the code of every module the transcription imports)."""
     spec = {
         "params": dataclasses.asdict(params),
         "scenario": dataclasses.asdict(scenario),
         "options": dataclasses.asdict(options),
         "schedule": dataclasses.asdict(schedule or Schedule()),
         "source": code_digest(_TRANSCRIPTION),
+        "solver": solver_version(),
     }
     return hashlib.sha256(json.dumps(spec, sort_keys=True, default=str).encode()).hexdigest()[:24]
+
+
+def solver_version() -> str:
+    """The solver that computes an optimum: CasADi's release, which ships IPOPT and MUMPS."""
+    import casadi
+
+    return f"casadi {casadi.__version__}"
 
 
 def default_cache() -> Path:
