@@ -60,7 +60,7 @@ def solver_version() -> str:
     """The solver that computes an optimum: CasADi's release, which ships IPOPT and MUMPS."""
     import casadi
 
-    return f"casadi {casadi.__version__}"
+    return f"casadi {casadi.__version__}"  # type: ignore[attr-defined]
 
 
 def default_cache() -> Path:

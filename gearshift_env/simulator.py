@@ -17,6 +17,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
+import numbers
 import warnings
 from collections.abc import Sequence
 from typing import Any
@@ -43,7 +44,7 @@ from .model.cost import Weights, path_cost, running_cost
 from .model.integrate import H_LASH, H_MAX, rk4_interval, substeps
 from .model.params import Params, validate
 from .model.phases import PHASES, Condition, Phase, PhaseSpec, enter, rhs
-from .model.scenario import Scenario, scenario_numbers, validate_scenario
+from .model.scenario import Scenario, as_float, scenario_numbers, validate_scenario
 from .model.schedule import DT, Schedule
 from .observation import action_of, command, control_box
 from .ops import FLOAT
@@ -104,12 +105,13 @@ class Simulator:
         self.scenario = validate_scenario(scenario or Scenario())
         self.schedule = schedule or Schedule()
         self.weights = weights or Weights()
-        if not (isinstance(dt, int | float) and 0 < dt <= 0.1):
+        dt, h_max, h_lash = (as_float(x) if _real(x) else x for x in (dt, h_max, h_lash))
+        if not (_real(dt) and 0 < dt <= 0.1):
             raise ValueError(f"invalid dt = {dt!r}: must be in (0, 0.1] s")
-        if not (isinstance(h_max, int | float) and 0 < h_max <= dt):
+        if not (_real(h_max) and 0 < h_max <= dt):
             raise ValueError(f"invalid h_max = {h_max!r}: must be in (0, dt]")
         self.dt = float(dt)
-        if not (isinstance(h_lash, int | float) and 0 < h_lash <= h_max):
+        if not (_real(h_lash) and 0 < h_lash <= h_max):
             raise ValueError(f"invalid h_lash = {h_lash!r}: must be in (0, h_max]")
         self.h_max = float(h_max)
         self.h_lash = float(h_lash)
@@ -147,6 +149,8 @@ class Simulator:
             why = "the event schedule ends phases inside a step"
         elif ends is None:
             why = f"the phase durations are not whole numbers of dt = {self.dt} s"
+            if backend == "auto":
+                _warn_once(f"gearshift: using the Python reference step (about 25x slower): {why}")
         elif compiler() is None:
             why = "no C compiler found"
         if why is not None:
@@ -487,6 +491,11 @@ def _warn_once(message: str) -> None:
     if message not in _WARNED:
         _WARNED.add(message)
         warnings.warn(message, RuntimeWarning, stacklevel=3)
+
+
+def _real(x: Any) -> bool:
+    """A real number (NumPy's scalars too), not a boolean."""
+    return isinstance(x, numbers.Real) and not isinstance(x, bool)
 
 
 def _first_line(exc: BaseException) -> str:

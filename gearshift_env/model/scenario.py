@@ -11,12 +11,36 @@ Three shift families share one model ([P] section 1: the method serves down-shif
 from __future__ import annotations
 
 import dataclasses
+import numbers
 from dataclasses import dataclass
 from typing import Any
 
 from .params import PI, Params
 
+# the physical ranges of a scenario's numbers (open below, closed above), enforced by
+# ``validate_scenario``: gear ratios, the engine speed [rad/s] (~2900 rpm), the mass [kg],
+# the lash [deg]; the grade [rad] is [-0.2, 0.2]
+RANGES = {
+    "i_g1": (0.0, 20.0),
+    "i_g2": (0.0, 20.0),
+    "w_e0": (0.0, 300.0),
+    "m_veh": (0.0, 100_000.0),
+    "grade": (-0.2, 0.2),
+    "backlash_deg": (0.0, 90.0),
+}
+
 FAMILIES = ("upshift", "downshift", "coasting-upshift")
+
+
+def as_float(x: Any) -> float:
+    """A real number as a Python float at the value it prints: a single-precision NumPy
+    float is taken as written (``np.float32(0.031)`` is 0.031, not 0.0309999995)."""
+    if type(x) in (int, float):
+        return float(x)
+    try:
+        return float(str(x))
+    except ValueError:
+        return float(x)
 
 
 @dataclass(frozen=True, slots=True)
@@ -50,6 +74,12 @@ class Scenario:
     backlash_deg: float = 20.0  # deg
     backlash_side: str = "crank"  # "crank" or "wheel"
     family: str = "upshift"  # one of FAMILIES
+
+    def __post_init__(self) -> None:
+        for name in RANGES:  # NumPy's scalars and ints as Python floats; booleans left to refuse
+            value = getattr(self, name)
+            if isinstance(value, numbers.Real) and not isinstance(value, bool):
+                object.__setattr__(self, name, as_float(value))
 
     @property
     def form(self) -> Form:
@@ -125,10 +155,12 @@ def validate_scenario(s: Scenario) -> Scenario:
     def bad(name: str, why: str) -> None:
         raise ValueError(f"invalid scenario {name} = {getattr(s, name)!r}: {why}")
 
-    for name in ("i_g1", "i_g2", "w_e0", "m_veh", "backlash_deg"):
+    for name, (lo, hi) in RANGES.items():
         value = getattr(s, name)
-        if not isinstance(value, int | float) or not value > 0 or value == float("inf"):
-            bad(name, "must be a finite number > 0")
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            bad(name, "must be a number")
+        if not lo < value <= hi and name != "grade":
+            bad(name, f"must be in ({lo:g}, {hi:g}]")
     if s.family not in FAMILIES:
         bad("family", f"must be one of {list(FAMILIES)}")
     if s.family == "downshift" and not s.i_g2 > s.i_g1:
