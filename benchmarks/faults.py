@@ -404,7 +404,7 @@ def stale_key(work: Path) -> Row:
     """An edit of ``steady.py`` (the OCP's start and target) and of a docstring."""
     import shutil
 
-    from gearshift_env import codekey
+    from gearshift_env.infra import codekey
 
     tree = work / "tree"
     for pkg in codekey.PACKAGES:

@@ -17,7 +17,6 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
-import numbers
 import warnings
 from collections.abc import Sequence
 from typing import Any
@@ -44,7 +43,7 @@ from .model.cost import Weights, path_cost, running_cost
 from .model.integrate import H_LASH, H_MAX, rk4_interval, substeps
 from .model.params import Params, validate
 from .model.phases import PHASES, Condition, Phase, PhaseSpec, enter, rhs
-from .model.scenario import Scenario, as_float, scenario_numbers, validate_scenario
+from .model.scenario import Scenario, as_float, is_real, scenario_numbers, validate_scenario
 from .model.schedule import DT, Schedule
 from .observation import action_of, command, control_box
 from .ops import FLOAT
@@ -105,13 +104,13 @@ class Simulator:
         self.scenario = validate_scenario(scenario or Scenario())
         self.schedule = schedule or Schedule()
         self.weights = weights or Weights()
-        dt, h_max, h_lash = (as_float(x) if _real(x) else x for x in (dt, h_max, h_lash))
-        if not (_real(dt) and 0 < dt <= 0.1):
+        dt, h_max, h_lash = (as_float(x) if is_real(x) else x for x in (dt, h_max, h_lash))
+        if not (is_real(dt) and 0 < dt <= 0.1):
             raise ValueError(f"invalid dt = {dt!r}: must be in (0, 0.1] s")
-        if not (_real(h_max) and 0 < h_max <= dt):
+        if not (is_real(h_max) and 0 < h_max <= dt):
             raise ValueError(f"invalid h_max = {h_max!r}: must be in (0, dt]")
         self.dt = float(dt)
-        if not (_real(h_lash) and 0 < h_lash <= h_max):
+        if not (is_real(h_lash) and 0 < h_lash <= h_max):
             raise ValueError(f"invalid h_lash = {h_lash!r}: must be in (0, h_max]")
         self.h_max = float(h_max)
         self.h_lash = float(h_lash)
@@ -491,11 +490,6 @@ def _warn_once(message: str) -> None:
     if message not in _WARNED:
         _WARNED.add(message)
         warnings.warn(message, RuntimeWarning, stacklevel=3)
-
-
-def _real(x: Any) -> bool:
-    """A real number (NumPy's scalars too), not a boolean."""
-    return isinstance(x, numbers.Real) and not isinstance(x, bool)
 
 
 def _first_line(exc: BaseException) -> str:

@@ -32,6 +32,11 @@ RANGES = {
 FAMILIES = ("upshift", "downshift", "coasting-upshift")
 
 
+def is_real(x: Any) -> bool:
+    """A real number (NumPy's scalars too), not a boolean."""
+    return isinstance(x, numbers.Real) and not isinstance(x, bool)
+
+
 def as_float(x: Any) -> float:
     """A real number as a Python float at the value it prints: a single-precision NumPy
     float is taken as written (``np.float32(0.031)`` is 0.031, not 0.0309999995)."""
@@ -78,7 +83,7 @@ class Scenario:
     def __post_init__(self) -> None:
         for name in RANGES:  # NumPy's scalars and ints as Python floats; booleans left to refuse
             value = getattr(self, name)
-            if isinstance(value, numbers.Real) and not isinstance(value, bool):
+            if is_real(value):
                 object.__setattr__(self, name, as_float(value))
 
     @property

@@ -34,7 +34,10 @@ def test_impossible_scenarios_are_refused_by_name(overrides, message):
         gym.make("Gearshift-v0", scenario=overrides)
 
 
-def test_a_numpy_step_length_is_taken_and_an_odd_one_warns_of_the_slower_backend():
+def test_a_numpy_step_length_is_taken_and_an_odd_one_warns_of_the_slower_backend(monkeypatch):
+    import gearshift_env.simulator as simulator
+
+    monkeypatch.setattr(simulator, "_WARNED", set())  # once per process: not yet in this one
     env = gym.make("Gearshift-v0", dt=np.float32(0.004))  # taken at its printed value
     assert env.unwrapped.sim.dt == 0.004 and env.unwrapped.sim.backend == "compiled"
     with warnings.catch_warnings(record=True) as seen:
