@@ -39,9 +39,8 @@ def run(args: argparse.Namespace) -> int:
         writable(args.out)
     result = bench(progress=stderr, **values(args, OPTS))
     print(table(result))
-    if args.out:
+    if args.out:  # its folder made by writable() above
         out = Path(args.out)
-        out.parent.mkdir(parents=True, exist_ok=True)
         write_json(out, result)
         print(f"wrote {out}")
     return 0

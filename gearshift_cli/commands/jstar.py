@@ -43,8 +43,9 @@ def run(args: argparse.Namespace) -> int:
     """Multistart J* of protocol scenarios: every start solved and kept, a certificate each."""
     from agents.evaluate import load_policy, run_episode
     from agents.protocol import scenarios
+    from baselines.expert import jstar, jstar_options
     from baselines.multistart import solution_start, trajectory_start
-    from baselines.ocp import load_solution
+    from baselines.ocp import ShiftOcp, load_solution
     from gearshift_env.infra import sweep
 
     chosen = scenarios(args.scenarios)
@@ -63,20 +64,15 @@ def run(args: argparse.Namespace) -> int:
     try:
         for name, sc in chosen:
             extra = []
-            for sol in (s for s in previous if s.scenario == sc):
-                from baselines.expert import jstar_options
-                from baselines.ocp import ShiftOcp
-
-                extra.append(solution_start(ShiftOcp(scenario=sc, options=jstar_options()), sol))
+            mine = [s for s in previous if s.scenario == sc]
+            if mine or spec is not None:  # the NLP that reads extra starts onto its grid, once
+                ocp = ShiftOcp(scenario=sc, options=jstar_options())
+                extra += [solution_start(ocp, sol) for sol in mine]
             if spec is not None:
                 import gymnasium as gym
 
-                from baselines.expert import jstar, jstar_options
-                from baselines.ocp import ShiftOcp
-
                 env = gym.make("Gearshift-v0", scenario=dataclasses.asdict(sc))
                 ep = run_episode(env, spec.make(env, jstar(sc, args.jstar_cache, solve=False)))
-                ocp = ShiftOcp(scenario=sc, options=jstar_options())
                 extra.append(trajectory_start(spec.name, ocp, ep.t, ep.z, ep.u, ep.phase))
 
             def progress(tally: Any, cert: Any, name: str = name) -> None:
