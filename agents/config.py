@@ -57,6 +57,22 @@ def check_scale(scale: float) -> float:
     return float(scale)
 
 
+def check_like(name: str, value: Any, default: Any) -> None:
+    """A hyperparameter of the default's kind: a number where a number is (an int where an
+    int is, a positive one where the default is positive), a bool, a string, a mapping."""
+    if isinstance(default, bool) or isinstance(value, bool):
+        ok = isinstance(value, bool) and isinstance(default, bool)
+    elif isinstance(default, int | float):
+        kind = int if isinstance(default, int) else int | float
+        ok = isinstance(value, kind) and (default <= 0 or value > 0)
+    else:
+        ok = isinstance(value, type(default))
+    if not ok:
+        raise ValueError(
+            f"invalid hyperparameter {name} = {value!r}: of the kind of its default {default!r}"
+        )
+
+
 def check_every(every: int) -> int:
     if not isinstance(every, int) or every < 1:
         raise ValueError(f"invalid residual decision interval = {every!r}: an int >= 1")
@@ -128,6 +144,8 @@ class TrainConfig:
         unknown = set(self.hyperparameters) - set(DEFAULTS[self.algo])
         if unknown:
             raise ValueError(f"unknown {self.algo} hyperparameters {sorted(unknown)}")
+        for name, value in self.hyperparameters.items():
+            check_like(name, value, DEFAULTS[self.algo][name])
 
     @property
     def envs(self) -> int:

@@ -23,6 +23,7 @@ import torch
 
 from baselines.tvlqr import state_of
 from gearshift_env.infra.files import write_with
+from gearshift_env.infra.manifest import check
 
 from .config import DaggerConfig
 
@@ -155,7 +156,7 @@ def save_learner(learner: Learner, config: DaggerConfig, folder: str | Path) -> 
 
 def load_learner(folder: str | Path) -> Learner:
     """The learner ``save_learner`` wrote into ``folder``."""
-    with np.load(Path(folder) / LEARNER_FILE, allow_pickle=False) as data:
+    with np.load(check(Path(folder) / LEARNER_FILE), allow_pickle=False) as data:
         arrays = {k: data[k] for k in data.files}
     hidden = tuple(int(h) for h in arrays.pop("hidden"))
     learner = Learner(int(arrays["mean"].shape[0]), hidden)

@@ -15,9 +15,10 @@ phase end and its penalty). J* is ``baselines.expert.optimal_cost`` (cached); a
 scenario whose J* did not solve is flagged and left out of the mean gap, never scored.
 
 Policies (``load_policy``): a stable-baselines3 model (a run folder or its ``model.zip``, with
-``vecnormalize.pkl`` beside it; a residual one, ``agents.residual``, acts on the heuristic as its
-run card says), ``heuristic``, a gains file of ``gearshift tune`` (the heuristic with those
-gains, named by the file), ``ocp-replay`` (J*'s controls open loop),
+``vecnormalize.npz`` beside it, read with nothing unpickled, ``agents.saving``; a folder of
+pickles, rl-zoo3's, only with ``trust_pickle``; a residual one, ``agents.residual``, acts on
+the heuristic as its run card says), ``heuristic``, a gains file of ``gearshift tune`` (the
+heuristic with those gains, named by the file), ``ocp-replay`` (J*'s controls open loop),
 ``shrinking-horizon`` (J* re-solved from the env's state), ``random``.
 """
 
@@ -25,7 +26,6 @@ from __future__ import annotations
 
 import json
 import math
-import pickle
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -37,6 +37,7 @@ import numpy as np
 import gearshift_env  # noqa: F401  (registers the envs)
 from gearshift_env.analysis import series
 from gearshift_env.infra.files import write_json, write_text
+from gearshift_env.infra.manifest import check
 from gearshift_env.model import state as S
 from gearshift_env.model.cost import Weights, boundary_cost, running_cost
 from gearshift_env.model.driveline import road_load
@@ -47,6 +48,7 @@ from gearshift_env.ops import FLOAT
 
 from .protocol import below_jstar, scenarios
 from .report import summarise, table, write_csv
+from .saving import Normalization, load_model, load_normalization
 
 Policy = Callable[[np.ndarray, dict[str, Any]], np.ndarray]
 
@@ -65,8 +67,16 @@ def _info_policy(policy: Callable[[dict[str, Any]], np.ndarray]) -> Policy:
     return lambda obs, info: policy(info)
 
 
-def _sb3_policy(path: Path) -> PolicySpec:
-    """A saved SB3 model with its observation normalisation (from ``gearshift train``)."""
+def _normalization_file(folder: Path, steps: str | None = None) -> Path:
+    """The run's normalisation file: the npz, else a pickle of an older or a foreign run."""
+    stem = f"vecnormalize_{steps}" if steps else "vecnormalize"
+    npz = folder / f"{stem}.npz"
+    return npz if npz.exists() or not (folder / f"{stem}.pkl").exists() else folder / f"{stem}.pkl"
+
+
+def _sb3_policy(path: Path, trust_pickle: bool = False) -> PolicySpec:
+    """A saved SB3 model with its observation normalisation (from ``gearshift train``, or a
+    zoo run); pickles in the folder are loaded only with ``trust_pickle``."""
     from stable_baselines3 import PPO, SAC
 
     from baselines.heuristic import Gains
@@ -75,12 +85,12 @@ def _sb3_policy(path: Path) -> PolicySpec:
 
     folder = path if path.is_dir() else path.parent
     model_file = path / "model.zip" if path.is_dir() else path
-    norm_file = folder / "vecnormalize.pkl"
+    norm_file = _normalization_file(folder)
     if model_file.stem.startswith("model_"):  # a checkpoint: checkpoints/model_<steps>.zip
-        norm_file = folder / f"vecnormalize_{model_file.stem.split('_')[1]}.pkl"
+        norm_file = _normalization_file(folder, model_file.stem.split("_")[1])
         folder = folder.parent
     card = folder / "run_card.json"
-    config = json.loads(card.read_text())["config"] if card.exists() else {}
+    config = json.loads(check(card).read_text())["config"] if card.exists() else {}
     zoo = zoo_run(path)
     if zoo is not None:  # an rl-zoo3 log folder (agents.zoo)
         config["algo"], model_file, found = zoo
@@ -90,12 +100,14 @@ def _sb3_policy(path: Path) -> PolicySpec:
     base_gains = Gains.from_dict(gains) if gains else None  # a residual agent's base
     algo = config.get("algo")
     cls: Any = {"ppo": PPO, "sac": SAC}.get(algo or "", PPO)
-    model = cls.load(str(model_file), device="cpu")
-    norm = None
-    if norm_file.exists():
-        with norm_file.open("rb") as f:
-            norm = pickle.load(f)  # only its statistics are used (no env to wrap)
-        norm.training = False
+    if norm_file.exists():  # before the model: an untrusted pickle is refused first
+        norm: Normalization | None = load_normalization(check(norm_file), trust_pickle)
+    else:
+        norm = None
+    if trust_pickle:
+        model = cls.load(str(check(model_file)), device="cpu")
+    else:
+        model = load_model(cls, check(model_file))
 
     def make(env: gym.Env, jstar: Any) -> Policy:
         def act(obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
@@ -117,8 +129,9 @@ def _sb3_policy(path: Path) -> PolicySpec:
     return PolicySpec(name=folder.name if path.is_dir() else path.stem, make=make)
 
 
-def load_policy(spec: str, seed: int = 0) -> PolicySpec:
-    """A policy of the protocol by its name or model path (see the module docstring)."""
+def load_policy(spec: str, seed: int = 0, trust_pickle: bool = False) -> PolicySpec:
+    """A policy of the protocol by its name or model path (see the module docstring);
+    ``trust_pickle`` lets a model folder's pickles be loaded (they run code)."""
     from baselines.expert import OcpReplayPolicy, ShrinkingHorizonPolicy
     from baselines.heuristic import HeuristicPolicy
 
@@ -149,7 +162,7 @@ def load_policy(spec: str, seed: int = 0) -> PolicySpec:
         learner = load_learner(path)
         return PolicySpec(path.name, lambda env, j: lambda obs, info: learner.act(obs))
     if path.exists():
-        return _sb3_policy(path)
+        return _sb3_policy(path, trust_pickle)
     raise ValueError(
         f"unknown policy {spec!r}: a model path, a DAgger folder (gearshift dagger), a gains "
         "file, heuristic, ocp-replay, shrinking-horizon, random"
@@ -250,18 +263,21 @@ def evaluate(
     plots: bool = True,
     solve: bool = True,
     progress: Callable[[str], None] | None = None,
+    jstar_fallback: bool = False,
 ) -> dict[str, Any]:
     """Run the protocol for one policy; write ``results.csv``, ``results.md``, ``summary.json``
     and, with ``plots``, an overlay of each shift on its optimum into ``out``. Without
     ``solve`` a J* not cached yet is not solved: its scenario is flagged like an unsolved one.
-    ``progress`` is told each scenario's outcome as it is scored."""
+    A damaged best-known J* stops the evaluation (``baselines.expert.DamagedYardstick``); with
+    ``jstar_fallback`` its scenario is scored against the single-path J*, and its row and the
+    summary say so. ``progress`` is told each scenario's outcome as it is scored."""
     from baselines.expert import jstar as optimum
 
     rows: list[dict[str, Any]] = []
     episodes: dict[str, tuple[Episode, Any]] = {}
     chosen = scenarios(which)
     for k, (name, sc) in enumerate(chosen, 1):
-        jstar = optimum(sc, jstar_folder, solve) or _NOT_SOLVED
+        jstar = optimum(sc, jstar_folder, solve, jstar_fallback) or _NOT_SOLVED
         solved = bool(jstar.stats.success)
         if spec.needs_jstar and not solved:
             rows.append(_row(name, sc, None, jstar, solved))
@@ -275,6 +291,9 @@ def evaluate(
             scored = f"J {r['J']:.4g}, gap {100 * r['gap']:+.1f} %" if solved else "no J*"
             progress(f"{k}/{len(chosen)} {name}: {scored}")
     summary = summarise(spec.name, rows)
+    fallbacks = {r["scenario"]: r["jstar_fallback"] for r in rows if r["jstar_fallback"]}
+    if fallbacks:
+        summary["jstar_fallbacks"] = fallbacks
     if out is not None:
         folder = Path(out)
         folder.mkdir(parents=True, exist_ok=True)
@@ -297,6 +316,7 @@ def _row(name: str, sc: Scenario, ep: Episode | None, jstar: Any, solved: bool) 
     row: dict[str, Any] = {"scenario": name, **_scenario_dict(sc)}
     row["jstar"] = float(jstar.objective) if solved else math.nan
     row["jstar_status"] = jstar.stats.status
+    row["jstar_fallback"] = getattr(jstar, "meta", {}).get("jstar_fallback", "")
     cert = getattr(jstar, "meta", {}).get("certificate") or {}
     row["jstar_certified"] = bool(cert.get("certified", False))  # a multistart's (multistart.py)
     row["jstar_starts"] = int(cert.get("starts", 1)) if solved else 0

@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from gearshift_env.infra.files import atomic
+from gearshift_env.infra.manifest import check
 from gearshift_env.model.phases import Phase
 
 from .protocol import PROTOCOL, below_jstar, name_prefix
@@ -63,7 +64,9 @@ def table(rows: list[dict[str, Any]], summary: dict[str, Any]) -> str:
         keys = [p.name.lower() for p in Phase] + ["jerk", "fuel", "misses"]
         parts = [f"{100 * r[f'gap_{k}']:+.0f} %" for k in keys]
         jstar = f"{r['jstar']:.4g}" if math.isfinite(r["jstar"]) else r["jstar_status"]
-        if math.isfinite(r["jstar"]) and not r["jstar_certified"]:
+        if r.get("jstar_fallback"):
+            jstar += " (single path: the best known is damaged)"
+        elif math.isfinite(r["jstar"]) and not r["jstar_certified"]:
             jstar += " (best known)"
         if not math.isfinite(r["gap"]):
             parts = ["–"] * len(parts)
@@ -114,7 +117,7 @@ def overview(root: str | Path, agents: str | Path = "results/agents") -> str:
     ]
     seeds: dict[str, list[dict[str, Any]]] = {}
     for folder in sorted(p for p in Path(root).iterdir() if (p / "summary.json").exists()):
-        s = json.loads((folder / "summary.json").read_text())
+        s = json.loads(check(folder / "summary.json").read_text())
         with (folder / "results.csv").open() as f:
             default = next(r for r in csv.DictReader(f) if r["scenario"] == "default")
         d, h = s["default"], s["held_out"]
@@ -127,7 +130,7 @@ def overview(root: str | Path, agents: str | Path = "results/agents") -> str:
         name, _, seed = folder.name.rpartition("-s")
         if name and seed.isdigit():
             card = Path(agents) / folder.name / "run_card.json"
-            run = json.loads(card.read_text()) if card.exists() else {}
+            run = json.loads(check(card).read_text()) if card.exists() else {}
             seeds.setdefault(name, []).append({"summary": s, "run": run})
     groups = {k: v for k, v in seeds.items() if len(v) > 1}
     if groups:

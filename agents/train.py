@@ -13,7 +13,9 @@ instead of the whole action (``agents.residual``; its own defaults,
   wall time (summed over resumed sessions), status;
 * ``checkpoints/``: the model, the normalisation statistics (and SAC's replay buffer) every
   ``checkpoint_every`` steps and when the run is interrupted (Ctrl-C or SIGTERM);
-* ``tb/``: TensorBoard logs; ``model.zip`` and ``vecnormalize.pkl`` at the end.
+* ``tb/``: TensorBoard logs; ``model.zip`` and ``vecnormalize.npz`` at the end.
+
+Nothing in a run folder is a pickle (``agents.saving``): loading one runs no code.
 
 Running the same command on a folder with checkpoints resumes from the latest one: the step
 counter, the optimiser, the normalisation and the replay buffer continue, so no finished step is
@@ -24,7 +26,6 @@ from __future__ import annotations
 
 import json
 import os
-import pickle
 import platform
 import signal
 import socket
@@ -41,6 +42,14 @@ from baselines.heuristic import Gains
 from gearshift_env.infra.files import CorruptEntry, Store, write_json, write_with
 
 from .config import TrainConfig
+from .saving import (
+    NORMALIZATION_FILE,
+    load_model,
+    load_normalization,
+    load_replay_buffer,
+    save_normalization,
+    save_replay_buffer,
+)
 
 
 def _versions() -> dict[str, str]:
@@ -64,8 +73,8 @@ def _saved_steps(folder: Path) -> list[int]:
     """Timesteps of the normalisation files in a checkpoints folder (written last of a
     checkpoint), newest first."""
     steps = []
-    for path in folder.glob("vecnormalize_*.pkl"):
-        stem = path.name[len("vecnormalize_") : -len(".pkl")]
+    for path in folder.glob("vecnormalize_*.npz"):
+        stem = path.name[len("vecnormalize_") : -len(".npz")]
         if stem.isdigit():
             steps.append(int(stem))
     return sorted(steps, reverse=True)
@@ -78,8 +87,8 @@ def _checkpoints(folder: Path) -> list[int]:
 
 
 def _checkpoint_files(steps: int, sac: bool) -> list[str]:
-    files = [f"model_{steps}.zip", f"vecnormalize_{steps}.pkl"]
-    return [*files, f"replay_buffer_{steps}.pkl"] if sac else files
+    files = [f"model_{steps}.zip", f"vecnormalize_{steps}.npz"]
+    return [*files, f"replay_buffer_{steps}.npz"] if sac else files
 
 
 def _latest_checkpoint(folder: Path, sac: bool = False) -> tuple[int, Path] | None:
@@ -109,10 +118,10 @@ def _prune(folder: Path, keep: int) -> None:
     store = Store(folder)
     steps = sorted(_saved_steps(folder))
     for old in steps[:-keep]:
-        for name in (f"model_{old}.zip", f"vecnormalize_{old}.pkl"):
+        for name in (f"model_{old}.zip", f"vecnormalize_{old}.npz"):
             store.remove(name)
     for old in steps[:-2]:
-        store.remove(f"replay_buffer_{old}.pkl")
+        store.remove(f"replay_buffer_{old}.npz")
 
 
 class _Interrupted(BaseException):
@@ -215,6 +224,11 @@ def _train_locked(
 
     torch.set_num_threads(1)
     (out / "checkpoints").mkdir(parents=True, exist_ok=True)
+    if not card and (_saved_steps(out / "checkpoints") or (out / "model.zip").exists()):
+        raise ValueError(
+            f"{out} holds a run without its run_card.json: its settings are unknown, so it is "
+            "not resumed; restore the card or use a new --out"
+        )
     if card and card.get("config") != _config_dict(config):
         raise ValueError(
             f"{out} holds a run of another configuration; use a new --out "
@@ -235,7 +249,7 @@ def _train_locked(
     if run.learn() == "finished":
         run.checkpoint()  # a later, longer run of the same configuration resumes from here
         write_with(out / "model.zip", run.model.save)
-        write_with(out / "vecnormalize.pkl", lambda f: pickle.dump(run.env, f))
+        write_with(out / NORMALIZATION_FILE, lambda f: save_normalization(run.env, f))
     return out / "model.zip"
 
 
@@ -245,7 +259,6 @@ class _Run:
 
     def __init__(self, config: TrainConfig, out: Path, card: dict[str, Any]) -> None:
         from stable_baselines3 import PPO, SAC
-        from stable_baselines3.common.vec_env import VecNormalize
 
         self.config, self.card, self.card_path = config, card, out / "run_card.json"
         self.sac = config.algo == "sac"
@@ -256,10 +269,11 @@ class _Run:
         self.store = Store(out / "checkpoints")
         if latest is not None:
             steps, path = latest
-            env = VecNormalize.load(str(self.store.path(f"vecnormalize_{steps}.pkl")), env.venv)
-            self.model = algo_cls.load(str(path), env=env, device="cpu")
+            load_normalization(self.store.path(f"vecnormalize_{steps}.npz")).restore(env)
+            self.model = load_model(algo_cls, path, env=env, **config.merged())
             if self.sac:
-                self.model.load_replay_buffer(str(self.store.path(f"replay_buffer_{steps}.pkl")))
+                buffer = self.store.path(f"replay_buffer_{steps}.npz")
+                load_replay_buffer(self.model.replay_buffer, buffer)
         else:
             self.model = algo_cls(
                 "MlpPolicy",
@@ -285,9 +299,10 @@ class _Run:
         steps, store = self.model.num_timesteps, self.store
         store.put_with(f"model_{steps}.zip", self.model.save)  # a file object: no suffix added
         if self.sac:
-            store.put_with(f"replay_buffer_{steps}.pkl", self.model.save_replay_buffer)
+            buffer = self.model.replay_buffer
+            store.put_with(f"replay_buffer_{steps}.npz", lambda f: save_replay_buffer(buffer, f))
         # last: a checkpoint with its normalisation is complete
-        store.put_with(f"vecnormalize_{steps}.pkl", lambda f: pickle.dump(self.env, f))
+        store.put_with(f"vecnormalize_{steps}.npz", lambda f: save_normalization(self.env, f))
         _prune(store.root, self.config.keep_checkpoints)
 
     def heartbeat(self) -> None:

@@ -7,7 +7,8 @@ format, so that the standard tool trains the same from-scratch baseline::
     python -m rl_zoo3.train --algo ppo --env GearshiftRandom-v0 --gym-packages gearshift_env \\
         --conf-file agents/hyperparams/ppo.yml
 
-and ``gearshift evaluate logs/ppo/GearshiftRandom-v0_1`` scores the run it writes. The files
+and ``gearshift evaluate logs/ppo/GearshiftRandom-v0_1 --trust-pickle`` scores the run it writes
+(rl-zoo3 pickles its ``vecnormalize.pkl``, and a pickle runs code: ``agents.saving``). The files
 name ``LearningReward``: what the learner sees of the reward (``vec_env.learning_reward``, by
 default the ``"scaled"`` cost); the env itself, ``info["shift"]["J"]`` and every evaluation keep
 the true cost.

@@ -222,10 +222,23 @@ def cached_optimal_cost(
 
 
 def jstar(
-    scenario: Scenario | None = None, folder: str | Path | None = None, solve: bool = True
+    scenario: Scenario | None = None,
+    folder: str | Path | None = None,
+    solve: bool = True,
+    fallback: bool = False,
 ) -> Solution | None:
-    """``optimal_cost``; without ``solve`` only a cached one (None if it is not cached)."""
-    return _jstar_stages(scenario, None, folder, solve)
+    """``optimal_cost``; without ``solve`` only a cached one (None if it is not cached). A
+    damaged best-known J* is a ``DamagedYardstick``; with ``fallback`` the single-path J* is
+    served instead, its ``meta["jstar_fallback"]`` saying why."""
+    try:
+        return _jstar_stages(scenario, None, folder, solve)
+    except DamagedYardstick as exc:
+        if not fallback:
+            raise
+        found = single_path_jstar(scenario, None, folder, solve)
+        if found is not None:
+            found.meta["jstar_fallback"] = str(exc)
+        return found
 
 
 BEST = "jstar-best"  # the entry of a multistart's best optimum (``baselines.multistart``)

@@ -26,6 +26,7 @@ import numpy as np
 
 import gearshift_env  # noqa: F401  (registers the envs)
 from gearshift_env.infra.files import write_json
+from gearshift_env.infra.manifest import check
 from gearshift_env.model.scenario import Scenario
 from gearshift_env.vector import training_pool
 
@@ -53,7 +54,7 @@ def save_gains(gains: Gains, path: str | Path, meta: dict[str, Any] | None = Non
 
 def load_gains(path: str | Path) -> Gains:
     """Gains from a file of ``save_gains`` (unknown names are an error)."""
-    data = json.loads(Path(path).read_text())
+    data = json.loads(check(path).read_text())  # a shipped file: the one the manifest lists
     if not isinstance(data, dict) or not isinstance(data.get("gains"), dict):
         raise ValueError(f"{path}: not a gains file (expected {{'gains': {{...}}}})")
     try:

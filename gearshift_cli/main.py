@@ -21,7 +21,16 @@ exit codes: 0 success, 1 a failed solve or evaluation, 2 a usage or input error,
 
 
 def _parser() -> argparse.ArgumentParser:
-    from gearshift_cli.commands import bench, dagger, evaluate, jstar, ocp, simulate, train
+    from gearshift_cli.commands import (
+        bench,
+        dagger,
+        evaluate,
+        jstar,
+        ocp,
+        simulate,
+        train,
+        verify,
+    )
     from gearshift_env import __version__
 
     parser = argparse.ArgumentParser(
@@ -33,7 +42,7 @@ def _parser() -> argparse.ArgumentParser:
     def command(name: str, text: str) -> argparse.ArgumentParser:
         return sub.add_parser(name, help=text, description=text, formatter_class=Defaults)
 
-    for module in (simulate, ocp, bench, train, dagger, jstar, evaluate):
+    for module in (simulate, ocp, bench, train, dagger, jstar, evaluate, verify):
         module.register(command)
     return parser
 
@@ -53,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
     ) as exc:
         print(f"gearshift: error: {_one_line(exc)}", file=sys.stderr)
         return 2
-    except RuntimeError as exc:  # a build that failed: the compiler's own message follows
+    except (RuntimeError, TimeoutError) as exc:  # a failed build (its compiler's message), a lock
         print(f"gearshift: failed: {str(exc).strip()}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:

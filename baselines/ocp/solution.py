@@ -14,6 +14,7 @@ import casadi as ca
 import numpy as np
 
 from gearshift_env.infra.files import write_with
+from gearshift_env.infra.manifest import check
 from gearshift_env.model import params as P
 from gearshift_env.model.params import Params, validate
 from gearshift_env.model.phases import PHASES, Phase
@@ -165,7 +166,9 @@ _META = (
 
 def load_solution(path: str | Path) -> Solution:
     """Read a file written by ``save_solution``; ``ValueError`` naming the file if it is not
-    a readable solution file."""
+    a readable solution file; ``AlteredShippedFile`` if it is a shipped file that is not the
+    one the repository ships (``gearshift_env.infra.manifest``)."""
+    check(path)
     try:
         return _load_solution(path)
     except (OSError, ValueError, KeyError, TypeError, EOFError, zipfile.BadZipFile) as exc:

@@ -18,6 +18,11 @@ OPTS = (
         "coasting-upshift, FAMILY-default, FAMILY-held-out or a name",
     ),
     Opt("plots", flag="--no-plots", help="no overlay plots"),
+    Opt(
+        "jstar_fallback",
+        help="where a best-known J* is damaged, score against the single-path J* (each such row "
+        "and the summary say so) instead of stopping",
+    ),
     # the command flags a missing J* by default: a solve costs minutes
     Opt(
         "solve",
@@ -42,6 +47,12 @@ def register(command: Any) -> None:
         help="J* folder (default: the shipped results/jstar, else ~/.cache/gearshift/solutions)",
     )
     p.add_argument("--seed", type=int, default=0, help="seed of the random policy")
+    p.add_argument(
+        "--trust-pickle",
+        action="store_true",
+        help="load the pickles of a model folder (rl-zoo3's vecnormalize.pkl, an older run's): "
+        "a pickle runs whatever code it holds, so only for folders of someone you trust",
+    )
     p.set_defaults(func=run)
 
 
@@ -51,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
     from agents.protocol import below_jstar
     from agents.report import table
 
-    spec = load_policy(args.policy, seed=args.seed)
+    spec = load_policy(args.policy, seed=args.seed, trust_pickle=args.trust_pickle)
     out = writable(args.out or f"out/evaluate/{spec.name}", folder=True)
     folder = args.jstar_cache or (SHIPPED_JSTAR if SHIPPED_JSTAR.is_dir() else None)
     result = evaluate(spec, jstar_folder=folder, out=out, progress=stderr, **values(args, OPTS))

@@ -9,15 +9,19 @@
   its SHA-256, its size and the key it was made for. ``Store.load`` checks both before the file
   is used (before ``dlopen`` for a library); a corrupt, truncated or foreign entry is reported
   by its path, moved aside as ``<name>.corrupt-<time>`` and treated as missing, so that the
-  caller rebuilds or re-solves it. ``Store.get`` does that under the entry's lock.
-* **Locks** (``Store.lock``): one ``filelock.FileLock`` per entry under ``<root>/.locks``: one
-  process builds an entry while the others wait for it and then reuse it. The lock is the
-  kernel's ``flock``, released when its process dies, so a lock of a dead process is broken.
+  caller rebuilds or re-solves it (in a folder of shipped results, an error instead: nothing
+  shipped is moved or rebuilt by a read). ``Store.get`` does that under the entry's lock.
+  The sidecar detects damage (a truncated, zeroed or flipped file), not tampering: whoever can
+  write the cache can write a matching sidecar (shipped results have ``infra.manifest``).
+* **Locks** (``Store.lock``): one ``infra.locks.EntryLock`` per entry under ``<root>/.locks``:
+  one process builds an entry while the others wait for it and then reuse it. The lock is the
+  kernel's ``flock``, released when its process dies, so a lock of a dead process is broken; a
+  long wait names the holder, ``GEARSHIFT_LOCK_TIMEOUT`` bounds it.
 * **Builds** (``run_build``): a compiler runs in a process group of its own, watched by a small
   process that kills the group when its parent dies (a ``kill -9`` of the parent leaves no
-  compiler running); the temporaries of dead processes (``.<name>.<pid>.<tag>.tmp`` files and
-  ``.build-<pid>-*`` folders) are removed by ``sweep``, which every ``Store`` runs on its folder
-  once per process.
+  compiler running); the temporaries of dead processes (``.<name>.<owner>.<tag>.tmp`` files and
+  ``.build-<owner>-*`` folders, the owner a PID and its PID namespace, ``infra.locks.owner``)
+  are removed by ``sweep``, which every ``Store`` runs on its folder once per process.
 """
 
 from __future__ import annotations
@@ -37,7 +41,7 @@ from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import IO, Any, TypeVar
 
-from filelock import FileLock
+from .locks import EntryLock, is_dead, owner
 
 __all__ = [
     "CorruptEntry",
@@ -61,20 +65,8 @@ class CorruptEntry(Exception):
     """A cache entry that failed its check (the message names the file)."""
 
 
-def _pid_alive(pid: int) -> bool:
-    if pid <= 0:
-        return False
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
 def _temp_name(path: Path) -> Path:
-    return path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
+    return path.with_name(f".{path.name}.{owner()}.{secrets.token_hex(4)}.tmp")
 
 
 def _fsync_folder(folder: Path) -> None:
@@ -100,8 +92,17 @@ def atomic(path: str | Path) -> Iterator[Path]:
             os.fsync(f.fileno())
         os.replace(tmp, path)
         _fsync_folder(path.parent)
+        _record_shipped(path)
     finally:
         tmp.unlink(missing_ok=True)
+
+
+def _record_shipped(path: Path) -> None:
+    """A file written (or removed) under a manifest of shipped results is recorded in it."""
+    from . import manifest
+
+    if path.name != manifest.MANIFEST and manifest.governing(path) is not None:
+        manifest.record([path])
 
 
 def write_with(path: str | Path, dump: Callable[[IO[bytes]], Any]) -> None:
@@ -150,12 +151,12 @@ def sweep(folder: str | Path) -> list[Path]:
     for p in folder.iterdir():
         parts = p.name.split(".")
         if p.name.startswith(".") and p.name.endswith(".tmp") and len(parts) >= 5:
-            pid = parts[-3]
+            writer = parts[-3]
         elif p.name.startswith(".build-"):
-            pid = p.name.split("-")[1]
+            writer = p.name[len(".build-") :].rpartition("-")[0]  # .build-<owner>-<random>
         else:
             continue
-        if pid.isdigit() and not _pid_alive(int(pid)):
+        if is_dead(writer, p):
             if p.is_dir():
                 shutil.rmtree(p, ignore_errors=True)
             else:
@@ -170,7 +171,7 @@ def build_folder(parent: str | Path) -> Iterator[Path]:
     it if the process dies before it could), removed when the block ends."""
     parent = Path(parent)
     parent.mkdir(parents=True, exist_ok=True)
-    folder = Path(tempfile.mkdtemp(prefix=f".build-{os.getpid()}-", dir=parent))
+    folder = Path(tempfile.mkdtemp(prefix=f".build-{owner()}-", dir=parent))
     try:
         yield folder
     finally:
@@ -223,20 +224,24 @@ def run_build(cmd: Sequence[str], cwd: str | Path | None = None) -> subprocess.C
 
 
 # -- checked entries -----------------------------------------------------------------------
-_LOCKS: dict[str, FileLock] = {}
+_LOCKS: dict[str, EntryLock] = {}
 
 
 class Store:
     """A folder of checked cache entries (see the module docstring).
 
-    ``read_only``: a shipped folder (``results/jstar``) is read and checked, never written
-    or swept; a corrupt entry there is reported and treated as missing but left in place.
+    A folder of shipped results (``results/jstar``, governed by ``results/SHA256SUMS``,
+    ``gearshift_env.infra.manifest``) is ``shipped``: its entries are checked against the
+    manifest too, and one that fails is an ``AlteredShippedFile`` naming it and its repair,
+    left where it is: a read never moves or rewrites a shipped file, nor re-solves it.
     """
 
-    def __init__(self, root: str | Path, read_only: bool = False) -> None:
+    def __init__(self, root: str | Path) -> None:
+        from .manifest import governing
+
         self.root = Path(root)
-        self.read_only = read_only
-        if not read_only and self.root not in _SWEPT:
+        self.shipped = governing(self.root / "entry") is not None
+        if self.root not in _SWEPT:
             _SWEPT.add(self.root)
             sweep(self.root)
 
@@ -244,13 +249,14 @@ class Store:
         """Where the entry ``name`` lives."""
         return self.root / name
 
-    def lock(self, name: str, timeout: float = -1) -> FileLock:
-        """The lock of entry ``name`` (``with store.lock(name): ...``)."""
+    def lock(self, name: str) -> EntryLock:
+        """The lock of entry ``name`` (``with store.lock(name): ...``; its holder is named to
+        whoever waits, ``infra.locks``)."""
         folder = self.root / ".locks"
         folder.mkdir(parents=True, exist_ok=True)
         path = str(folder / f"{name}.lock")
         if path not in _LOCKS:  # one object per file: re-entrant within the process
-            _LOCKS[path] = FileLock(path, timeout=timeout)
+            _LOCKS[path] = EntryLock(path)
         return _LOCKS[path]
 
     def exists(self, name: str) -> bool:
@@ -281,20 +287,26 @@ class Store:
             raise CorruptEntry(f"{path}: {actual} bytes where {size} were written (truncated?)")
         if digest_file(path) != want:
             raise CorruptEntry(f"{path}: its content does not match its checksum (altered?)")
+        if self.shipped:
+            from .manifest import AlteredShippedFile, check
+
+            try:
+                check(path)
+            except AlteredShippedFile as exc:
+                raise CorruptEntry(str(exc)) from exc
         return path
 
     def load(self, name: str, read: Callable[[Path], T], key: str | None = None) -> T | None:
         """``read(path)`` of an intact entry; None if it is missing, or corrupt (then it is
-        reported and moved aside). A read that races with a writer is re-checked under the
-        entry's lock (which writers hold) before the entry is called corrupt."""
+        reported and moved aside; in a shipped folder an ``AlteredShippedFile``). A read that
+        races with a writer is re-checked under the entry's lock (which writers hold) before
+        the entry is called corrupt."""
         try:
             return read(self.check(name, key))
         except FileNotFoundError:
             return None
-        except Exception as exc:  # a failed check, or a file the reader cannot parse
-            if self.read_only:
-                self.discard(name, str(exc))
-                return None
+        except Exception:  # a failed check, or a file the reader cannot parse
+            pass
         with self.lock(name):
             try:
                 return read(self.check(name, key))
@@ -305,10 +317,18 @@ class Store:
                 return None
 
     def discard(self, name: str, reason: str) -> None:
-        """Report an entry as unusable and move it (and its sidecar) aside."""
+        """Report an entry as unusable and move it (and its sidecar) aside; in a shipped folder
+        raise ``AlteredShippedFile`` instead (nothing moved)."""
         path = self.path(name)
+        if self.shipped:
+            from .manifest import AlteredShippedFile
+
+            raise AlteredShippedFile(
+                f"the shipped {path} is unusable ({reason.splitlines()[0]}): restore it "
+                f"(`git checkout -- {path}`), or solve it again into another folder"
+            )
         warnings.warn(f"cache entry {path} is unusable and is rebuilt: {reason}", stacklevel=3)
-        if self.read_only or not path.exists():
+        if not path.exists():
             return
         stamp = time.strftime("%Y%m%dT%H%M%S")
         for p in (path, path.with_name(path.name + _SIDECAR)):
@@ -318,14 +338,13 @@ class Store:
     def remove(self, name: str) -> None:
         """Delete an entry and its sidecar."""
         path = self.path(name)
-        path.unlink(missing_ok=True)
-        path.with_name(path.name + _SIDECAR).unlink(missing_ok=True)
+        for p in (path, path.with_name(path.name + _SIDECAR)):
+            p.unlink(missing_ok=True)
+            _record_shipped(p)
 
     def put(self, name: str, write: Callable[[Path], Any], key: str | None = None) -> Path:
         """Make entry ``name`` by ``write(tmp_path)`` (which creates the file), then record its
         checksum; the entry is renamed into place, then its sidecar. Call under the lock."""
-        if self.read_only:
-            raise PermissionError(f"{self.root} is a read-only store")
         path = self.path(name)
         with atomic(path) as tmp:
             write(tmp)

@@ -43,6 +43,8 @@ def test_training_is_interrupted_then_resumed_without_losing_or_repeating_steps(
     command resumes from it and finishes with exactly the steps asked for, each learned once."""
     from stable_baselines3 import PPO, SAC
 
+    from agents.saving import load_model, load_replay_buffer
+
     cls = {"ppo": PPO, "sac": SAC}[algo]
     original, calls = cls.train, {"n": 0}
 
@@ -63,14 +65,14 @@ def test_training_is_interrupted_then_resumed_without_losing_or_repeating_steps(
     assert card["sessions"] == 2 and card["wall_time_s"] > 0
     assert card["hyperparameters"]["batch_size"] == TINY[algo]["batch_size"]
     assert {"command", "versions", "config"} <= set(card)
-    kept = sorted(p.name for p in (tmp_path / "checkpoints").glob("vecnormalize_*.pkl"))
-    assert len(kept) == 3 and "vecnormalize_512.pkl" in kept  # the newest three
-    model = cls.load(str(tmp_path / "model.zip"))
+    kept = sorted(p.name for p in (tmp_path / "checkpoints").glob("vecnormalize_*.npz"))
+    assert len(kept) == 3 and "vecnormalize_512.npz" in kept  # the newest three
+    assert not list(tmp_path.rglob("*.pkl"))  # no pickle in a run folder
+    model = load_model(cls, tmp_path / "model.zip")
     if algo == "ppo":  # every rollout of 4 x 32 steps trained on once: 4 rollouts x 2 epochs
         assert model._n_updates == 512 // 128 * 2
     else:  # every step stored once (the buffer of the resumed run continues)
-        buffer = tmp_path / "checkpoints" / "replay_buffer_512.pkl"
-        model.load_replay_buffer(str(buffer))
+        load_replay_buffer(model.replay_buffer, tmp_path / "checkpoints" / "replay_buffer_512.npz")
         assert model.replay_buffer.size() * model.replay_buffer.n_envs == 512
     with pytest.raises(ValueError, match="another configuration"):
         train(dataclasses.replace(_config(algo, 512), seed=1), tmp_path)
@@ -310,8 +312,8 @@ def test_a_policy_below_jstar_is_named_and_a_best_known_jstar_is_marked(jstar_fo
 
     real = expert.jstar
 
-    def inflated(scenario=None, folder=None, solve=True):
-        sol = real(scenario, folder, solve)
+    def inflated(scenario=None, folder=None, solve=True, fallback=False):
+        sol = real(scenario, folder, solve, fallback)
         return dataclasses.replace(sol, objective=1e6, meta={})
 
     monkeypatch.setattr(expert, "jstar", inflated)

@@ -12,6 +12,7 @@ import pytest
 
 import gearshift_env  # noqa: F401
 from agents.config import HYPERPARAMS, algorithm_kwargs, zoo_entry
+from agents.saving import UntrustedPickle
 from agents.vec_env import FAILURE_PENALTY, REWARD_CLIP, REWARD_SCALE
 from agents.zoo import LearningReward, zoo_run
 
@@ -63,7 +64,10 @@ def test_rl_zoo3_trains_from_the_file_and_the_run_is_evaluated(tmp_path):
     found = zoo_run(run)
     assert found is not None and found[0] == "ppo" and found[2] is not None  # VecNormalize
     shipped = HYPERPARAMS.parents[1] / "results" / "jstar"
-    result = evaluate(load_policy(str(run)), "default", shipped, None, plots=False, solve=False)
+    with pytest.raises(UntrustedPickle, match="vecnormalize.pkl.*--trust-pickle"):
+        load_policy(str(run))  # rl-zoo3 pickles its normalisation: loaded only when trusted
+    policy = load_policy(str(run), trust_pickle=True)
+    result = evaluate(policy, "default", shipped, None, plots=False, solve=False)
     (row,) = result["rows"]
     assert row["scenario"] == "default" and np.isfinite(row["J"]) and np.isfinite(row["gap"])
     assert zoo_run(tmp_path) is None

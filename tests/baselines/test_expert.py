@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import gymnasium as gym
@@ -57,6 +58,9 @@ def test_a_damaged_best_jstar_stops_the_evaluation_and_names_its_repair(
     good = jstar(None, folder, solve=False)
     path = Path(good.meta["cached"])
     assert path.name.startswith(BEST)
+    good_copy = tmp_path / path.name
+    shutil.copy(path, good_copy)
+    shutil.copy(path.with_name(path.name + ".sha256.json"), tmp_path)
     data = bytearray(path.read_bytes())
     if damage == "truncated":
         data = data[: len(data) // 2]
@@ -70,6 +74,16 @@ def test_a_damaged_best_jstar_stops_the_evaluation_and_names_its_repair(
     err = capsys.readouterr().err
     assert path.name in err and "git checkout" in err and "gearshift jstar" in err
     assert path.exists() and not list(folder.glob("*.corrupt-*"))
+    # asked for explicitly: scored against the single-path J*, and every record says so (a
+    # stand-in for it: the shipped folder holds only the best known)
+    for p in (good_copy, good_copy.with_name(good_copy.name + ".sha256.json")):
+        shutil.copy(p, folder / p.name.replace(f"{BEST}-", "jstar-", 1))
+    out = tmp_path / "fallback"
+    assert main([*args, "--jstar-cache", str(folder), "--out", str(out), "--jstar-fallback"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert path.name in summary["jstar_fallbacks"]["default"]
+    assert "single path" in (out / "results.md").read_text()
+    assert path.name in (out / "results.csv").read_text()
 
 
 def test_the_solver_version_is_in_the_key_of_an_optimum(monkeypatch):

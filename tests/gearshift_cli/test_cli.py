@@ -28,6 +28,9 @@ def test_an_output_or_input_that_cannot_work_is_refused_before_the_work(args, me
     [
         (["--num-envs", "0"], "invalid num_envs = 0"),
         (["--env", "Nope-v0"], "unknown env id 'Nope-v0'"),
+        (["--hyperparameters", '{"n_steps": "x"}'], "invalid hyperparameter n_steps = 'x'"),
+        (["--hyperparameters", '{"gamma": true}'], "invalid hyperparameter gamma = True"),
+        (["--hyperparameters", '{"batch_size": 0}'], "invalid hyperparameter batch_size = 0"),
     ],
 )
 def test_training_settings_out_of_range_leave_no_run_folder(args, message, tmp_path, capsys):
@@ -36,3 +39,12 @@ def test_training_settings_out_of_range_leave_no_run_folder(args, message, tmp_p
     err = capsys.readouterr().err
     assert message in err and len(err.strip().splitlines()) == 1
     assert not run.exists()
+
+
+def test_a_run_without_its_run_card_is_not_resumed(tmp_path, capsys):
+    run = tmp_path / "run"
+    (run / "checkpoints").mkdir(parents=True)
+    (run / "checkpoints" / "vecnormalize_512.npz").write_bytes(b"")
+    assert main(["train", "--timesteps", "1024", "--out", str(run), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "without its run_card.json" in err and len(err.strip().splitlines()) == 1

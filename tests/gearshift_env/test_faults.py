@@ -32,7 +32,7 @@ NEED_NLP = {
     "name",
     [pytest.param(n, marks=pytest.mark.slow) if n in NEED_NLP else n for n in faults.FAULTS],
 )
-def test_fault_is_survived_without_losing_data(name):
+def test_fault_is_survived_without_losing_data_or_changing_a_result(name):
     row = faults.run(name)
     print(row)
-    assert row.survived and row.data_lost == 0, row.note
+    assert row.survived and row.data_lost == 0 and row.silent == 0, row.note

@@ -74,14 +74,6 @@ def test_a_damaged_entry_is_named_moved_aside_and_made_again(tmp_path, damage):
     assert made == [1]
 
 
-def test_a_read_only_store_reports_but_keeps_a_damaged_entry(tmp_path):
-    _put(Store(tmp_path), "x.npz", b"abc")
-    (tmp_path / "x.npz").write_bytes(b"abd")
-    with pytest.warns(UserWarning, match="x.npz"):
-        assert Store(tmp_path, read_only=True).load("x.npz", Path.read_bytes) is None
-    assert (tmp_path / "x.npz").read_bytes() == b"abd"
-
-
 def test_temporaries_of_dead_processes_are_swept_and_live_ones_kept(tmp_path):
     dead = subprocess.Popen(["true"])
     dead.wait()
