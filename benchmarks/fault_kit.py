@@ -12,7 +12,7 @@ import sys
 import tempfile
 import textwrap
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -27,8 +27,20 @@ class Row:
     fault: str
     survived: bool
     data_lost: int  # finished results that are missing or changed afterwards
-    note: str
+    note: str  # what was observed
+    silent: int = 0  # results that changed with exit 0 and no word of why
     seconds: float = 0.0
+    injected: str = ""  # how the fault was made (from its ``Fault``)
+    expected: str = ""  # what should happen
+
+
+@dataclass(frozen=True)
+class Fault:
+    """A fault: the function that injects and scores it, and its two descriptions."""
+
+    run: Callable[[Path], Row]
+    injected: str
+    expected: str
 
 
 def env_for(cache: Path, **extra: str) -> dict[str, str]:
@@ -101,3 +113,21 @@ def kill_when(proc: subprocess.Popen, pattern: str, timeout: float) -> bool:
 def scratch() -> Iterator[Path]:
     with tempfile.TemporaryDirectory(prefix="gearshift-faults-") as tmp:
         yield Path(tmp)
+
+
+def table(rows: list[Row]) -> str:
+    """The fault table (Markdown), its two counts below it."""
+    lines = [
+        "| fault | how injected | expected | observed | survived | data lost | changed silently |",
+        "|---|---|---|---|---|---:|---:|",
+    ]
+    lines += [
+        f"| {r.fault} | {r.injected} | {r.expected} | {r.note} | "
+        f"{'yes' if r.survived else 'NO'} | {r.data_lost} | {r.silent} |"
+        for r in rows
+    ]
+    lost, silent = sum(r.data_lost for r in rows), sum(r.silent for r in rows)
+    survived = sum(r.survived for r in rows)
+    lines += ["", f"survived: {survived} of {len(rows)}; data lost: {lost}; "
+              f"results changed silently: {silent}"]  # fmt: skip
+    return "\n".join(lines)

@@ -1,10 +1,10 @@
-"""Fault injection: every cache and result file under concurrency, damage and kills.
+"""Fault injection: every cache and result file under concurrency, damage and kills, and every
+place a number could change without a word (``faults_results``, ``faults_training``).
 
-Each fault runs in a scratch folder with a private cache (``GEARSHIFT_CACHE``), mostly in
-separate processes, and is scored by two questions: did the program survive (no crash, no
-hang; a bad entry named and rebuilt, a competing writer refused or serialised), and was any
-finished data lost (a result that existed before the fault is missing or different after
-it). The table is printed and written as JSON::
+Each fault runs in a scratch folder, mostly in separate processes, and is scored by three
+counts: did the program survive (no crash, no hang; a bad entry named and rebuilt, a competing
+writer refused or serialised), was finished data lost, and did a result change silently (exit
+0 with another number and no word of why). The table is printed and written as JSON::
 
     python benchmarks/faults.py [--only NAME ...] [--out results/benchmarks/faults.json]
 
@@ -20,14 +20,15 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Callable
 from dataclasses import asdict
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # its sibling modules, however run
+import faults_results as R
 from fault_kit import (
     PYTHON,
     ROOT,
+    Fault,
     Row,
     calls,
     counting_compiler,
@@ -38,8 +39,9 @@ from fault_kit import (
     processes,
     py,
     scratch,
+    table,
 )
-from faults_training import corrupt_checkpoint, killed_trainer, two_trainers
+from faults_training import TRAINING_FAULTS
 
 _WARM: dict[str, Path] = {}
 
@@ -400,71 +402,50 @@ def auto_backend_fallback(work: Path) -> Row:
     return Row("backend=auto without a working build", ok, 0, "; ".join(notes))
 
 
-def stale_key(work: Path) -> Row:
-    """An edit of ``steady.py`` (the OCP's start and target) and of a docstring."""
-    import shutil
-
-    from gearshift_env.infra import codekey
-
-    tree = work / "tree"
-    for pkg in codekey.PACKAGES:
-        shutil.copytree(ROOT / pkg, tree / pkg, ignore=shutil.ignore_patterns("__pycache__"))
-    probe = (
-        "import sys; sys.path.insert(0, {t!r}); import gearshift_env.infra.codekey as c; "
-        "print(c.code_digest('baselines.ocp'))"
-    )
-    key0 = py(probe.format(t=str(tree)), work / "cache", tree).stdout.strip()
-    steady = tree / "gearshift_env" / "steady.py"
-    text = steady.read_text()
-    steady.write_text(text.replace('"""Steady operating points', '"""Steady  operating points'))
-    key_doc = py(probe.format(t=str(tree)), work / "cache", tree).stdout.strip()
-    steady.write_text(text.replace("CREEP_TOL = 1e-9", "CREEP_TOL = 2e-9"))
-    key_code = py(probe.format(t=str(tree)), work / "cache", tree).stdout.strip()
-    ok = bool(key0) and key0 == key_doc and key_code != key0
-    return Row(
-        "edit of steady.py",
-        ok,
-        0,
-        f"docstring keeps the key: {key0 == key_doc}; code changes it: {key_code != key0}",
-    )
-
-
-FAULTS: dict[str, Callable[[Path], Row]] = {
-    "writers": concurrent_writers,
-    "compile-once": compile_once,
-    "kernel-truncated": lambda w: damaged_kernel(w, "truncated"),
-    "kernel-altered": lambda w: damaged_kernel(w, "altered"),
-    "nlp-truncated": lambda w: damaged_nlp(w, "truncated"),
-    "nlp-altered": lambda w: damaged_nlp(w, "altered"),
-    "out-suffix": solve_out_suffixes,
-    "jstar-corrupt": corrupt_jstar,
-    "two-trainers": two_trainers,
-    "checkpoint-corrupt": corrupt_checkpoint,
-    "trainer-killed": killed_trainer,
-    "kernel-compile-killed": lambda w: killed_compile(w, "kernel"),
-    "nlp-compile-killed": lambda w: killed_compile(w, "nlp"),
-    "solve-killed": killed_solve,
-    "no-solve": no_solve_compiles_nothing,
-    "auto-backend": auto_backend_fallback,
-    "stale-key": stale_key,
-}
+F = Fault
+FAULTS: dict[str, Fault] = {
+    "writers": F(concurrent_writers, "two processes put one entry 150 times each, a third reads",
+                 "every read whole (old or new), every write done"),
+    "compile-once": F(compile_once, "four processes build the env's kernel on an empty cache",
+                      "one compile, four users of it"),
+    "kernel-truncated": F(lambda w: damaged_kernel(w, "truncated"),
+                          "the kernel library cut in half",
+                          "named, moved aside, rebuilt; J unchanged"),
+    "kernel-altered": F(lambda w: damaged_kernel(w, "altered"), "one byte of the kernel flipped",
+                        "named, moved aside, rebuilt; J unchanged"),
+    "nlp-truncated": F(lambda w: damaged_nlp(w, "truncated"), "the NLP library cut in half",
+                       "named, rebuilt; the solve as before"),
+    "nlp-altered": F(lambda w: damaged_nlp(w, "altered"), "one byte of the NLP library flipped",
+                     "named, rebuilt; the solve as before"),
+    "out-suffix": F(solve_out_suffixes, "solve --out with and without .npz",
+                    "the file at the path given, nothing else"),
+    "jstar-corrupt": F(corrupt_jstar, "a single-path J* entry of a cache truncated",
+                       "named; flagged without solving, re-solved to the same J*"),
+    "kernel-compile-killed": F(lambda w: killed_compile(w, "kernel"),
+                               "kill -9 while the kernel compiles", "no compiler left, rebuilt"),
+    "nlp-compile-killed": F(lambda w: killed_compile(w, "nlp"), "kill -9 while the NLP compiles",
+                            "no compiler left, rebuilt"),
+    "solve-killed": F(killed_solve, "kill -9 of a solve", "nothing half-written, re-solved"),
+    "no-solve": F(no_solve_compiles_nothing, "a cached-only J* lookup on an empty cache",
+                  "None, nothing compiled"),
+    "auto-backend": F(auto_backend_fallback, "backend=auto with no working compiler",
+                      "the reference backend, said so"),
+    "stale-key": F(R.stale_key, "an edit of steady.py's code, then of its docstring",
+                   "the code edit re-keys, the docstring does not"),
+    **TRAINING_FAULTS,
+    **R.FAULTS,
+}  # fmt: skip
 
 
 def run(name: str) -> Row:
     """Run one fault in a scratch folder of its own."""
     with scratch() as work:
         t0 = time.perf_counter()
-        row = FAULTS[name](work)
+        fault = FAULTS[name]
+        row = fault.run(work)
         row.seconds = time.perf_counter() - t0
+        row.injected, row.expected = fault.injected, fault.expected
         return row
-
-
-def table(rows: list[Row]) -> str:
-    lines = ["| fault | survived | data lost | what happened |", "|---|---|---:|---|"]
-    lines += [
-        f"| {r.fault} | {'yes' if r.survived else 'NO'} | {r.data_lost} | {r.note} |" for r in rows
-    ]
-    return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -486,7 +467,7 @@ def main(argv: list[str] | None = None) -> int:
         from gearshift_env.infra.files import write_json
 
         write_json(args.out, [asdict(r) for r in rows])
-    return 0 if all(r.survived and r.data_lost == 0 for r in rows) else 1
+    return 0 if all(r.survived and r.data_lost == r.silent == 0 for r in rows) else 1
 
 
 if __name__ == "__main__":

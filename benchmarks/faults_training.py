@@ -8,7 +8,7 @@ import subprocess
 import time
 from pathlib import Path
 
-from fault_kit import PYTHON, ROOT, Row, damage, env_for, py
+from fault_kit import PYTHON, ROOT, Fault, Row, damage, env_for, py
 
 TRAIN = [
     "train",
@@ -100,3 +100,13 @@ def killed_trainer(work: Path) -> Row:
         0,
         f"card: {after.get('status')}, wall time {after.get('wall_time_s', 0):.0f} s",
     )
+
+
+TRAINING_FAULTS: dict[str, Fault] = {
+    "two-trainers": Fault(two_trainers, "a second train on a folder in use",
+                          "refused, the first run untouched"),
+    "checkpoint-corrupt": Fault(corrupt_checkpoint, "the newest checkpoint truncated",
+                                "named, the older one resumed"),
+    "trainer-killed": Fault(killed_trainer, "kill -9 of train mid-run",
+                            "resume to the end, the session booked as killed"),
+}  # fmt: skip
