@@ -15,7 +15,6 @@ import shutil
 import signal
 import subprocess
 import time
-import warnings
 import zipfile
 from pathlib import Path
 
@@ -309,29 +308,40 @@ def inputs(work: Path) -> Row:
     )
 
 
+_ENV_INPUTS = """
+import json, warnings
+import gymnasium as gym, numpy as np
+import gearshift_env
+
+def accepted(**scenario):
+    try:
+        gym.make("Gearshift-v0", scenario=scenario).reset(seed=0)
+    except ValueError:
+        return False
+    return True
+
+results = {
+    "m_veh=np.int64(40000)": accepted(m_veh=np.int64(40000)),
+    "m_veh=np.float32(40000)": accepted(m_veh=np.float32(40000)),
+    "m_veh=True": not accepted(m_veh=True),
+    "backlash_deg=720": not accepted(backlash_deg=720),
+}
+with warnings.catch_warnings(record=True) as caught:
+    warnings.simplefilter("always")
+    gym.make("Gearshift-v0", dt=0.003).reset(seed=0)
+results["dt=0.003 warns"] = any("reference" in str(w.message) for w in caught)
+print(json.dumps(results))
+"""
+
+
 def _env_inputs() -> dict[str, bool]:
-    import gymnasium as gym
-
-    import gearshift_env  # noqa: F401
-
-    def accepted(**scenario: object) -> bool:
-        try:
-            gym.make("Gearshift-v0", scenario=scenario).reset(seed=0)
-        except ValueError:
-            return False
-        return True
-
-    results = {
-        "m_veh=np.int64(40000)": accepted(m_veh=np.int64(40000)),
-        "m_veh=np.float32(40000)": accepted(m_veh=np.float32(40000)),
-        "m_veh=True": not accepted(m_veh=True),
-        "backlash_deg=720": not accepted(backlash_deg=720),
-    }
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        gym.make("Gearshift-v0", dt=0.003).reset(seed=0)
-    results["dt=0.003 warns"] = any("reference" in str(w.message) for w in caught)
-    return results
+    """The env's inputs, in a fresh process (the slow-backend warning is said once a process)."""
+    done = subprocess.run(
+        [PYTHON, "-c", _ENV_INPUTS], cwd=ROOT, env=_env(), capture_output=True, text=True
+    )
+    if done.returncode != 0:
+        return {"env inputs ran": False}
+    return {k: bool(v) for k, v in json.loads(done.stdout.strip().splitlines()[-1]).items()}
 
 
 def another_solver(work: Path) -> Row:
