@@ -14,8 +14,9 @@ compressed one for the huge penalties of failed shifts, which would otherwise do
 learner's value scale. ``"scaled"`` keeps the ranking of costs instead: each step's cost
 clipped at ``REWARD_CLIP``, an extra ``FAILURE_PENALTY`` when the shift fails (the env charges a
 failure 100, less than a completed but poor shift costs, so a learner may prefer to fail early),
-divided by ``REWARD_SCALE``. The env, ``info["shift"]["J"]`` and every evaluation keep the true
-cost.
+divided by ``REWARD_SCALE``. Both transform the true cost, so the env pays it (``reward="cost"``);
+without a transform the learner gets the env's own reward (by default ``"ranked"``:
+``gearshift_env.reward``). ``info["shift"]["J"]`` and every evaluation keep the true cost.
 """
 
 from __future__ import annotations
@@ -66,6 +67,12 @@ class GearshiftSb3VecEnv(VecEnv):
         if reward_transform not in REWARD_TRANSFORMS:
             raise ValueError(f"invalid reward_transform {reward_transform!r}: {REWARD_TRANSFORMS}")
         self.reward_transform = reward_transform
+        # a transform of the true cost: the env pays the cost
+        if reward_transform is not None and kwargs.setdefault("reward", "cost") != "cost":
+            raise ValueError(
+                f"reward_transform {reward_transform!r} transforms the cost: reward='cost', "
+                f"not {kwargs['reward']!r}"
+            )
         self.venv = gym.make_vec(
             env_id,
             num_envs,

@@ -35,6 +35,7 @@ class LearningReward(gym.Wrapper):
             raise ValueError(f"invalid transform = {transform!r}: 'scaled' or 'symlog'")
         super().__init__(env)
         self.transform = transform
+        env.unwrapped.reward = "cost"  # type: ignore[attr-defined]  # what the transform reads
 
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
         obs, reward, terminated, truncated, info = self.env.step(action)

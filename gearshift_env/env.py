@@ -20,6 +20,7 @@ from .model.scenario import Scenario, family_default, scenario_from
 from .model.schedule import DT, Schedule
 from .observation import N_OBS, OBS_LIMIT, control_box, observation
 from .ops import FLOAT
+from .reward import check_reward, ranked_reward
 from .simulator import Simulator
 
 RANDOM_RANGES: dict[str, tuple[float, float]] = {  # the up-shift's (the paper's family)
@@ -114,9 +115,13 @@ class GearshiftEnv(gym.Env[np.ndarray, np.ndarray]):
     (final engine speed, wheel speed, i_g1, i_g2, beta, vehicle mass, grade), all clipped.
 
     ## Rewards
-    Minus the increment of the episode cost J = w_jerk Jerk + w_fuel m_fuel[g] + w_time t +
-    w_boundary sum(miss/tol)^2 + w_path integral(path violation) + w_failure [failed],
-    ``gearshift_env.model.cost``, the OCP's objective too. Defaults: the jerk + fuel problem.
+    From the episode cost J = w_jerk Jerk + w_fuel m_fuel[g] + w_time t + w_boundary
+    sum(miss/tol)^2 + w_path integral(path violation) + w_failure [failed],
+    ``gearshift_env.model.cost``, the OCP's objective too (defaults: the jerk + fuel problem).
+    ``reward="ranked"`` (default): the decrease of J / (J + w_failure), so that a completed
+    shift returns -J / (J + w_failure) and a failed one -(1 + the share of the schedule left),
+    always less; ``reward="cost"``: minus the increment of J (``gearshift_env.reward``).
+    ``info["shift"]["J"]`` is J either way.
 
     ``info`` also reports ``"limited"``: which applied controls a limiter changed this step.
 
@@ -131,7 +136,8 @@ class GearshiftEnv(gym.Env[np.ndarray, np.ndarray]):
     ``dt`` [s], ``h_max``, ``h_lash`` [s] (RK4 substeps, see ``model.integrate.substeps``),
     ``randomize`` (bool: the family's ``FAMILY_RANGES``, or {field: (lo, hi)}),
     ``render_mode="rgb_array"``, ``backend`` (``"auto"``: the compiled step of ``kernel`` where
-    it applies, else the Python reference; ``"compiled"``; ``"reference"``).
+    it applies, else the Python reference; ``"compiled"``; ``"reference"``), ``reward``
+    (``"ranked"`` or ``"cost"``, above).
 
     ``gym.make_vec(id, num_envs=N, vectorization_mode="vector_entry_point")`` gives the natively
     batched ``vector.GearshiftVectorEnv`` (fixed timing).
@@ -156,10 +162,12 @@ class GearshiftEnv(gym.Env[np.ndarray, np.ndarray]):
         randomize: bool | dict[str, tuple[float, float]] = False,
         render_mode: str | None = None,
         backend: str = "auto",
+        reward: str = "ranked",
     ) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"invalid render_mode = {render_mode!r}: None or 'rgb_array'")
         self.render_mode = render_mode
+        self.reward = check_reward(reward)
         self.params = (
             params if isinstance(params, Params) else replace_nested(Params(), params or {})
         )
@@ -201,6 +209,7 @@ class GearshiftEnv(gym.Env[np.ndarray, np.ndarray]):
         self.action_space = spaces.Box(-1.0, 1.0, (S.N_U,), np.float32)
         self.observation_space = spaces.Box(-OBS_LIMIT, OBS_LIMIT, (N_OBS,), np.float32)
         self._history: list[tuple[float, int, list[float], list[float]]] = []
+        self._cost = 0.0  # J so far
 
     # -- Gymnasium API -------------------------------------------------------------------
     def reset(
@@ -221,6 +230,7 @@ class GearshiftEnv(gym.Env[np.ndarray, np.ndarray]):
         else:
             self.sim.reset()
         self._history = []
+        self._cost = 0.0
         self._record()
         return self._obs(), self._info(None)
 
@@ -236,6 +246,7 @@ class GearshiftEnv(gym.Env[np.ndarray, np.ndarray]):
         sim = self.sim
         if sim.state.done:
             raise RuntimeError("step() after the episode ended; call reset()")
+        t_before = sim.state.t
         report = sim.step_action(values)
         if self.render_mode is not None:
             self._record()
@@ -245,7 +256,15 @@ class GearshiftEnv(gym.Env[np.ndarray, np.ndarray]):
         if terminated or truncated:
             info["shift"] = sim.summary()
         obs = self._obs() if report.obs is None else np.array(report.obs, np.float32)
-        return obs, -report.cost, terminated, truncated, info
+        reward = -report.cost
+        if self.reward == "ranked":
+            failed = truncated or (terminated and sim.state.failure is not None)
+            left = (self._t_end - t_before) / self._t_end
+            reward = float(
+                ranked_reward(self._cost, report.cost, failed, left, self.weights.failure)
+            )
+        self._cost += report.cost
+        return obs, reward, terminated, truncated, info
 
     def render(self) -> np.ndarray | None:
         """An RGB picture of the shift so far (``render_mode="rgb_array"``)."""

@@ -36,6 +36,7 @@ from .model.phases import LABELS
 from .model.scenario import Scenario, scenario_numbers, scenario_of
 from .observation import N_OBS, observation
 from .ops import FLOAT
+from .reward import ranked_reward
 from .simulator import Simulator, whole_step_phase_ends
 
 _LABELS = np.array(LABELS, dtype=object)
@@ -194,6 +195,7 @@ class GearshiftVectorEnv(VectorEnv):
         quantity). Returns the rewards, the terminations and the step's jerk, fuel, path
         violation and limiter flags."""
         cin, out = self._cols_in, self._cols_out
+        t_before = cin[IN["t"].start].copy()
         o = compiled_step(
             out,
             cin[IN["t"].start],
@@ -219,6 +221,10 @@ class GearshiftVectorEnv(VectorEnv):
         np.copyto(self._obs, obs, where=o.finite[:, None])
         for i in np.flatnonzero(active & ~o.finite):  # the old state, the new controls
             self._obs[i] = self._observe(int(i))
+        reward = -o.cost
+        if self.template.reward == "ranked":
+            left = (self.schedule.total - t_before) / self.schedule.total
+            reward = ranked_reward(self._totals[:, 0], o.cost, o.failed, left, self.weights.failure)
         self._totals += np.stack([o.cost, o.jerk, o.fuel], axis=1)
         step_info = {
             "jerk": o.jerk,
@@ -226,7 +232,7 @@ class GearshiftVectorEnv(VectorEnv):
             "cost": o.violation,
             "limited": active[:, None] & (out[OUT["limited"]].T > 0),
         }
-        return -o.cost, o.failed | o.success, step_info
+        return reward, o.failed | o.success, step_info
 
     def _observe(self, i: int) -> list[float]:
         """Env ``i``'s observation computed in Python (the rare states the kernel did not see)."""

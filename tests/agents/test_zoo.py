@@ -29,7 +29,7 @@ def test_train_defaults_are_the_hyperparameter_files():
 
 
 def test_the_learner_sees_the_scaled_cost_and_the_env_keeps_the_true_one():
-    raw = gym.make("Gearshift-v0")
+    raw = gym.make("Gearshift-v0", reward="cost")  # the true cost, which the wrapper transforms
     wrapped = LearningReward(gym.make("Gearshift-v0"))
     raw.reset(seed=0)
     wrapped.reset(seed=0)

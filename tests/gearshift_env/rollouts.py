@@ -1,5 +1,6 @@
 """The env's trajectories on fixed inputs, recorded in ``data/rollouts.npz`` beside this file:
-what a change of the step's code must keep to 1e-12 (``test_env.py`` replays them). A change
+what a change of the step's code must keep to 1e-12 (``test_env.py`` replays them), with the
+rewards as the cost's increments (``reward="cost"``). A change
 that means to move them records them again: ``python -m tests.gearshift_env.rollouts``."""
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ OUT = Path(__file__).resolve().parent / "data" / "rollouts.npz"
 
 def single(env_id: str, seed: int, steps: int, **kwargs: object) -> dict[str, np.ndarray]:
     """A single env driven by seeded random actions (reset when an episode ends)."""
-    env = gym.make(env_id, **kwargs)
+    env = gym.make(env_id, reward="cost", **kwargs)
     rng = np.random.default_rng(seed)
     obs, _ = env.reset(seed=seed)
     rows, rewards, ends, js = [obs], [], [], []
@@ -42,7 +43,7 @@ def heuristic(env_id: str, **kwargs: object) -> dict[str, np.ndarray]:
     """A whole shift of the heuristic controller (every phase ended), and its actions."""
     from baselines.heuristic import HeuristicPolicy
 
-    env = gym.make(env_id, **kwargs)
+    env = gym.make(env_id, reward="cost", **kwargs)
     policy = HeuristicPolicy(env)
     obs, info = env.reset(seed=0)
     rows, rewards, actions = [obs], [], []
@@ -64,7 +65,7 @@ def heuristic(env_id: str, **kwargs: object) -> dict[str, np.ndarray]:
 
 def vector_replay(actions: np.ndarray, n: int) -> dict[str, np.ndarray]:
     """The batched env with every env replaying the same actions."""
-    env = gym.make_vec("Gearshift-v0", n, vectorization_mode="vector_entry_point")
+    env = gym.make_vec("Gearshift-v0", n, vectorization_mode="vector_entry_point", reward="cost")
     obs, _ = env.reset(seed=0)
     rows, rewards = [obs], []
     for a in actions:
@@ -76,7 +77,9 @@ def vector_replay(actions: np.ndarray, n: int) -> dict[str, np.ndarray]:
 
 def vector(n: int, seed: int, steps: int, **kwargs: object) -> dict[str, np.ndarray]:
     """The batched env driven by seeded random actions."""
-    env = gym.make_vec("Gearshift-v0", n, vectorization_mode="vector_entry_point", **kwargs)
+    env = gym.make_vec(
+        "Gearshift-v0", n, vectorization_mode="vector_entry_point", reward="cost", **kwargs
+    )
     rng = np.random.default_rng(seed)
     obs, _ = env.reset(seed=seed)
     rows, rewards, ends = [obs], [], []
