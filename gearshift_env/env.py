@@ -11,6 +11,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from .decisions import check_every, decision_commands, start_action
 from .model import state as S
 from .model.cost import MIN_TIME, Weights
 from .model.integrate import H_LASH, H_MAX
@@ -137,7 +138,9 @@ class GearshiftEnv(gym.Env[np.ndarray, np.ndarray]):
     ``randomize`` (bool: the family's ``FAMILY_RANGES``, or {field: (lo, hi)}),
     ``render_mode="rgb_array"``, ``backend`` (``"auto"``: the compiled step of ``kernel`` where
     it applies, else the Python reference; ``"compiled"``; ``"reference"``), ``reward``
-    (``"ranked"`` or ``"cost"``, above).
+    (``"ranked"`` or ``"cost"``, above), ``decision_every`` (k: one action per k steps of dt,
+    its command ramped linearly from the previous action's over them, the rewards summed;
+    ``gearshift_env.decisions``).
 
     ``gym.make_vec(id, num_envs=N, vectorization_mode="vector_entry_point")`` gives the natively
     batched ``vector.GearshiftVectorEnv`` (fixed timing).
@@ -163,11 +166,13 @@ class GearshiftEnv(gym.Env[np.ndarray, np.ndarray]):
         render_mode: str | None = None,
         backend: str = "auto",
         reward: str = "ranked",
+        decision_every: int = 1,
     ) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"invalid render_mode = {render_mode!r}: None or 'rgb_array'")
         self.render_mode = render_mode
         self.reward = check_reward(reward)
+        self.decision_every = check_every(decision_every)
         self.params = (
             params if isinstance(params, Params) else replace_nested(Params(), params or {})
         )
@@ -210,6 +215,7 @@ class GearshiftEnv(gym.Env[np.ndarray, np.ndarray]):
         self.observation_space = spaces.Box(-OBS_LIMIT, OBS_LIMIT, (N_OBS,), np.float32)
         self._history: list[tuple[float, int, list[float], list[float]]] = []
         self._cost = 0.0  # J so far
+        self._command = start_action(self.sim.state.u, self._box)  # the last decision's
 
     # -- Gymnasium API -------------------------------------------------------------------
     def reset(
@@ -231,11 +237,12 @@ class GearshiftEnv(gym.Env[np.ndarray, np.ndarray]):
             self.sim.reset()
         self._history = []
         self._cost = 0.0
+        self._command = start_action(self.sim.state.u, self._box)
         self._record()
         return self._obs(), self._info(None)
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        """Apply one command for dt seconds."""
+        """Apply one command for dt seconds (with ``decision_every`` k: for k dt, ramped)."""
         if type(action) is not np.ndarray or action.shape != (S.N_U,):  # the fast case first
             action = np.asarray(action, dtype=np.float64)
             if action.shape != (S.N_U,):
@@ -243,9 +250,23 @@ class GearshiftEnv(gym.Env[np.ndarray, np.ndarray]):
         values = action.tolist()
         if not all(map(math.isfinite, values)):
             raise ValueError(f"action must be finite, got {values}")
-        sim = self.sim
-        if sim.state.done:
+        if self.sim.state.done:
             raise RuntimeError("step() after the episode ended; call reset()")
+        if self.decision_every == 1:
+            return self._step(values)
+        total, sums = 0.0, {"jerk": 0.0, "fuel": 0.0}
+        for command in decision_commands(self._command, values, self.decision_every):
+            obs, reward, terminated, truncated, info = self._step(command.tolist())
+            total += reward
+            sums = {k: v + info[k] for k, v in sums.items()}
+            if terminated or truncated:
+                break
+        self._command = np.clip(np.asarray(values), -1.0, 1.0)
+        return obs, total, terminated, truncated, {**info, **sums}
+
+    def _step(self, values: list[float]) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        """One step of dt."""
+        sim = self.sim
         t_before = sim.state.t
         report = sim.step_action(values)
         if self.render_mode is not None:

@@ -28,13 +28,14 @@ import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from .decisions import decision_commands, start_action
 from .env import GearshiftEnv, draw_feasible, observe
 from .episode import ARRAYS, REASONS, compiled_step, completion
 from .kernel import IN, N_DYNAMIC, N_IN, N_OUT, OUT, WEIGHT_FIELDS, observation_rows, step_kernel
 from .model import state as S
 from .model.phases import LABELS
 from .model.scenario import Scenario, scenario_numbers, scenario_of
-from .observation import N_OBS, observation
+from .observation import N_OBS, control_box, observation
 from .ops import FLOAT
 from .reward import ranked_reward
 from .simulator import Simulator, whole_step_phase_ends
@@ -104,6 +105,8 @@ class GearshiftVectorEnv(VectorEnv):
         self._totals = np.zeros((n, 3))  # J, jerk, fuel of the episode
         self._within = np.ones(n, bool)
         self._reason = np.zeros(n, np.int64)
+        self._box = control_box(self.params)
+        self._command = np.zeros((n, S.N_U))  # each env's last decision (the ramps' start)
 
     # -- scenarios -----------------------------------------------------------------------
     def _build_pool(self, size: int, seed: int) -> dict[str, np.ndarray]:
@@ -161,12 +164,9 @@ class GearshiftVectorEnv(VectorEnv):
             raise ValueError(f"actions must have shape ({self.num_envs}, 3), got {a.shape}")
         if not np.all(np.isfinite(a)):
             raise ValueError("actions must be finite")
-        rows = self._rows_in
         resetting = self._needs_reset.copy()
         active = ~resetting
-        rows[:, IN["action"]] = a
-        self.kernel.step_batch(np.where(active, self._phase, -1), self._cols_in, self._cols_out)
-        reward, terminated, step_info = self._advance(active)
+        reward, terminated, step_info = self._decide(a, active)
         truncated = np.zeros(self.num_envs, bool)  # the fixed schedule always ends the shift
         if self.autoreset_mode == AutoresetMode.NEXT_STEP:
             self._reset(resetting)
@@ -189,6 +189,32 @@ class GearshiftVectorEnv(VectorEnv):
         return self._obs.astype(np.float32), reward, terminated, truncated, info
 
     # -- the rules of a step, over arrays ------------------------------------------------
+    def _decide(
+        self, actions: np.ndarray, active: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
+        """One decision of the active envs: ``decision_every`` kernel steps of the ramped
+        commands (``gearshift_env.decisions``); an env whose shift ends within it steps no
+        further. The rewards, jerk and fuel summed; the last step's violation and flags."""
+        every, rows = self.template.decision_every, self._rows_in
+        if every == 1:
+            rows[:, IN["action"]] = actions
+            self.kernel.step_batch(np.where(active, self._phase, -1), self._cols_in, self._cols_out)
+            return self._advance(active)
+        going, ended = active.copy(), np.zeros(self.num_envs, bool)
+        reward = np.zeros(self.num_envs)
+        sums = {"jerk": np.zeros(self.num_envs), "fuel": np.zeros(self.num_envs)}
+        for command in decision_commands(self._command, actions, every):
+            rows[:, IN["action"]] = command
+            self.kernel.step_batch(np.where(going, self._phase, -1), self._cols_in, self._cols_out)
+            r, done, step_info = self._advance(going)
+            reward += np.where(going, r, 0.0)
+            for k in sums:
+                sums[k] += np.where(going, step_info[k], 0.0)
+            ended |= done & going
+            going &= ~done
+        np.copyto(self._command, np.clip(actions, -1.0, 1.0), where=active[:, None])
+        return reward, ended, {**step_info, **sums}
+
     def _advance(self, active: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
         """Book the kernel's step of the active envs by ``episode.compiled_step``'s rules (the
         single env's), on the kernel's column layout (one contiguous row of n envs per
@@ -262,6 +288,7 @@ class GearshiftVectorEnv(VectorEnv):
         rows[mask, IN["u"]] = self._pool["u"][member]
         rows[mask, IN["scenario"]] = self._pool["scenario"][member]
         self._phase[mask] = 0
+        self._command[mask] = start_action(self._pool["u"][member], self._box)
         self._obs[mask] = self._pool["obs"][member]
         self._totals[mask] = 0.0
         self._within[mask] = True

@@ -1,0 +1,33 @@
+"""The decision rate: one action held over several env steps, once for the single env and the
+batched one (``decision_every``)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+__all__ = ["check_every", "decision_commands", "start_action"]
+
+
+def check_every(every: Any) -> int:
+    """A decision interval in env steps: an int >= 1, else a ``ValueError``."""
+    if isinstance(every, bool) or not isinstance(every, int | np.integer) or every < 1:
+        raise ValueError(f"invalid decision_every = {every!r}: an int >= 1")
+    return int(every)
+
+
+def decision_commands(previous: Any, action: Any, every: int) -> list[Any]:
+    """The ``every`` per-step commands of one decision: the action clipped to [-1, 1], ramped
+    linearly from the previous decision's (numbers or arrays over envs; the last is the
+    action), so that with the first-order hold inside each step the applied control ramps
+    over the decision's ``every`` steps."""
+    target = np.clip(np.asarray(action, np.float64), -1.0, 1.0)
+    return [previous + (target - previous) * (i / every) for i in range(1, every + 1)]
+
+
+def start_action(u: Any, box: tuple[tuple[float, ...], tuple[float, ...]]) -> np.ndarray:
+    """The action of the applied controls ``u`` ((3,) or (n, 3)) at an episode's start: where
+    its first decision ramps from."""
+    lo, hi = np.asarray(box[0]), np.asarray(box[1])
+    return np.clip(2.0 * (np.asarray(u, np.float64) - lo) / (hi - lo) - 1.0, -1.0, 1.0)
