@@ -7,6 +7,8 @@ from typing import Any
 
 import numpy as np
 
+from .observation import action_of
+
 __all__ = ["check_every", "decision_commands", "start_action"]
 
 
@@ -28,6 +30,7 @@ def decision_commands(previous: Any, action: Any, every: int) -> list[Any]:
 
 def start_action(u: Any, box: tuple[tuple[float, ...], tuple[float, ...]]) -> np.ndarray:
     """The action of the applied controls ``u`` ((3,) or (n, 3)) at an episode's start: where
-    its first decision ramps from."""
-    lo, hi = np.asarray(box[0]), np.asarray(box[1])
-    return np.clip(2.0 * (np.asarray(u, np.float64) - lo) / (hi - lo) - 1.0, -1.0, 1.0)
+    its first decision ramps from (``observation.action_of``, clipped to [-1, 1])."""
+    rows = np.atleast_2d(np.asarray(u, np.float64))
+    actions = np.clip([action_of(row, box) for row in rows], -1.0, 1.0)
+    return actions.reshape(np.shape(u))
