@@ -21,7 +21,7 @@ from .model.scenario import Scenario, family_default, scenario_from
 from .model.schedule import DT, Schedule
 from .observation import N_OBS, OBS_LIMIT, control_box, observation
 from .ops import FLOAT
-from .reward import check_reward, ranked_reward
+from .reward import check_gamma, check_reward, potential, ranked_reward, shaping
 from .simulator import Simulator
 
 RANDOM_RANGES: dict[str, tuple[float, float]] = {  # the up-shift's (the paper's family)
@@ -119,10 +119,11 @@ class GearshiftEnv(gym.Env[np.ndarray, np.ndarray]):
     From the episode cost J = w_jerk Jerk + w_fuel m_fuel[g] + w_time t + w_boundary
     sum(miss/tol)^2 + w_path integral(path violation) + w_failure [failed],
     ``gearshift_env.model.cost``, the OCP's objective too (defaults: the jerk + fuel problem).
-    ``reward="ranked"`` (default): the decrease of J / (J + w_failure), so that a completed
-    shift returns -J / (J + w_failure) and a failed one -(1 + the share of the schedule left),
-    always less; ``reward="cost"``: minus the increment of J (``gearshift_env.reward``).
-    ``info["shift"]["J"]`` is J either way.
+    ``reward="ranked"`` (default): the decrease of squash(J), increasing onto [0, 1), so that a
+    completed shift returns -squash(J) and a failed one -(1 + the share of the schedule left),
+    always less; ``reward="shaped"``: ranked plus potential-based shaping with the learner's
+    discount ``gamma`` (the optimal policy unchanged); ``reward="cost"``: minus the increment of
+    J (``gearshift_env.reward``). ``info["shift"]["J"]`` is J in every case.
 
     ``info`` also reports ``"limited"``: which applied controls a limiter changed this step.
 
@@ -138,7 +139,8 @@ class GearshiftEnv(gym.Env[np.ndarray, np.ndarray]):
     ``randomize`` (bool: the family's ``FAMILY_RANGES``, or {field: (lo, hi)}),
     ``render_mode="rgb_array"``, ``backend`` (``"auto"``: the compiled step of ``kernel`` where
     it applies, else the Python reference; ``"compiled"``; ``"reference"``), ``reward``
-    (``"ranked"`` or ``"cost"``, above), ``decision_every`` (k: one action per k steps of dt,
+    (``"ranked"``, ``"shaped"`` or ``"cost"``, above), ``gamma`` (the discount the shaped reward
+    assumes, in (0, 1]), ``decision_every`` (k: one action per k steps of dt,
     its command ramped linearly from the previous action's over them, the rewards summed;
     ``gearshift_env.decisions``).
 
@@ -167,11 +169,13 @@ class GearshiftEnv(gym.Env[np.ndarray, np.ndarray]):
         backend: str = "auto",
         reward: str = "ranked",
         decision_every: int = 1,
+        gamma: float = 0.999,
     ) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"invalid render_mode = {render_mode!r}: None or 'rgb_array'")
         self.render_mode = render_mode
         self.reward = check_reward(reward)
+        self.gamma = check_gamma(gamma)
         self.decision_every = check_every(decision_every)
         self.params = (
             params if isinstance(params, Params) else replace_nested(Params(), params or {})
@@ -216,6 +220,7 @@ class GearshiftEnv(gym.Env[np.ndarray, np.ndarray]):
         self._history: list[tuple[float, int, list[float], list[float]]] = []
         self._cost = 0.0  # J so far
         self._command = start_action(self.sim.state.u, self._box)  # the last decision's
+        self._phi = 0.0  # the shaped reward's potential at the current state
 
     # -- Gymnasium API -------------------------------------------------------------------
     def reset(
@@ -238,6 +243,7 @@ class GearshiftEnv(gym.Env[np.ndarray, np.ndarray]):
         self._history = []
         self._cost = 0.0
         self._command = start_action(self.sim.state.u, self._box)
+        self._phi = self._potential(ended=False) if self.reward == "shaped" else 0.0
         self._record()
         return self._obs(), self._info(None)
 
@@ -252,8 +258,17 @@ class GearshiftEnv(gym.Env[np.ndarray, np.ndarray]):
             raise ValueError(f"action must be finite, got {values}")
         if self.sim.state.done:
             raise RuntimeError("step() after the episode ended; call reset()")
-        if self.decision_every == 1:
-            return self._step(values)
+        result = self._step(values) if self.decision_every == 1 else self._decide(values)
+        if self.reward != "shaped":
+            return result
+        obs, reward, terminated, truncated, info = result
+        phi = self._potential(ended=terminated or truncated)
+        reward += float(shaping(self._phi, phi, self.gamma))
+        self._phi = phi
+        return obs, reward, terminated, truncated, info
+
+    def _decide(self, values: list[float]) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        """One decision of ``decision_every`` steps, its command ramped (``decisions``)."""
         total, sums = 0.0, {"jerk": 0.0, "fuel": 0.0}
         for command in decision_commands(self._command, values, self.decision_every):
             obs, reward, terminated, truncated, info = self._step(command.tolist())
@@ -278,7 +293,7 @@ class GearshiftEnv(gym.Env[np.ndarray, np.ndarray]):
             info["shift"] = sim.summary()
         obs = self._obs() if report.obs is None else np.array(report.obs, np.float32)
         reward = -report.cost
-        if self.reward == "ranked":
+        if self.reward != "cost":  # ranked, or ranked and shaped (in step)
             failed = truncated or (terminated and sim.state.failure is not None)
             left = (self._t_end - t_before) / self._t_end
             reward = float(
@@ -311,6 +326,11 @@ class GearshiftEnv(gym.Env[np.ndarray, np.ndarray]):
     def _sample_simulator(self) -> Simulator:
         """A simulator of a scenario drawn from the randomisation ranges (feasible ones only)."""
         return draw_feasible(self.np_random, self.randomize, self.base_scenario, self._simulator)
+
+    def _potential(self, ended: bool) -> float:
+        """Phi of the shaped reward at the current state (``reward.potential``)."""
+        pending = 0.0 if ended else self.sim.pending_penalty()
+        return float(potential(self._cost, pending, ended, self.weights.failure))
 
     def _record(self) -> None:
         st = self.sim.state

@@ -116,6 +116,19 @@ def score_phase_end(
     return PhaseEnd(np.asarray(boundary_cost(scaled, w)), within, failure)
 
 
+def pending_penalty(residuals: np.ndarray, phase: np.ndarray, w: Weights, form: Form) -> Any:
+    """The boundary penalty each env's current phase would cost if it ended now
+    (``score_phase_end``): ``residuals`` (MAX_CONDITIONS, n), padded as ``kernel.OUT``'s, of
+    the phase ``phase`` (n,) each env is in."""
+    penalty = np.zeros(np.shape(phase))
+    for k, spec in enumerate(PHASES):
+        at = phase == k
+        if at.any():
+            end = score_phase_end(spec, residuals[: len(spec.end_conditions)], w, form)
+            penalty = np.where(at, end.penalty, penalty)
+    return penalty
+
+
 def state_check_failure(margins: np.ndarray) -> np.ndarray:
     """Failure codes of the state checks (margins of shape (checks, n), > 0: failed; the first
     failed check names the reason), 0 where every check holds."""

@@ -7,7 +7,8 @@ the RK4 substeps with first-order-hold controls (``integrate.rk4_interval``, sub
 ``integrate.substeps``), the running cost (``cost.running_cost``), the path constraints at the
 step end (``constraints.path_constraints``), which controls a limiter changed
 (``actuators.limited_flags``), the phase's end-condition residuals at the step end, the state
-map into the next phase (``phases.enter``), the state checks (``constraints.STATE_CHECKS``) and
+map into the next phase (``phases.enter``) and the next phase's residuals there (the shaped
+reward's potential, ``reward.potential``), the state checks (``constraints.STATE_CHECKS``) and
 the observation (``observation.observation``) for both outcomes of the step.
 Whether the phase ends, what the residuals cost and the bookkeeping stay in ``Simulator``.
 
@@ -44,8 +45,8 @@ from .model.constraints import STATE_CHECKS, path_constraints
 from .model.cost import running_cost
 from .model.integrate import rk4_interval, substeps
 from .model.params import Params
-from .model.phases import PHASES, enter, rhs
-from .model.scenario import NUMERIC_FIELDS, Form, scenario_of
+from .model.phases import PHASES, PhaseSpec, enter, rhs
+from .model.scenario import NUMERIC_FIELDS, Form, Scenario, scenario_of
 from .observation import N_OBS, command, control_box, observation
 
 WEIGHT_FIELDS = ("jerk", "fuel", "time")
@@ -82,6 +83,7 @@ OUT, N_OUT = _layout(
     ("violation", 1),  # sum of the positive parts of the scaled path constraints
     ("limited", S.N_U),  # 1.0 where a limiter changed the command
     ("residuals", MAX_CONDITIONS),  # end conditions of the phase at the step end (padded)
+    ("residuals_next", MAX_CONDITIONS),  # the next phase's at z_next (the shaped reward's)
     ("margins", len(STATE_CHECKS)),  # > 0: the state check failed
     ("finite", 1),  # sum of the state and the jerk: NaN or inf when anything left the domain
     ("obs", N_OBS),  # observation after the step if the phase goes on
@@ -126,6 +128,12 @@ int gearshift_step_one(long phase, const double* in, double* out) {
 """
 
 
+def _padded(spec: PhaseSpec, z: Any, u: Any, zdot: Any, params: Params, sc: Scenario) -> list[Any]:
+    """The end-condition residuals of ``spec`` at (z, u), padded to ``MAX_CONDITIONS``."""
+    residuals = [c.residual(z, u, zdot, params, sc, CASADI) for c in spec.end_conditions]
+    return residuals + [0.0] * (MAX_CONDITIONS - len(residuals))
+
+
 def phase_function(
     k: int, params: Params, dt: float, h_max: float, h_lash: float, form: Form
 ) -> ca.Function:
@@ -146,9 +154,14 @@ def phase_function(
     fuel = z_end[S.M_FUEL] - z[S.M_FUEL]
     g = path_constraints(z_end, u1, params, sc, CASADI)
     zdot = rhs(spec, z_end, u1, params, sc, CASADI)
-    residuals = [c.residual(z_end, u1, zdot, params, sc, CASADI) for c in spec.end_conditions]
-    residuals += [0.0] * (MAX_CONDITIONS - len(residuals))
-    z_next = enter(PHASES[k + 1], z_end, params, sc, CASADI) if k + 1 < len(PHASES) else z_end
+    residuals = _padded(spec, z_end, u1, zdot, params, sc)
+    if k + 1 < len(PHASES):
+        after = PHASES[k + 1]
+        z_next = enter(after, z_end, params, sc, CASADI)
+        zdot_next = rhs(after, z_next, u1, params, sc, CASADI)
+        residuals_next = _padded(after, z_next, u1, zdot_next, params, sc)
+    else:
+        z_next, residuals_next = z_end, [0.0] * MAX_CONDITIONS
     out = ca.vertcat(
         z_end,
         z_next,
@@ -159,6 +172,7 @@ def phase_function(
         sum(ca.fmax(gi, 0.0) for gi in g),
         *limited_flags(cmd, u1, params, CASADI),
         *residuals,
+        *residuals_next,
         *[margin(z_end, CASADI) for _, margin in STATE_CHECKS],
         ca.sum1(z_end) + jerk,
         *observation(z_end, u1, k, t_phase + dt, t_left, sc, params, CASADI),

@@ -2,28 +2,44 @@
 the batched one.
 
 * ``"ranked"`` (the default): every completed shift earns more than every failed one, from any
-  state, whatever it costs. The reward of a step is the decrease of ``squash(J)`` over it,
-  ``squash(J) = J / (J + w_failure)``, an increasing map of [0, inf) onto [0, 1): a completed
-  shift returns ``-squash(J)`` (in (-1, 0], ordered as J), a failed one ``-(1 + left)``, where
-  ``left`` is the share of the schedule not yet run at the start of the failing step (> 0), so
-  failing later is better, and never as good as completing. The event mode's time limit
-  (truncation) counts as failing. ``w_failure`` sets the scale only (where J resolves), not the
-  ranking; with ``w_failure = 0`` the scale is 1.
+  state, whatever it costs. The reward of a step is the decrease of ``squash(J)`` over it, an
+  increasing map of [0, inf) onto [0, 1) that resolves J on a log scale (``squash``): a
+  completed shift returns ``-squash(J)`` (in (-1, 0], ordered as J), a failed one
+  ``-(1 + left)``, where ``left`` is the share of the schedule not yet run at the start of the
+  failing step (> 0), so failing later is better, and never as good as completing. The event
+  mode's time limit (truncation) counts as failing. ``w_failure`` sets the scale only (where J
+  resolves), not the ranking; with ``w_failure = 0`` the scale is 1.
+* ``"shaped"``: ``"ranked"`` plus potential-based shaping (Ng, Harada and Russell 1999)
+  ``F = gamma Phi(s') - Phi(s)`` with ``gamma`` the learner's discount, which leaves the optimal
+  policy unchanged: the discounted return is the ranked one minus ``Phi(s_0)``, because
+  ``Phi = 0`` once the shift has ended. ``Phi(s) = squash(J) - squash(J + B(s))``, where ``B(s)``
+  is the boundary penalty the current phase's end conditions would cost if the phase ended at
+  ``s`` (their misses over their tolerances, eq. 30): minus the reward the phase end still
+  stands to take, paid step by step as the state nears the conditions.
 * ``"cost"``: minus the increment of J, the paper's cost as it is (a failed shift is charged
   the cost so far and ``w_failure``: failing early can pay; kept for the recorded agents).
 
-``info["shift"]["J"]`` is the paper's cost in either case; agents are ranked by it.
+``info["shift"]["J"]`` is the paper's cost in every case; agents are ranked by it.
 """
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
 
-__all__ = ["REWARDS", "check_reward", "ranked_reward", "squash"]
+__all__ = [
+    "REWARDS",
+    "check_gamma",
+    "check_reward",
+    "potential",
+    "ranked_reward",
+    "shaping",
+    "squash",
+]
 
-REWARDS = ("ranked", "cost")
+REWARDS = ("ranked", "shaped", "cost")
 
 
 def check_reward(reward: Any) -> str:
@@ -33,9 +49,24 @@ def check_reward(reward: Any) -> str:
     return str(reward)
 
 
+def check_gamma(gamma: Any) -> float:
+    """A discount in (0, 1], else a ``ValueError``."""
+    ok = isinstance(gamma, int | float | np.floating) and not isinstance(gamma, bool)
+    if not ok or not math.isfinite(gamma) or not 0.0 < gamma <= 1.0:
+        raise ValueError(f"invalid gamma = {gamma!r}: a number in (0, 1]")
+    return float(gamma)
+
+
+def _scale(failure_weight: float) -> float:
+    return failure_weight if failure_weight > 0 else 1.0
+
+
 def squash(cost: Any, scale: float) -> Any:
-    """``J / (J + scale)``: increasing, 0 at J = 0, below 1 for every finite J."""
-    return cost / (cost + scale)
+    """``L / (1 + L)`` with ``L = ln(1 + J / scale)``: increasing, 0 at J = 0, below 1 for every
+    finite J, and as sensitive to a doubling of J at J = 1e7 as a few per cent of it at the
+    optimum (J / (J + scale) would flatten beyond a few times the scale)."""
+    lg = np.log1p(np.asarray(cost, np.float64) / scale)
+    return lg / (1.0 + lg)
 
 
 def ranked_reward(
@@ -44,7 +75,20 @@ def ranked_reward(
     """The ``"ranked"`` reward of a step (floats, or arrays of n envs): ``cost_before`` is J
     before the step, ``step_cost`` its increment, ``failed`` whether the step fails the shift
     (or truncates it), ``left`` the share of the schedule not run at the step's start."""
-    scale = failure_weight if failure_weight > 0 else 1.0
+    scale = _scale(failure_weight)
     before = squash(cost_before, scale)
     going = before - squash(cost_before + step_cost, scale)
     return np.where(failed, before - 1.0 - left, going)
+
+
+def potential(cost: Any, pending: Any, ended: Any, failure_weight: float) -> Any:
+    """``Phi`` of the ``"shaped"`` reward: ``squash(J) - squash(J + pending)`` (<= 0), with
+    ``pending`` the current phase's boundary penalty at the state; 0 once the shift ended."""
+    scale = _scale(failure_weight)
+    value = squash(cost, scale) - squash(np.asarray(cost) + pending, scale)
+    return np.where(ended, 0.0, value)
+
+
+def shaping(phi_before: Any, phi_after: Any, gamma: float) -> Any:
+    """``F = gamma Phi(s') - Phi(s)``, added to the ranked reward of the decision s -> s'."""
+    return gamma * np.asarray(phi_after) - phi_before

@@ -30,14 +30,14 @@ from gymnasium.vector.utils import batch_space
 
 from .decisions import decision_commands, start_action
 from .env import GearshiftEnv, draw_feasible, observe
-from .episode import ARRAYS, REASONS, compiled_step, completion
+from .episode import ARRAYS, REASONS, compiled_step, completion, pending_penalty
 from .kernel import IN, N_DYNAMIC, N_IN, N_OUT, OUT, WEIGHT_FIELDS, observation_rows, step_kernel
 from .model import state as S
 from .model.phases import LABELS
 from .model.scenario import Scenario, scenario_numbers, scenario_of
 from .observation import N_OBS, control_box, observation
 from .ops import FLOAT
-from .reward import ranked_reward
+from .reward import potential, ranked_reward, shaping
 from .simulator import Simulator, whole_step_phase_ends
 
 _LABELS = np.array(LABELS, dtype=object)
@@ -107,6 +107,13 @@ class GearshiftVectorEnv(VectorEnv):
         self._reason = np.zeros(n, np.int64)
         self._box = control_box(self.params)
         self._command = np.zeros((n, S.N_U))  # each env's last decision (the ramps' start)
+        self._phi = np.zeros(n)  # the shaped reward's potential at each env's state
+        self._advanced = np.zeros(n, bool)  # whether the last kernel step entered a new phase
+
+    @property
+    def decision_every(self) -> int:
+        """Env steps per action (the single env's ``decision_every``)."""
+        return self.template.decision_every
 
     # -- scenarios -----------------------------------------------------------------------
     def _build_pool(self, size: int, seed: int) -> dict[str, np.ndarray]:
@@ -124,6 +131,7 @@ class GearshiftVectorEnv(VectorEnv):
             "z": np.array([s.state.z for s in sims]),
             "u": np.array([s.state.u for s in sims]),
             "obs": np.array([observe(s, self.schedule.total) for s in sims]),
+            "pending": np.array([s.pending_penalty() for s in sims]),
         }
 
     def _sim(self, sc: Scenario) -> Simulator:
@@ -167,6 +175,10 @@ class GearshiftVectorEnv(VectorEnv):
         resetting = self._needs_reset.copy()
         active = ~resetting
         reward, terminated, step_info = self._decide(a, active)
+        if self.template.reward == "shaped":
+            phi = self._potential(terminated)
+            reward = np.where(active, reward + shaping(self._phi, phi, self.template.gamma), reward)
+            np.copyto(self._phi, phi, where=active)
         truncated = np.zeros(self.num_envs, bool)  # the fixed schedule always ends the shift
         if self.autoreset_mode == AutoresetMode.NEXT_STEP:
             self._reset(resetting)
@@ -247,8 +259,9 @@ class GearshiftVectorEnv(VectorEnv):
         np.copyto(self._obs, obs, where=o.finite[:, None])
         for i in np.flatnonzero(active & ~o.finite):  # the old state, the new controls
             self._obs[i] = self._observe(int(i))
+        np.copyto(self._advanced, o.advance, where=active)
         reward = -o.cost
-        if self.template.reward == "ranked":
+        if self.template.reward != "cost":  # ranked, or ranked and shaped (in step)
             left = (self.schedule.total - t_before) / self.schedule.total
             reward = ranked_reward(self._totals[:, 0], o.cost, o.failed, left, self.weights.failure)
         self._totals += np.stack([o.cost, o.jerk, o.fuel], axis=1)
@@ -259,6 +272,15 @@ class GearshiftVectorEnv(VectorEnv):
             "limited": active[:, None] & (out[OUT["limited"]].T > 0),
         }
         return reward, o.failed | o.success, step_info
+
+    def _potential(self, ended: np.ndarray) -> np.ndarray:
+        """Phi of the shaped reward at each env's state (``reward.potential``): the residuals
+        of the kernel's last step, of the phase entered where it entered one."""
+        out = self._cols_out
+        rows = np.where(self._advanced, out[OUT["residuals_next"]], out[OUT["residuals"]])
+        t = self.template
+        pending = pending_penalty(rows, self._phase, self.weights, t.base_scenario.form)
+        return np.asarray(potential(self._totals[:, 0], pending, ended, self.weights.failure))
 
     def _observe(self, i: int) -> list[float]:
         """Env ``i``'s observation computed in Python (the rare states the kernel did not see)."""
@@ -291,6 +313,9 @@ class GearshiftVectorEnv(VectorEnv):
         self._command[mask] = start_action(self._pool["u"][member], self._box)
         self._obs[mask] = self._pool["obs"][member]
         self._totals[mask] = 0.0
+        if self.template.reward == "shaped":
+            pending = self._pool["pending"][member]
+            self._phi[mask] = potential(0.0, pending, False, self.weights.failure)
         self._within[mask] = True
         self._reason[mask] = 0
         self._needs_reset[mask] = False
