@@ -16,8 +16,9 @@ from baselines.heuristic import Gains
 HYPERPARAMS = Path(__file__).resolve().parent / "hyperparams"
 ZOO_ENV = "GearshiftRandom-v0"  # the entry gearshift train reads (the training default)
 # keys of a zoo entry that say how to build the run, not arguments of the algorithm
-ZOO_KEYS = ("n_envs", "n_timesteps", "policy", "normalize", "env_wrapper")
+ZOO_KEYS = ("n_envs", "n_timesteps", "policy", "normalize", "env_wrapper", "env_kwargs", "callback")
 REWARD_TRANSFORMS = (None, "symlog", "scaled")  # what a learner sees (agents.vec_env)
+AUTO = "auto"  # reward_transform: the file's for the whole action, "scaled" for a residual
 BASES = ("heuristic",)  # what a residual learner corrects (agents.residual)
 SCALE = 0.4  # default reach of the residual, in action-range units (the best agents; README)
 EVERY = 10  # default env steps per residual decision
@@ -32,6 +33,31 @@ def zoo_entry(algo: str, env_id: str = ZOO_ENV) -> dict[str, Any]:
     if env_id not in entries:
         raise ValueError(f"{path.name} has no entry for {env_id} (it has {sorted(entries)})")
     return dict(entries[env_id])
+
+
+def wrapper_options(wrappers: Any) -> dict[str, Any]:
+    """The options of the ``agents.zoo.EnvOptions`` in a zoo entry's ``env_wrapper`` list
+    (empty if it names none)."""
+    for wrapper in wrappers or ():
+        if isinstance(wrapper, dict) and "agents.zoo.EnvOptions" in wrapper:
+            return dict(wrapper["agents.zoo.EnvOptions"] or {})
+    return {}
+
+
+def zoo_env_kwargs(algo: str, env_id: str = ZOO_ENV) -> dict[str, Any]:
+    """The env options the entry sets (its ``agents.zoo.EnvOptions`` wrapper)."""
+    return wrapper_options(zoo_entry(algo, env_id).get("env_wrapper"))
+
+
+def zoo_transform(algo: str, env_id: str = ZOO_ENV) -> str | None:
+    """The reward transform of the entry's ``agents.zoo.LearningReward`` wrapper, or None (the
+    learner sees the env's own reward)."""
+    for wrapper in zoo_entry(algo, env_id).get("env_wrapper") or ():
+        if isinstance(wrapper, dict) and "agents.zoo.LearningReward" in wrapper:
+            return str((wrapper["agents.zoo.LearningReward"] or {}).get("transform", "scaled"))
+        if wrapper == "agents.zoo.LearningReward":
+            return "scaled"
+    return None
 
 
 def algorithm_kwargs(algo: str, env_id: str = ZOO_ENV) -> dict[str, Any]:
@@ -102,15 +128,18 @@ class TrainConfig:
 
     algo: str = "ppo"  # algorithm
     env_id: str = "GearshiftRandom-v0"  # env id
-    env_kwargs: dict[str, Any] = field(default_factory=dict)  # the env's keyword arguments
+    # the env's keyword arguments, over the file's (a residual learner: over none)
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
     num_envs: int | None = None  # batched envs (default: per algorithm, NUM_ENVS)
     timesteps: int = 1_000_000  # env steps (a residual learner's: decisions)
     seed: int = 0  # seed
     hyperparameters: dict[str, Any] = field(default_factory=dict)  # overrides of DEFAULTS
     checkpoint_every: int = 100_000  # env steps between checkpoints
     keep_checkpoints: int = 3  # the newest ones; older checkpoints are deleted
-    # what the learner sees of the reward (the env keeps the true cost; agents.vec_env)
-    reward_transform: str | None = "scaled"
+    # what the learner sees of the reward (the env keeps the true cost; agents.vec_env);
+    # "auto": the file's (agents.zoo.LearningReward, or the env's own reward), for a residual
+    # learner "scaled" (as the shipped residual agents learned)
+    reward_transform: str | None = AUTO
     bc_dataset: str | None = None  # behaviour-clone from this dataset folder first
     bc_epochs: int = 1000  # epochs of behaviour cloning
     bc_log_std: float = -1.6  # PPO's exploration after BC: std 0.2 of the action range
@@ -127,7 +156,7 @@ class TrainConfig:
         if n is not None and (isinstance(n, bool) or not isinstance(n, int) or n < 1):
             raise ValueError(f"invalid num_envs = {self.num_envs!r}: an int >= 1")
         _check_env_id(self.env_id)
-        if self.reward_transform not in REWARD_TRANSFORMS:
+        if self.reward_transform not in (*REWARD_TRANSFORMS, AUTO):
             raise ValueError(
                 f"invalid reward_transform = {self.reward_transform!r}: one of {REWARD_TRANSFORMS}"
             )
@@ -150,6 +179,20 @@ class TrainConfig:
     @property
     def envs(self) -> int:
         return self.num_envs or NUM_ENVS[self.algo]
+
+    @property
+    def transform(self) -> str | None:
+        """The reward transform used (``reward_transform`` with "auto" resolved)."""
+        if self.reward_transform != AUTO:
+            return self.reward_transform
+        return "scaled" if self.residual is not None else zoo_transform(self.algo)
+
+    @property
+    def env_options(self) -> dict[str, Any]:
+        """The env's keyword arguments used: the file's (none for a residual learner, which
+        has its own decision interval) with ``env_kwargs`` over them."""
+        base = {} if self.residual is not None else zoo_env_kwargs(self.algo)
+        return {**base, **self.env_kwargs}
 
     def merged(self) -> dict[str, Any]:
         """The hyperparameters used: the defaults (a residual learner's) with the overrides; a

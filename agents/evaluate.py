@@ -36,6 +36,7 @@ import numpy as np
 
 import gearshift_env  # noqa: F401  (registers the envs)
 from gearshift_env.analysis import series
+from gearshift_env.decisions import check_every, decision_commands, start_action
 from gearshift_env.infra.files import write_json, write_text
 from gearshift_env.infra.manifest import check
 from gearshift_env.model import state as S
@@ -44,6 +45,7 @@ from gearshift_env.model.driveline import road_load
 from gearshift_env.model.params import Params
 from gearshift_env.model.phases import PHASES, Phase, phase_of_label
 from gearshift_env.model.scenario import Scenario
+from gearshift_env.observation import control_box
 from gearshift_env.ops import FLOAT
 
 from .protocol import below_jstar, scenarios
@@ -74,6 +76,29 @@ def _normalization_file(folder: Path, steps: str | None = None) -> Path:
     return npz if npz.exists() or not (folder / f"{stem}.pkl").exists() else folder / f"{stem}.pkl"
 
 
+class EveryK:
+    """A policy of the env with ``decision_every=k`` run in the evaluation's env (k = 1): it
+    decides from the observation every k steps and returns, step by step, the ramp the k-env
+    would apply (``decisions.decision_commands``, from ``decisions.start_action`` at a start),
+    so that the shift is the one the policy was trained on."""
+
+    def __init__(self, decide: Callable[[np.ndarray], np.ndarray], every: int, env: gym.Env):
+        self.decide, self.every = decide, check_every(every)
+        self.box = control_box(env.unwrapped.params)  # type: ignore[attr-defined]
+        self.queue: list[np.ndarray] = []
+        self.previous = np.zeros(S.N_U)
+
+    def __call__(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
+        if info["time"] == 0.0:  # a new shift
+            self.queue = []
+            self.previous = start_action(list(info["controls"].values()), self.box)
+        if not self.queue:
+            target = np.clip(np.asarray(self.decide(obs), np.float64), -1.0, 1.0)
+            self.queue = decision_commands(self.previous, target, self.every)
+            self.previous = target
+        return np.asarray(self.queue.pop(0), np.float64)  # the k-env's commands exactly
+
+
 def _sb3_policy(path: Path, trust_pickle: bool = False) -> PolicySpec:
     """A saved SB3 model with its observation normalisation (from ``gearshift train``, or a
     zoo run); pickles in the folder are loaded only with ``trust_pickle``."""
@@ -93,8 +118,8 @@ def _sb3_policy(path: Path, trust_pickle: bool = False) -> PolicySpec:
     config = json.loads(check(card).read_text())["config"] if card.exists() else {}
     zoo = zoo_run(path)
     if zoo is not None:  # an rl-zoo3 log folder (agents.zoo)
-        config["algo"], model_file, found = zoo
-        norm_file = found or path / "no-vecnormalize"
+        config["algo"], model_file, config["env_kwargs"] = zoo.algo, zoo.model, zoo.env_options
+        norm_file = zoo.normalization or path / "no-vecnormalize"
 
     gains = config.get("residual_gains")
     base_gains = Gains.from_dict(gains) if gains else None  # a residual agent's base
@@ -123,7 +148,9 @@ def _sb3_policy(path: Path, trust_pickle: bool = False) -> PolicySpec:
 
             scale, every = config["residual_scale"], config["residual_every"]
             return ResidualPolicy(env, lambda obs: act(obs, {}), scale, every, base_gains)
-
+        every = int(config.get("env_kwargs", {}).get("decision_every", 1))
+        if every > 1:
+            return EveryK(lambda obs: act(obs, {}), every, env)
         return act
 
     return PolicySpec(name=folder.name if path.is_dir() else path.stem, make=make)

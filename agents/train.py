@@ -42,6 +42,7 @@ from baselines.heuristic import Gains
 from gearshift_env.infra.files import CorruptEntry, Store, write_json, write_with
 
 from .config import TrainConfig
+from .curves import ShiftCurve
 from .saving import (
     NORMALIZATION_FILE,
     load_model,
@@ -135,8 +136,12 @@ def make_env(config: TrainConfig, seed: int) -> Any:
 
     from .vec_env import GearshiftSb3VecEnv
 
+    gamma = config.merged()["gamma"]
+    kwargs = config.env_options
+    if kwargs.get("reward") == "shaped":  # the shaping's discount is the learner's
+        kwargs.setdefault("gamma", gamma)
     inner: Any = GearshiftSb3VecEnv(
-        config.env_id, config.envs, reward_transform=config.reward_transform, **config.env_kwargs
+        config.env_id, config.envs, reward_transform=config.transform, **kwargs
     )
     if config.residual is not None:
         from .residual import ResidualVecEnv
@@ -145,7 +150,6 @@ def make_env(config: TrainConfig, seed: int) -> Any:
         inner = ResidualVecEnv(inner, config.residual_scale, config.residual_every, gains)
     venv = VecMonitor(inner)
     venv.seed(seed)
-    gamma = config.merged()["gamma"]
     return VecNormalize(venv, norm_obs=True, norm_reward=False, gamma=gamma)
 
 
@@ -325,7 +329,7 @@ class _Run:
             if remaining > 0:
                 model.learn(
                     remaining,
-                    callback=every,
+                    callback=[every, ShiftCurve(self.card_path.parent)],
                     reset_num_timesteps=False,
                     progress_bar=self.config.progress_bar,
                     tb_log_name=self.config.algo,
@@ -417,7 +421,11 @@ def _warm_start(model: Any, env: Any, config: TrainConfig) -> dict[str, Any]:
 
 
 def _config_dict(config: TrainConfig) -> dict[str, Any]:
+    """The run card's record of a configuration, with the defaults it took from the
+    hyperparameter file resolved (what a resumed run is checked against, what ``gearshift
+    evaluate`` builds the env from)."""
     d = asdict(config)
+    d["reward_transform"], d["env_kwargs"] = config.transform, config.env_options
     for key in ("timesteps", "progress_bar", "checkpoint_every", "keep_checkpoints"):
         d.pop(key)  # a run may be extended, and its checkpoints do not change what it learns
     if d["residual"] is None:

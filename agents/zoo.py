@@ -16,13 +16,18 @@ the true cost.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
+import yaml
 
-from .config import REWARD_TRANSFORMS
+from gearshift_env.decisions import check_every
+from gearshift_env.reward import check_gamma, check_reward
+
+from .config import REWARD_TRANSFORMS, wrapper_options
 from .vec_env import learning_reward
 
 
@@ -44,16 +49,59 @@ class LearningReward(gym.Wrapper):
         return obs, float(shaped[0]), terminated, truncated, info
 
 
-def zoo_run(path: Path) -> tuple[str, Path, Path | None] | None:
-    """(algo, model file, VecNormalize file or None) of an rl-zoo3 log folder
-    (``logs/ALGO/ENV_N``: ``ENV.zip`` and ``ENV/args.yml``), or None if ``path`` is not one."""
+class EnvOptions(gym.Wrapper):
+    """Sets options of the env a hyperparameter file asks for (``reward``, ``decision_every``,
+    ``gamma``), checked as the env checks them. A wrapper rather than the file's
+    ``env_kwargs``: rl-zoo3 2.x builds its evaluation envs without the file's ``env_kwargs``,
+    and a policy that decides every 5 steps would be evaluated deciding every step."""
+
+    CHECKS: ClassVar[dict[str, Any]] = {
+        "reward": check_reward,
+        "decision_every": check_every,
+        "gamma": check_gamma,
+    }
+
+    def __init__(self, env: gym.Env, **options: Any) -> None:
+        unknown = set(options) - set(self.CHECKS)
+        if unknown:
+            raise ValueError(f"unknown env options {sorted(unknown)}; known: {sorted(self.CHECKS)}")
+        super().__init__(env)
+        for name, value in options.items():
+            setattr(env.unwrapped, name, self.CHECKS[name](value))
+
+
+class _ZooConfigLoader(yaml.SafeLoader):
+    """Reads rl-zoo3's ``config.yml`` (an OrderedDict dumped with its Python tag) as data,
+    constructing nothing but the pairs."""
+
+
+_ZooConfigLoader.add_constructor(
+    "tag:yaml.org,2002:python/object/apply:collections.OrderedDict",
+    lambda loader, node: dict(loader.construct_sequence(node, deep=True)[0]),
+)
+
+
+@dataclass(frozen=True)
+class ZooRun:
+    """An rl-zoo3 log folder (``logs/ALGO/ENV_N``)."""
+
+    algo: str
+    model: Path  # ENV.zip
+    normalization: Path | None  # ENV/vecnormalize.pkl
+    env_options: dict[str, Any]  # the EnvOptions it trained with (its config.yml)
+
+
+def zoo_run(path: Path) -> ZooRun | None:
+    """The rl-zoo3 log folder at ``path`` (``ENV.zip`` and ``ENV/config.yml``), or None if
+    ``path`` is not one."""
     if not path.is_dir():
         return None
-    for args in path.glob("*/args.yml"):
-        env_id = args.parent.name
+    for config in path.glob("*/config.yml"):
+        env_id = config.parent.name
         model = path / f"{env_id}.zip"
-        if model.is_file():  # logs/ALGO/ENV_N; args.yml holds python tags, not read
-            algo = path.parent.name
-            norm = args.parent / "vecnormalize.pkl"
-            return algo, model, norm if norm.is_file() else None
+        if model.is_file():
+            entry = yaml.load(config.read_text(), Loader=_ZooConfigLoader) or {}
+            norm = config.parent / "vecnormalize.pkl"
+            options = wrapper_options(entry.get("env_wrapper"))
+            return ZooRun(path.parent.name, model, norm if norm.is_file() else None, options)
     return None

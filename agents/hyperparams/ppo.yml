@@ -1,17 +1,19 @@
 # PPO on Gearshift: the defaults of `gearshift train --algo ppo` and an rl-zoo3 hyperparameter
 # file (python -m rl_zoo3.train --algo ppo --env GearshiftRandom-v0 --gym-packages gearshift_env
-# --conf-file agents/hyperparams/ppo.yml). Rollouts of 16 envs x 256 steps (ten shifts per env
-# update round), large batches, gamma close to 1 because a shift's costs come at its phase
-# ends, up to 400 steps away. The learner sees the "scaled" cost (agents.zoo.LearningReward);
-# the env keeps the true one.
+# --conf-file agents/hyperparams/ppo.yml). The learner sees the env's own "ranked" reward
+# (failing never pays) and decides every 5 env steps, 80 decisions a shift (agents.zoo.EnvOptions,
+# docs/agents.md: the ablation of reward and decision rate). Rollouts of 16 envs x 256 decisions,
+# large batches, gamma close to 1. agents.curves.ShiftCurve writes learning_curve.csv.
 GearshiftRandom-v0: &gearshift
   n_envs: 16
-  n_timesteps: !!float 5e6
+  n_timesteps: !!float 4e6
   policy: MlpPolicy
   normalize: "{'norm_obs': True, 'norm_reward': False}"
   env_wrapper:
-    - agents.zoo.LearningReward:
-        transform: scaled
+    - agents.zoo.EnvOptions:
+        decision_every: 5
+  callback:
+    - agents.curves.ShiftCurve
   n_steps: 256
   batch_size: 512
   n_epochs: 10

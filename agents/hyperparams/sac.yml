@@ -1,16 +1,19 @@
 # SAC on Gearshift: the defaults of `gearshift train --algo sac` and an rl-zoo3 hyperparameter
 # file (python -m rl_zoo3.train --algo sac --env GearshiftRandom-v0 --gym-packages gearshift_env
-# --conf-file agents/hyperparams/sac.yml). SB3's defaults with gamma close to 1 (a shift's costs
-# come at its phase ends) and a larger buffer warm-up. The learner sees the "scaled" cost
-# (agents.zoo.LearningReward); the env keeps the true one.
+# --conf-file agents/hyperparams/sac.yml). SB3's defaults with gamma close to 1 and a larger
+# buffer warm-up; the learner sees the env's own "ranked" reward and decides every 5 env steps,
+# as PPO (agents.zoo.EnvOptions). agents.curves.ShiftCurve writes learning_curve.csv.
 GearshiftRandom-v0: &gearshift
   n_envs: 4
   n_timesteps: !!float 1e6
   policy: MlpPolicy
   normalize: "{'norm_obs': True, 'norm_reward': False}"
   env_wrapper:
-    - agents.zoo.LearningReward:
-        transform: scaled
+    - agents.zoo.EnvOptions:
+        decision_every: 5
+  callback:
+    - agents.curves.ShiftCurve:
+        every: 20000
   buffer_size: 1000000
   batch_size: 256
   gamma: 0.999

@@ -1,5 +1,6 @@
 """rl-zoo3: the hyperparameter files are gearshift train's defaults, rl-zoo3 trains from them, the
-learner's reward is the scaled cost while the env keeps the true one, a zoo run is evaluated."""
+scaled-cost wrapper gives the learner the scaled cost while the env keeps the true one, a zoo
+run is evaluated with the env options it trained with."""
 
 from __future__ import annotations
 
@@ -11,10 +12,10 @@ import numpy as np
 import pytest
 
 import gearshift_env  # noqa: F401
-from agents.config import HYPERPARAMS, algorithm_kwargs, zoo_entry
+from agents.config import HYPERPARAMS, algorithm_kwargs, zoo_entry, zoo_env_kwargs
 from agents.saving import UntrustedPickle
 from agents.vec_env import FAILURE_PENALTY, REWARD_CLIP, REWARD_SCALE
-from agents.zoo import LearningReward, zoo_run
+from agents.zoo import EnvOptions, LearningReward, zoo_run
 
 
 def test_train_defaults_are_the_hyperparameter_files():
@@ -62,7 +63,8 @@ def test_rl_zoo3_trains_from_the_file_and_the_run_is_evaluated(tmp_path):
     assert done.returncode == 0, done.stderr[-2000:]
     run = tmp_path / "logs" / "ppo" / "Gearshift-v0_1"
     found = zoo_run(run)
-    assert found is not None and found[0] == "ppo" and found[2] is not None  # VecNormalize
+    assert found is not None and found.algo == "ppo" and found.normalization is not None
+    assert found.env_options == zoo_env_kwargs("ppo")  # read back from the run's config.yml
     shipped = HYPERPARAMS.parents[1] / "results" / "jstar"
     with pytest.raises(UntrustedPickle, match="vecnormalize.pkl.*--trust-pickle"):
         load_policy(str(run))  # rl-zoo3 pickles its normalisation: loaded only when trusted
@@ -88,3 +90,32 @@ def test_training_leaves_the_defaults_as_the_files_say(tmp_path):
     )
     train(config, tmp_path / "sac")
     assert DEFAULTS["sac"] == algorithm_kwargs("sac")
+
+
+def test_the_batched_zoo_trains_and_searches_with_the_files_options(tmp_path):
+    pytest.importorskip("rl_zoo3")
+    pytest.importorskip("optuna")
+    from agents.zoo_batched import batched_env
+
+    venv = batched_env("Gearshift-v0", 2, {}, lambda env: EnvOptions(env, decision_every=5))
+    assert venv.venv.decision_every == 5 and venv.reward_transform is None
+    scaled = batched_env("Gearshift-v0", 2, {}, lambda env: LearningReward(env))
+    assert scaled.reward_transform == "scaled" and scaled.venv.template.reward == "cost"
+    base = [sys.executable, "-m", "agents.zoo_batched", "--algo", "ppo", "--env", "Gearshift-v0"]
+    base += ["--gym-packages", "gearshift_env", "--conf-file", str(HYPERPARAMS / "ppo.yml")]
+    base += ["-f", str(tmp_path / "logs"), "--seed", "0"]
+    done = subprocess.run(
+        [*base, "-n", "4096", "--eval-freq", "-1"],
+        capture_output=True, text=True, timeout=600, check=False,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr[-2000:]
+    run = tmp_path / "logs" / "ppo" / "Gearshift-v0_1"
+    assert (run / "batched.monitor.csv").is_file()  # the batched env's VecMonitor
+    found = zoo_run(run)
+    assert found is not None and found.env_options == zoo_env_kwargs("ppo")
+    search = [*base, "-optimize", "--n-trials", "2", "-n", "2048", "--n-evaluations", "1"]
+    search += ["--eval-episodes", "1", "--no-optim-plots", "--sampler", "random"]
+    done = subprocess.run(search, capture_output=True, text=True, timeout=600, check=False)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "Number of finished trials:  2" in done.stdout
+    assert "log_std_init" in done.stdout  # this task's search space, not rl-zoo3's
