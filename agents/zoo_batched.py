@@ -7,7 +7,8 @@ unchanged except in two places (``install``):
   (``vec_env.GearshiftSb3VecEnv``, behind ``VecMonitor`` and rl-zoo3's own normalisation)
   instead of rl-zoo3's ``DummyVecEnv`` of single envs, with the options the file's
   ``agents.zoo.EnvOptions`` sets: the same shifts (the batched env is tested equal to the
-  single env) at several times the env steps per second. Evaluation envs stay rl-zoo3's.
+  single env), in less time (docs/agents.md: 1.7 times PPO's decisions per second). Evaluation
+  envs stay rl-zoo3's.
 * **The search space** of ``-optimize`` (Optuna): rl-zoo3's samplers span ranges meant for any
   task (PPO batches of 4, rollouts of 4096 steps per env, 20 epochs), and on a 2-core machine
   most such trials run for hours; ``sample_ppo`` and ``sample_sac`` keep this task's ranges
@@ -21,8 +22,10 @@ unchanged except in two places (``install``):
         --storage sqlite:///out/search/ppo.db --study-name ppo
 
 The objective is rl-zoo3's: the mean evaluation return, here the env's ranked reward (a
-completed shift ``-squash(J)`` in (-1, 0], a failed one below -1). A study in ``--storage``
-resumes where it stopped. The run folders are rl-zoo3's (``gearshift evaluate`` reads them).
+completed shift ``-squash(J)`` in (-1, 0], a failed one below -1). A new study in
+``--storage`` runs the file's PPO settings first (``file_trial``), so that a winner beats
+them; a study resumes where it stopped. The run folders are rl-zoo3's (``gearshift
+evaluate`` reads them).
 """
 
 from __future__ import annotations
@@ -34,7 +37,7 @@ from typing import Any
 
 from stable_baselines3.common.vec_env import VecEnvWrapper, VecMonitor
 
-__all__ = ["batched_env", "install", "main", "sample_ppo", "sample_sac"]
+__all__ = ["batched_env", "file_trial", "install", "main", "sample_ppo", "sample_sac"]
 
 
 def sample_ppo(trial: Any, n_actions: int, n_envs: int, additional_args: dict) -> dict[str, Any]:
@@ -62,10 +65,12 @@ def sample_ppo(trial: Any, n_actions: int, n_envs: int, additional_args: dict) -
             "clip_range": trial.suggest_categorical("clip_range", [0.1, 0.2, 0.3]),
             "n_epochs": trial.suggest_categorical("n_epochs", [5, 10, 20]),
             "max_grad_norm": trial.suggest_float("max_grad_norm", 0.3, 2.0),
-            "net_arch": trial.suggest_categorical("net_arch", ["small", "medium"]),
+            "net_arch": "small",  # replaced below
             "activation_fn": trial.suggest_categorical("activation_fn", ["tanh", "relu"]),
         }
     )
+    width = trial.suggest_categorical("width", [64, 128, 256])  # two hidden layers each
+    params["policy_kwargs"]["net_arch"] = {"pi": [width, width], "vf": [width, width]}
     params["policy_kwargs"]["log_std_init"] = trial.suggest_float("log_std_init", -3.0, 0.0)
     params["use_sde"] = trial.suggest_categorical("use_sde", [False, True])
     if params["use_sde"]:
@@ -94,6 +99,56 @@ def sample_sac(trial: Any, n_actions: int, n_envs: int, additional_args: dict) -
     )
 
 
+def file_trial(algo: str) -> dict[str, Any] | None:
+    """The hyperparameter file's PPO settings as a trial of ``sample_ppo`` (None for SAC, whose
+    file lies outside its space), so that a search starts from them and a winner is a setting
+    that beats them."""
+    if algo != "ppo":
+        return None
+    from .config import DEFAULTS
+
+    d = DEFAULTS["ppo"]
+    (width,) = set(d["policy_kwargs"]["net_arch"])
+    return {
+        "n_steps_pow": int(d["n_steps"]).bit_length() - 1,
+        "batch_size_pow": int(d["batch_size"]).bit_length() - 1,
+        "one_minus_gamma": 1.0 - d["gamma"],
+        "one_minus_gae_lambda": 1.0 - d["gae_lambda"],
+        "learning_rate": d["learning_rate"],
+        "ent_coef": max(d["ent_coef"], 1e-8),
+        "clip_range": d["clip_range"],
+        "n_epochs": d["n_epochs"],
+        "max_grad_norm": d.get("max_grad_norm", 0.5),
+        "activation_fn": "tanh",
+        "width": width,
+        "log_std_init": d["policy_kwargs"].get("log_std_init", 0.0),
+        "use_sde": d["use_sde"],
+    }
+
+
+def enqueue_file_trial(argv: list[str]) -> None:
+    """With ``-optimize --storage S --study-name N`` and a new study: the file's settings as its
+    first trial (``file_trial``)."""
+    import argparse
+
+    import optuna
+
+    parser = argparse.ArgumentParser(add_help=False)
+    parser.add_argument("--algo")
+    parser.add_argument("-optimize", "--optimize-hyperparameters", action="store_true")
+    parser.add_argument("--storage")
+    parser.add_argument("--study-name")
+    args, _ = parser.parse_known_args(argv)
+    trial = file_trial(args.algo)
+    if not (args.optimize_hyperparameters and args.storage and args.study_name and trial):
+        return
+    study = optuna.create_study(
+        storage=args.storage, study_name=args.study_name, load_if_exists=True, direction="maximize"
+    )
+    if not study.trials:
+        study.enqueue_trial(trial)
+
+
 def install() -> None:
     """Put this task's samplers in rl-zoo3's table (its experiment manager reads them there)
     and its training envs on the batched env."""
@@ -113,7 +168,7 @@ def install() -> None:
         if eval_env:  # rl-zoo3's, with the training env's wrapper layers (a VecMonitor in the
             # middle), which its normalisation sync walks in step
             env = zoo_create(self, n_envs, eval_env, no_log)
-            layer = env
+            layer: Any = env
             while isinstance(getattr(layer, "venv", None), VecEnvWrapper):
                 layer = layer.venv
             if hasattr(layer, "venv"):
@@ -162,6 +217,7 @@ def main(argv: list[str] | None = None) -> None:
     install()
     if argv is not None:
         sys.argv = [sys.argv[0], *argv]
+    enqueue_file_trial(sys.argv[1:])
     train()
 
 
