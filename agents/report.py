@@ -157,3 +157,40 @@ def overview(root: str | Path, agents: str | Path = "results/agents") -> str:
             f"{100 * min(ok):.0f} % (lowest) | {minutes} min, {steps / 1e6:.1f} M learner steps |"
         )
     return "\n".join(lines)
+
+
+def learning_table(root: str | Path) -> str:
+    """A Markdown table of the training runs under ``root`` (folders holding a run's
+    ``learning_curve.csv`` and ``run_card.json`` and its evaluation's ``summary.json``): the
+    env steps and wall time, the env steps by which the training episodes first completed 90 %
+    of shifts, the last report's training success and median J, and the protocol's scores."""
+    from .curves import CURVE, read_curve
+
+    lines = [
+        "| run | env steps | wall time | training success ≥ 90 % at | training: success, "
+        "median J | default: success, J | held-out: success, mean J |",
+        "|---|---:|---:|---:|---:|---:|---:|",
+    ]
+    for folder in sorted(p for p in Path(root).iterdir() if (p / CURVE).exists()):
+        rows = read_curve(check(folder / CURVE))
+        card = json.loads(check(folder / "run_card.json").read_text())
+        s = json.loads(check(folder / "summary.json").read_text())
+        first = next((r["env_steps"] for r in rows if r["success_rate"] >= 0.9), None)
+        reached = "not reached" if first is None else f"{first / 1e6:.1f} M"
+        last = rows[-1]
+        d, h = s["default"], s["held_out"]
+        lines.append(
+            f"| {folder.name} | {last['env_steps'] / 1e6:.1f} M | "
+            f"{card.get('wall_time_s', math.nan) / 60:.0f} min | {reached} | "
+            f"{100 * last['success_rate']:.0f} %, {last['J_median']:.3g} | "
+            f"{100 * d['success_rate']:.0f} %, {_times(d['mean_gap'])} | "
+            f"{100 * h['success_rate']:.0f} %, {_times(h['mean_gap'])} |"
+        )
+    return "\n".join(lines)
+
+
+def _times(gap: float) -> str:
+    """A gap as the share of J* it adds (+x %), or, beyond +1000 %, as J over J* (x J*)."""
+    if not math.isfinite(gap) or gap <= 10.0:
+        return _pct(gap)
+    return f"{1.0 + gap:.3g} J*"

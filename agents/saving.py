@@ -100,8 +100,9 @@ _FIELDS = tuple(Normalization.__dataclass_fields__)
 
 
 def save_normalization(vecnorm: Any, f: IO[bytes]) -> None:
-    """Write a ``VecNormalize``'s statistics as an npz to an open binary file."""
-    stats = Normalization.of(vecnorm)
+    """Write a ``VecNormalize``'s statistics (or a ``Normalization``) as an npz to an open
+    binary file."""
+    stats = vecnorm if isinstance(vecnorm, Normalization) else Normalization.of(vecnorm)
     arrays: dict[str, Any] = {name: np.asarray(getattr(stats, name)) for name in _FIELDS}
     np.savez(f, **arrays)
 
@@ -181,6 +182,7 @@ def load_model(cls: Any, path: str | Path, env: Any = None, **hyperparameters: A
         "observation_space": _box(data["observation_space"], f"{path} observation_space"),
         "action_space": _box(data["action_space"], f"{path} action_space"),
         "lr_schedule": float(hyperparameters.get("learning_rate", 3e-4)),
+        "learning_rate": float(hyperparameters.get("learning_rate", 3e-4)),  # rl-zoo3 pickles it
         "clip_range": float(hyperparameters.get("clip_range", 0.2)),
         "train_freq": hyperparameters.get("train_freq", 1),
         "rollout_buffer_class": RolloutBuffer,

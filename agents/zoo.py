@@ -16,6 +16,7 @@ the true cost.
 
 from __future__ import annotations
 
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar
@@ -105,3 +106,73 @@ def zoo_run(path: Path) -> ZooRun | None:
             options = wrapper_options(entry.get("env_wrapper"))
             return ZooRun(path.parent.name, model, norm if norm.is_file() else None, options)
     return None
+
+
+def import_run(folder: str | Path, out: str | Path) -> Path:
+    """An rl-zoo3 log folder as a run folder of this project (what ``gearshift evaluate`` and
+    ``results/agents`` read without a pickle): ``model.zip``, the observation statistics as
+    ``vecnormalize.npz`` (the zoo's pickle loaded once, so the folder must be trusted), the
+    learning curve, and a ``run_card.json`` of the algorithm, env options, seed, command,
+    learner steps and wall time (the latest episode end of its Monitor files)."""
+    import csv
+    import json
+
+    from gearshift_env.infra.files import write_bytes, write_json, write_with
+
+    from .saving import NORMALIZATION_FILE, load_normalization, save_normalization
+
+    folder, out = Path(folder), Path(out)
+    run = zoo_run(folder)
+    if run is None:
+        raise ValueError(f"{folder} is not an rl-zoo3 log folder (ENV.zip and ENV/config.yml)")
+    out.mkdir(parents=True, exist_ok=True)
+    write_bytes(out / "model.zip", run.model.read_bytes())
+    if run.normalization is not None:
+        stats = load_normalization(run.normalization, trust_pickle=True)
+        write_with(out / NORMALIZATION_FILE, lambda f: save_normalization(stats, f))
+    curve = folder / "learning_curve.csv"
+    if curve.exists():
+        write_bytes(out / curve.name, curve.read_bytes())
+    env_id = run.model.stem
+    args = yaml.load((folder / env_id / "args.yml").read_text(), Loader=_ZooConfigLoader) or {}
+    with zipfile.ZipFile(run.model) as z:
+        steps = int(json.loads(z.read("data"))["num_timesteps"])
+    wall = 0.0
+    for monitor in folder.glob("*monitor.csv"):
+        with monitor.open() as f:
+            next(f)  # the header line of the Monitor's JSON
+            wall = max([wall, *(float(r["t"]) for r in csv.DictReader(f))])
+    command = folder / env_id / "command.txt"
+    card = {
+        "config": {
+            "algo": run.algo,
+            "env_id": env_id,
+            "env_kwargs": run.env_options,
+            "seed": args.get("seed"),
+            "reward_transform": None,
+        },
+        "source": "rl_zoo3",
+        "command": command.read_text().split() if command.exists() else None,
+        "status": "imported",
+        "timesteps_done": steps,
+        "wall_time_s": wall,
+    }
+    write_json(out / "run_card.json", card)
+    return out
+
+
+def main(argv: list[str] | None = None) -> None:
+    """``python -m agents.zoo import LOGFOLDER OUT``: ``import_run``."""
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="python -m agents.zoo", description=import_run.__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+    imp = sub.add_parser("import", help="an rl-zoo3 log folder as a run folder (trusts it)")
+    imp.add_argument("folder")
+    imp.add_argument("out")
+    args = parser.parse_args(argv)
+    print(f"wrote {import_run(args.folder, args.out)}")
+
+
+if __name__ == "__main__":
+    main()

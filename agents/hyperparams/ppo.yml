@@ -1,7 +1,7 @@
 # PPO on Gearshift: the defaults of `gearshift train --algo ppo` and an rl-zoo3 hyperparameter
 # file (python -m rl_zoo3.train --algo ppo --env GearshiftRandom-v0 --gym-packages gearshift_env
 # --conf-file agents/hyperparams/ppo.yml). The learner sees the env's own "ranked" reward
-# (failing never pays) and decides every 5 env steps, 80 decisions a shift (agents.zoo.EnvOptions,
+# (failing never pays) and decides every 10 env steps, 40 decisions a shift (agents.zoo.EnvOptions,
 # docs/agents.md: the ablation of reward and decision rate). Rollouts of 16 envs x 256 decisions,
 # large batches, gamma close to 1. agents.curves.ShiftCurve writes learning_curve.csv.
 GearshiftRandom-v0: &gearshift
@@ -11,7 +11,7 @@ GearshiftRandom-v0: &gearshift
   normalize: "{'norm_obs': True, 'norm_reward': False}"
   env_wrapper:
     - agents.zoo.EnvOptions:
-        decision_every: 5
+        decision_every: 10
   callback:
     - agents.curves.ShiftCurve
   n_steps: 256

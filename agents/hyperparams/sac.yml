@@ -1,7 +1,7 @@
 # SAC on Gearshift: the defaults of `gearshift train --algo sac` and an rl-zoo3 hyperparameter
 # file (python -m rl_zoo3.train --algo sac --env GearshiftRandom-v0 --gym-packages gearshift_env
 # --conf-file agents/hyperparams/sac.yml). SB3's defaults with gamma close to 1 and a larger
-# buffer warm-up; the learner sees the env's own "ranked" reward and decides every 5 env steps,
+# buffer warm-up; the learner sees the env's own "ranked" reward and decides every 10 env steps,
 # as PPO (agents.zoo.EnvOptions). agents.curves.ShiftCurve writes learning_curve.csv.
 GearshiftRandom-v0: &gearshift
   n_envs: 4
@@ -10,7 +10,7 @@ GearshiftRandom-v0: &gearshift
   normalize: "{'norm_obs': True, 'norm_reward': False}"
   env_wrapper:
     - agents.zoo.EnvOptions:
-        decision_every: 5
+        decision_every: 10
   callback:
     - agents.curves.ShiftCurve:
         every: 20000

@@ -4,6 +4,7 @@ run is evaluated with the env options it trained with."""
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 
@@ -15,7 +16,7 @@ import gearshift_env  # noqa: F401
 from agents.config import HYPERPARAMS, algorithm_kwargs, zoo_entry, zoo_env_kwargs
 from agents.saving import UntrustedPickle
 from agents.vec_env import FAILURE_PENALTY, REWARD_CLIP, REWARD_SCALE
-from agents.zoo import EnvOptions, LearningReward, zoo_run
+from agents.zoo import EnvOptions, LearningReward, import_run, zoo_run
 
 
 def test_train_defaults_are_the_hyperparameter_files():
@@ -73,6 +74,13 @@ def test_rl_zoo3_trains_from_the_file_and_the_run_is_evaluated(tmp_path):
     (row,) = result["rows"]
     assert row["scenario"] == "default" and np.isfinite(row["J"]) and np.isfinite(row["gap"])
     assert zoo_run(tmp_path) is None
+    # imported as a run folder without pickles, it scores the same
+    imported = import_run(run, tmp_path / "imported")
+    assert not list(imported.glob("*.pkl"))
+    again = evaluate(load_policy(str(imported)), "default", shipped, None, plots=False, solve=False)
+    assert again["rows"][0]["J"] == row["J"]
+    card = json.loads((imported / "run_card.json").read_text())
+    assert card["config"]["env_kwargs"] == zoo_env_kwargs("ppo") and card["timesteps_done"] > 0
 
 
 def test_training_leaves_the_defaults_as_the_files_say(tmp_path):
