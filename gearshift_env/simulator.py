@@ -458,13 +458,6 @@ class Simulator:
         return self.weights.failure
 
     # -- summaries -----------------------------------------------------------------------
-    def pending_penalty(self) -> float:
-        """The boundary penalty the current phase's end conditions would cost if the phase
-        ended at the current state (``episode.score_phase_end``; the shaped reward's)."""
-        st, spec = self.state, self.spec
-        values = [v for _, v in self._residuals(spec, st.z, st.u)]
-        return float(score_phase_end(spec, values, self.weights, self.scenario.form).penalty)
-
     def summary(self) -> dict[str, Any]:
         """The shift's KPIs: success, reason, duration, jerk, fuel [kg], J, and per phase.
 

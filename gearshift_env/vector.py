@@ -29,7 +29,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from .decisions import decision_commands, start_action
-from .env import GearshiftEnv, draw_feasible, observe
+from .env import GearshiftEnv, draw_feasible, observe, pending_of
 from .episode import ARRAYS, REASONS, compiled_step, completion, pending_penalty
 from .kernel import IN, N_DYNAMIC, N_IN, N_OUT, OUT, WEIGHT_FIELDS, observation_rows, step_kernel
 from .model import state as S
@@ -131,7 +131,7 @@ class GearshiftVectorEnv(VectorEnv):
             "z": np.array([s.state.z for s in sims]),
             "u": np.array([s.state.u for s in sims]),
             "obs": np.array([observe(s, self.schedule.total) for s in sims]),
-            "pending": np.array([s.pending_penalty() for s in sims]),
+            "pending": np.array([pending_of(s) for s in sims]),
         }
 
     def _sim(self, sc: Scenario) -> Simulator:
