@@ -35,13 +35,21 @@ def zoo_entry(algo: str, env_id: str = ZOO_ENV) -> dict[str, Any]:
     return dict(entries[env_id])
 
 
+def wrapper_args(wrappers: Any, name: str) -> dict[str, Any] | None:
+    """The arguments a zoo entry's ``env_wrapper`` list gives the wrapper ``name`` (``{}`` if
+    it names it bare), or None if it does not name it."""
+    for wrapper in wrappers or ():
+        if wrapper == name:
+            return {}
+        if isinstance(wrapper, dict) and name in wrapper:
+            return dict(wrapper[name] or {})
+    return None
+
+
 def wrapper_options(wrappers: Any) -> dict[str, Any]:
     """The options of the ``agents.zoo.EnvOptions`` in a zoo entry's ``env_wrapper`` list
     (empty if it names none)."""
-    for wrapper in wrappers or ():
-        if isinstance(wrapper, dict) and "agents.zoo.EnvOptions" in wrapper:
-            return dict(wrapper["agents.zoo.EnvOptions"] or {})
-    return {}
+    return wrapper_args(wrappers, "agents.zoo.EnvOptions") or {}
 
 
 def zoo_env_kwargs(algo: str, env_id: str = ZOO_ENV) -> dict[str, Any]:
@@ -52,12 +60,8 @@ def zoo_env_kwargs(algo: str, env_id: str = ZOO_ENV) -> dict[str, Any]:
 def zoo_transform(algo: str, env_id: str = ZOO_ENV) -> str | None:
     """The reward transform of the entry's ``agents.zoo.LearningReward`` wrapper, or None (the
     learner sees the env's own reward)."""
-    for wrapper in zoo_entry(algo, env_id).get("env_wrapper") or ():
-        if isinstance(wrapper, dict) and "agents.zoo.LearningReward" in wrapper:
-            return str((wrapper["agents.zoo.LearningReward"] or {}).get("transform", "scaled"))
-        if wrapper == "agents.zoo.LearningReward":
-            return "scaled"
-    return None
+    args = wrapper_args(zoo_entry(algo, env_id).get("env_wrapper"), "agents.zoo.LearningReward")
+    return None if args is None else str(args.get("transform", "scaled"))
 
 
 def algorithm_kwargs(algo: str, env_id: str = ZOO_ENV) -> dict[str, Any]:

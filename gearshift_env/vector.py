@@ -131,7 +131,8 @@ class GearshiftVectorEnv(VectorEnv):
             "z": np.array([s.state.z for s in sims]),
             "u": np.array([s.state.u for s in sims]),
             "obs": np.array([observe(s, self.schedule.total) for s in sims]),
-            "pending": np.array([pending_of(s) for s in sims]),
+            # the shaped reward's B at the start (Python residuals: only when it is needed)
+            "pending": np.array([pending_of(s) if t.reward == "shaped" else 0.0 for s in sims]),
         }
 
     def _sim(self, sc: Scenario) -> Simulator:
