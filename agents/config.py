@@ -223,3 +223,33 @@ class DaggerConfig:
             raise ValueError("rounds, episodes and epochs must be >= 1")
         if not 0.0 <= self.beta <= 1.0 or self.noise < 0.0:
             raise ValueError(f"invalid beta = {self.beta} or noise = {self.noise}")
+
+
+@dataclass(frozen=True)
+class PoolDaggerConfig:
+    """DAgger on the residual of the pool's base policy (agents.pool_dagger)."""
+
+    rounds: int = 6  # DAgger rounds
+    beta: float = 0.5  # the expert's share of the first round's rollouts (halved each round)
+    reach: float = 0.25  # the residual's scale, in action-range units
+    noise: float = 0.05  # the smooth exploration noise's standard deviation (range units)
+    noise_tau: float = 0.04  # its correlation time [s] (an Ornstein-Uhlenbeck process)
+    smooth: float = 1.0  # weight of the mean squared change of the residual from step to step
+    residual_tau: float = 0.02  # the applied residual's filter time constant [s] (0: none)
+    validation: float = 0.2  # share of the pool's points held out to choose the best round
+    epochs: int = 300  # full-batch Adam steps per refit
+    learning_rate: float = 1e-3  # learning rate of Adam
+    hidden: tuple[int, ...] = (128, 128)  # the learner's hidden layers
+    seed: int = 0  # seed of the split, the rollouts and the network's initial weights
+
+    def __post_init__(self) -> None:
+        if self.rounds < 1 or self.epochs < 1:
+            raise ValueError("rounds and epochs must be >= 1")
+        if not 0.0 <= self.beta <= 1.0 or self.noise < 0.0 or self.noise_tau <= 0.0:
+            raise ValueError(f"invalid beta {self.beta}, noise {self.noise}, tau {self.noise_tau}")
+        if not 0.0 < self.reach <= 2.0 or self.smooth < 0.0 or self.residual_tau < 0.0:
+            raise ValueError(
+                f"invalid reach {self.reach}, smooth {self.smooth} or tau {self.residual_tau}"
+            )
+        if not 0.0 < self.validation < 1.0:
+            raise ValueError(f"invalid validation share {self.validation}: in (0, 1)")

@@ -25,7 +25,7 @@ from baselines.tvlqr import state_of
 from gearshift_env.infra.files import write_with
 from gearshift_env.infra.manifest import check
 
-from .config import DaggerConfig
+from .config import DaggerConfig, PoolDaggerConfig
 
 
 class Learner(torch.nn.Module):
@@ -144,7 +144,9 @@ LEARNER_FILE = "learner.npz"  # the weights and the observation statistics, as a
 RUN_FILE = "dagger.json"  # the configuration, the scenario and the rounds
 
 
-def save_learner(learner: Learner, config: DaggerConfig, folder: str | Path) -> Path:
+def save_learner(
+    learner: Learner, config: DaggerConfig | PoolDaggerConfig, folder: str | Path
+) -> Path:
     """Write the learner's tensors as arrays (no pickle: loading it runs no code), atomically."""
     path = Path(folder) / LEARNER_FILE
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -19,7 +19,9 @@ Policies (``load_policy``): a stable-baselines3 model (a run folder or its ``mod
 pickles, rl-zoo3's, only with ``trust_pickle``; a residual one, ``agents.residual``, acts on
 the heuristic as its run card says), ``heuristic``, a gains file of ``gearshift tune`` (the
 heuristic with those gains, named by the file), ``ocp-replay`` (J*'s controls open loop),
-``shrinking-horizon`` (J* re-solved from the env's state), ``random``.
+``shrinking-horizon`` (J* re-solved from the env's state), ``random``, a pool folder of
+``gearshift pool`` (the base policy interpolated from it, ``agents.interpolated``), a run folder
+of ``gearshift pool-dagger`` (that base and the learned residual, ``agents.pool_dagger``).
 """
 
 from __future__ import annotations
@@ -48,6 +50,7 @@ from gearshift_env.model.scenario import Scenario
 from gearshift_env.observation import control_box
 from gearshift_env.ops import FLOAT
 
+from .pool_data import is_pool, load_pool
 from .protocol import below_jstar, scenarios
 from .report import summarise, table, write_csv
 from .saving import Normalization, load_model, load_normalization
@@ -183,6 +186,21 @@ def load_policy(spec: str, seed: int = 0, trust_pickle: bool = False) -> PolicyS
 
         gains = load_gains(path)
         return PolicySpec(path.stem, lambda env, j: _info_policy(HeuristicPolicy(env, gains)))
+    if path.is_dir() and (path / "pool_dagger.json").is_file():
+        from .pool_dagger import PoolResidualPolicy, filter_share, load_run
+
+        learner, pool, cfg = load_run(path)
+
+        def make_residual(env: gym.Env, jstar: Any) -> Policy:
+            alpha = filter_share(env.unwrapped.dt, cfg.residual_tau)  # type: ignore[attr-defined]
+            return PoolResidualPolicy(env, pool, learner, cfg.reach, alpha)
+
+        return PolicySpec(path.name, make_residual)
+    if is_pool(path):
+        from .interpolated import PoolPolicy
+
+        pool = load_pool(path)
+        return PolicySpec(f"{path.name}-base", lambda env, j: _info_policy(PoolPolicy(env, pool)))
     if path.is_dir() and (path / "dagger.json").is_file():
         from .dagger import load_learner
 
@@ -191,8 +209,8 @@ def load_policy(spec: str, seed: int = 0, trust_pickle: bool = False) -> PolicyS
     if path.exists():
         return _sb3_policy(path, trust_pickle)
     raise ValueError(
-        f"unknown policy {spec!r}: a model path, a DAgger folder (gearshift dagger), a gains "
-        "file, heuristic, ocp-replay, shrinking-horizon, random"
+        f"unknown policy {spec!r}: a model path, a DAgger folder (gearshift dagger), a pool "
+        "folder (gearshift pool), a gains file, heuristic, ocp-replay, shrinking-horizon, random"
     )
 
 

@@ -42,3 +42,26 @@ def overlay(episode: Any, jstar: Any | None, path: Path, title: str) -> None:
     phases = " / ".join(LABELS)
     fig.suptitle(f"{title}: the policy against the optimum ({phases})")
     save_figure(fig, path)
+
+
+def pool_figure(pool: Any, loo: list[dict[str, Any]], path: Path) -> None:
+    """The pool across the ranges: J* against each coordinate (``agents.pool_data.FIELDS``),
+    and the interpolated base policy's gap at each point from the others (leave-one-out)."""
+    import numpy as np
+
+    from .pool_data import FIELDS
+
+    plt = pyplot()
+    gap = {r["name"]: 100 * r["gap"] for r in loo}
+    fig, axes = plt.subplots(2, len(FIELDS), figsize=(13, 6), sharey="row")
+    for j, name in enumerate(FIELDS):
+        x = [getattr(sc, name) for sc in pool.scenarios]
+        axes[0, j].scatter(x, pool.objective, s=10)
+        axes[1, j].scatter(x, [gap.get(n, np.nan) for n in pool.names], s=10, color="C1")
+        axes[1, j].set_xlabel(name)
+    axes[0, 0].set_ylabel("J* (the point's optimum)")
+    axes[1, 0].set_ylabel("base policy's gap [%], left out")
+    for ax in axes[1]:
+        ax.set_yscale("symlog", linthresh=10)
+    fig.suptitle(f"The pool of optima: {len(pool)} points in one closure mode")
+    save_figure(fig, path)

@@ -35,11 +35,13 @@ N_X = S.N_X + S.N_U  # the dynamic states (not the fuel integral) and the applie
 
 @dataclass(frozen=True)
 class Nominal:
-    """The optimum's replay: per env step the phase, the state before it and its action."""
+    """The optimum's replay: per env step the phase, the state before it and its action; the
+    replayed shift's cost J."""
 
     phase: np.ndarray  # (K,)
     x: np.ndarray  # (K + 1, N_X)
     action: np.ndarray  # (K, 3)
+    J: float
 
 
 def state_of(info: dict[str, Any]) -> np.ndarray:
@@ -62,7 +64,7 @@ def replay(env: gym.Env, sol: Solution) -> Nominal:
         xs.append(state_of(info))
         if terminated or truncated:
             break
-    return Nominal(np.array(phases), np.array(xs), np.array(actions, float))
+    return Nominal(np.array(phases), np.array(xs), np.array(actions, float), info["shift"]["J"])
 
 
 def _step_jacobians(inner: Any) -> list[ca.Function]:

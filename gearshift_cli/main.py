@@ -27,6 +27,7 @@ def _parser() -> argparse.ArgumentParser:
         evaluate,
         jstar,
         ocp,
+        pool,
         simulate,
         train,
         verify,
@@ -42,7 +43,7 @@ def _parser() -> argparse.ArgumentParser:
     def command(name: str, text: str) -> argparse.ArgumentParser:
         return sub.add_parser(name, help=text, description=text, formatter_class=Defaults)
 
-    for module in (simulate, ocp, bench, train, dagger, jstar, evaluate, verify):
+    for module in (simulate, ocp, bench, train, dagger, pool, jstar, evaluate, verify):
         module.register(command)
     return parser
 

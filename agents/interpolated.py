@@ -1,0 +1,256 @@
+"""The base policy from the pool of optima: TVLQR around a nominal interpolated across scenarios.
+
+For a scenario θ (its ``pool.unit`` coordinates) the nominal states x(θ)_k, actions a(θ)_k and
+gains K(θ)_k of every env step k are a weighted sum of the nearest pool points' (``weights``:
+the local linear fit of the ``k`` nearest, weights 1/d², a light ridge on the slopes, so that
+a quantity that varies linearly across the ranges is carried exactly; at a pool point the point
+alone). The states are summed relative to their scenario (``state_scale``: the speeds over the
+start speed, the lash over its half gap; the gains correspondingly), so that a neighbour's
+shift is carried over at this scenario's speeds and lash. The action is that of TVLQR around
+the interpolated nominal,
+a = clip(a(θ)_k - K(θ)_k (x - x(θ)_k), -1, 1), with x the env's dynamic states and applied
+controls (``baselines.tvlqr.state_of``). On the fixed schedule every scenario's step k lies in
+the same phase, so the nominals line up step by step.
+
+``PoolPolicy`` is the policy of one ``GearshiftEnv`` (it interpolates a scenario's whole nominal
+at the shift's start); ``BatchedPoolPolicy`` gives the actions of every env of a
+``GearshiftVectorEnv`` in arrays (it keeps the neighbours and their weights per env and
+interpolates one step at a time).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from baselines.tvlqr import state_of
+from gearshift_env.env import RANDOM_RANGES
+from gearshift_env.model import state as S
+from gearshift_env.model.params import Params
+from gearshift_env.model.scenario import NUMERIC_FIELDS, Scenario, scenario_of
+
+from .pool_data import FIELDS, Pool, unit
+
+NEIGHBOURS = 12  # points in the local fit (4 coordinates: 5 unknowns per quantity)
+FEEDBACK = 1.0  # the share of TVLQR's gains applied
+RIDGE = 1e-3  # on the slopes, relative to their normal matrix's mean diagonal
+_AT_POINT = 1e-9  # a query this close (unit coordinates) to a point is that point
+_COLUMNS = [NUMERIC_FIELDS.index(f) for f in FIELDS]
+_LO = np.array([RANDOM_RANGES[f][0] for f in FIELDS])
+_SPAN = np.array([RANDOM_RANGES[f][1] - RANDOM_RANGES[f][0] for f in FIELDS])
+
+
+def weights(
+    coords: np.ndarray, query: np.ndarray, k: int = NEIGHBOURS
+) -> tuple[np.ndarray, np.ndarray]:
+    """The points and their weights (summing to one) that interpolate at ``query``."""
+    d = np.linalg.norm(coords - query, axis=1)
+    nearest = int(np.argmin(d))
+    if d[nearest] < _AT_POINT:
+        return np.array([nearest]), np.array([1.0])
+    idx = np.argsort(d)[: min(k, len(d))]
+    w = 1.0 / d[idx] ** 2
+    if len(idx) <= coords.shape[1]:  # too few for a fit: inverse-distance weights
+        return idx, w / w.sum()
+    design = np.column_stack([np.ones(len(idx)), coords[idx] - query])
+    normal = design.T @ (w[:, None] * design)
+    dim = coords.shape[1]
+    normal[1:, 1:] += RIDGE * np.trace(normal[1:, 1:]) / dim * np.eye(dim)
+    coef = np.linalg.solve(normal, design.T * w)[0]  # the fit's value at the query
+    return idx, coef
+
+
+@dataclass(frozen=True)
+class Interpolated:
+    """One scenario's interpolated nominal and gains, and TVLQR around them."""
+
+    x: np.ndarray  # (K + 1, 12)
+    action: np.ndarray  # (K, 3)
+    gains: np.ndarray  # (K, 3, 12)
+
+    def label(self, k: int, x: np.ndarray) -> np.ndarray:
+        """The action at env step ``k`` for the state ``x`` (``state_of``)."""
+        k = min(k, len(self.action) - 1)
+        a = self.action[k] - self.gains[k] @ (x - self.x[k])
+        return np.clip(a, -1.0, 1.0).astype(np.float32)
+
+
+def state_scale(sc: Scenario, p: Params | None = None) -> np.ndarray:
+    """Per entry of x (``state_of``), the scenario's scale of it against the default shift's:
+    the engine, transmission and wheel speeds by the start speed, the lash by its half gap;
+    1 for the others (pressures, turbo speed, twist, energy and the controls)."""
+    p = p or Params()
+    ref = Scenario()
+    s = np.ones(S.N_X + S.N_U)
+    s[[S.W_E, S.W_TR, S.W_W]] = sc.w_e0 / ref.w_e0
+    s[S.TH_BL] = sc.beta(p) / ref.beta(p)
+    return s
+
+
+class Interpolator:
+    """A pool's nominals and gains relative to their scenarios (``relative``; else as they
+    are), and their weighted sums; ``feedback`` scales the gains (1: TVLQR's own)."""
+
+    def __init__(
+        self, pool: Pool, k: int = NEIGHBOURS, feedback: float = FEEDBACK, relative: bool = True
+    ) -> None:
+        if not (k >= 1 and feedback >= 0.0):
+            raise ValueError(f"invalid k = {k} or feedback = {feedback}: k >= 1, feedback >= 0")
+        self.pool, self.k, self.relative = pool, k, relative
+        scale = np.array([self.scale_of(sc) for sc in pool.scenarios])
+        self.x = pool.x / scale[:, None, :]
+        self.gains = feedback * pool.gains.astype(np.float64) * scale[:, None, None, :]
+
+    def scale_of(self, sc: Scenario) -> np.ndarray:
+        """``state_scale`` (ones where not ``relative``)."""
+        return state_scale(sc) if self.relative else np.ones(S.N_X + S.N_U)
+
+    def weights(self, coords: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``weights`` at ``unit`` coordinates."""
+        return weights(self.pool.coords, coords, self.k)
+
+    def nominal(self, scenario: Scenario) -> Interpolated:
+        """A scenario's whole interpolated nominal."""
+        idx, coef = self.weights(unit(scenario))
+        s = self.scale_of(scenario)
+        return Interpolated(
+            np.tensordot(coef, self.x[idx], axes=1) * s,
+            np.tensordot(coef, self.pool.action[idx], axes=1),
+            np.tensordot(coef, self.gains[idx], axes=1) / s,
+        )
+
+    def at(
+        self, idx: np.ndarray, coef: np.ndarray, scale: np.ndarray, step: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The nominal states (N, 12), actions (N, 3) and gains (N, 3, 12) of N scenarios at
+        their steps, from their neighbours ``idx`` (N, k), weights ``coef`` and scales."""
+        at = (idx, step[:, None])
+        x = np.einsum("nj,njd->nd", coef, self.x[at]) * scale
+        a = np.einsum("nj,njd->nd", coef, self.pool.action[at])
+        gains = np.einsum("nj,njab->nab", coef, self.gains[at]) / scale[:, None, :]
+        return x, a, gains
+
+
+def interpolate(pool: Pool, scenario: Scenario, k: int = NEIGHBOURS) -> Interpolated:
+    """A scenario's whole interpolated nominal (``Interpolator(pool, k).nominal``)."""
+    return Interpolator(pool, k).nominal(scenario)
+
+
+class PoolPolicy:
+    """The base policy in one ``GearshiftEnv`` (``action = policy(info)``, once per step)."""
+
+    def __init__(self, env: Any, pool: Pool | Interpolator, k: int = NEIGHBOURS) -> None:
+        self.env = env
+        self.interpolator = pool if isinstance(pool, Interpolator) else Interpolator(pool, k)
+        self.nominal: Interpolated | None = None
+        self.k = 0
+
+    def __call__(self, info: dict[str, Any]) -> np.ndarray:
+        if info["time"] == 0.0 or self.nominal is None:  # a new shift: its scenario's nominal
+            self.nominal = self.interpolator.nominal(self.env.unwrapped.sim.scenario)
+            self.k = 0
+        a = self.nominal.label(self.k, state_of(info))
+        self.k += 1
+        return a
+
+
+def batched_state(info: dict[str, Any]) -> np.ndarray:
+    """``state_of`` for every env of a batched env's ``info``: (N, 12)."""
+    z = [info["state"][name] for name in S.STATE_NAMES]
+    u = [info["controls"][name] for name in S.CONTROL_NAMES]
+    return np.column_stack(z + u)
+
+
+class BatchedPoolPolicy:
+    """The base policy of every env of a ``GearshiftVectorEnv``, in arrays (``actions =
+    policy(info)``, shape (N, 3)); each env's neighbours and weights are found again when its
+    scenario changes."""
+
+    def __init__(self, venv: Any, pool: Pool | Interpolator, k: int = NEIGHBOURS) -> None:
+        self.venv = venv
+        self.interpolator = pool if isinstance(pool, Interpolator) else Interpolator(pool, k)
+        pool = self.interpolator.pool
+        n, fit = venv.num_envs, min(self.interpolator.k, len(pool))
+        self.idx = np.zeros((n, fit), np.int64)
+        self.coef = np.zeros((n, fit))
+        self.scale = np.ones((n, S.N_X + S.N_U))
+        self.rows = np.full((n, len(NUMERIC_FIELDS)), np.nan)  # the scenarios they were found for
+        self.last = len(pool.phase) - 1
+        self.form = venv.template.base_scenario.form
+
+    def _refit(self, scenarios: np.ndarray) -> None:
+        changed = np.flatnonzero(np.any(scenarios != self.rows, axis=1))
+        for i in changed:
+            idx, coef = self.interpolator.weights((scenarios[i, _COLUMNS] - _LO) / _SPAN)
+            self.idx[i], self.coef[i] = idx[0], 0.0
+            self.idx[i, : len(idx)], self.coef[i, : len(idx)] = idx, coef
+            sc = scenario_of(scenarios[i].tolist(), self.form)
+            self.scale[i] = self.interpolator.scale_of(sc)
+            self.rows[i] = scenarios[i]
+
+    def __call__(self, info: dict[str, Any]) -> np.ndarray:
+        self._refit(np.asarray(self.venv.scenarios))
+        step = np.clip(np.rint(info["time"] / self.venv.dt).astype(np.int64), 0, self.last)
+        x_nom, a_nom, gains = self.interpolator.at(self.idx, self.coef, self.scale, step)
+        a = a_nom - np.einsum("nab,nb->na", gains, batched_state(info) - x_nom)
+        return np.clip(a, -1.0, 1.0).astype(np.float32)
+
+
+def run_base(env: Any, pool: Pool | Interpolator, k: int = NEIGHBOURS) -> dict[str, Any]:
+    """One shift of ``PoolPolicy`` in ``env``; the env's summary of it."""
+    policy = PoolPolicy(env, pool, k)
+    _, info = env.reset(seed=0)
+    while True:
+        _, _, terminated, truncated, info = env.step(policy(info))
+        if terminated or truncated:
+            return dict(info["shift"])
+
+
+def leave_one_out(pool: Pool, **interpolator: Any) -> list[dict[str, Any]]:
+    """Per pool point: the base policy from the other points (``Interpolator`` with these
+    options), in the point's env, against the point's J*; and how far the interpolated J* and
+    actions lie from the point's own."""
+    import dataclasses
+
+    import gymnasium as gym
+
+    import gearshift_env  # noqa: F401  (registers the ids)
+
+    rows = []
+    for i, (name, sc) in enumerate(zip(pool.names, pool.scenarios, strict=True)):
+        others = pool.without([j for j in range(len(pool)) if j != i])
+        env = gym.make("Gearshift-v0", scenario=dataclasses.asdict(sc))
+        base = Interpolator(others, **interpolator)
+        shift = run_base(env, base)
+        idx, coef = base.weights(pool.coords[i])
+        action = np.tensordot(coef, others.action[idx], axes=1)
+        spread = np.linalg.norm(pool.action[i] - pool.action[i].mean(axis=0))
+        rows.append(
+            {
+                "name": name,
+                "jstar": float(pool.objective[i]),
+                "J": float(shift["J"]),
+                "success": bool(shift["success"]),
+                "gap": float(shift["J"] / pool.objective[i] - 1.0),
+                "jstar_interpolated": float(coef @ others.objective[idx]),
+                "action_error": float(np.linalg.norm(action - pool.action[i]) / spread),
+            }
+        )
+    return rows
+
+
+__all__ = [
+    "NEIGHBOURS",
+    "BatchedPoolPolicy",
+    "Interpolated",
+    "Interpolator",
+    "PoolPolicy",
+    "batched_state",
+    "interpolate",
+    "leave_one_out",
+    "run_base",
+    "state_scale",
+    "weights",
+]

@@ -1,0 +1,168 @@
+"""``gearshift pool``: the pool of optima over the training range (``agents.pool``); the base
+policy interpolated from it, scored at each point from the others (``agents.interpolated``)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from typing import Any
+
+from gearshift_cli.common import writable
+from gearshift_cli.options import Opt, add, values
+
+OPTS = (
+    Opt("cpus", flag="--jobs", help="CPUs of the embedded Ray (default: all)"),
+    Opt("address", help="Ray cluster to run on: auto or HOST:PORT (default: local)"),
+)
+DAGGER_OPTS = tuple(
+    Opt(name)
+    for name in (
+        "rounds",
+        "beta",
+        "reach",
+        "noise",
+        "noise_tau",
+        "smooth",
+        "validation",
+        "epochs",
+        "learning_rate",
+        "seed",
+    )
+)
+POINTS_FILE = "points.csv"  # a row per point: its solves, what was kept
+LOO_FILE = "leave-one-out.csv"  # a row per kept point: the base policy from the others
+SUMMARY_FILE = "summary.json"
+FIGURE_FILE = "pool.png"
+
+
+def register(command: Any) -> None:
+    from agents.pool import N_TRAINING, build_pool
+
+    p = command("pool", "the pool of optima over the training range, by continuation (resumable)")
+    p.add_argument("--out", default="out/pool", help="the pool's folder: its entries and tables")
+    p.add_argument(
+        "--solutions", default=None, help="folder of the cached solves (default ~/.cache)"
+    )
+    p.add_argument("--training", type=int, default=N_TRAINING, help="training-pool draws")
+    add(p, build_pool, OPTS)
+    p.add_argument(
+        "--no-cold",
+        dest="cold",
+        action="store_false",
+        help="continuation only (no solve from the heuristic guess per point)",
+    )
+    p.add_argument(
+        "--leave-one-out",
+        action="store_true",
+        help="then score the interpolated base policy at each point from the others",
+    )
+    p.set_defaults(func=run)
+    from agents.config import PoolDaggerConfig
+
+    d = command(
+        "pool-dagger", "DAgger on the residual of the pool's base policy (agents.pool_dagger)"
+    )
+    add(d, PoolDaggerConfig, DAGGER_OPTS)
+    d.add_argument("--pool", default="results/pool", help="the pool's folder (gearshift pool)")
+    d.add_argument("--out", default="out/pool-dagger", help="folder of the learner and its rounds")
+    d.set_defaults(func=run_dagger)
+
+
+def run_dagger(args: argparse.Namespace) -> int:
+    """DAgger rounds over the pool's training points; the best round's learner into --out."""
+    from agents.config import PoolDaggerConfig
+    from agents.pool_dagger import pool_dagger, save_run
+    from agents.pool_data import load_pool
+
+    config = PoolDaggerConfig(**values(args, DAGGER_OPTS))
+    out = writable(args.out, folder=True)
+    pool = load_pool(args.pool)
+    learner, history, names = pool_dagger(pool, config, progress=_print_round)
+    save_run(out, learner, config, args.pool, history, names)
+    print(f"wrote {out} (gearshift evaluate {out} scores it)")
+    return 0
+
+
+def _print_round(row: dict[str, Any]) -> None:
+    what = "the base alone" if row["round"] < 0 else f"round {row['round']}"
+    print(
+        f"{what}: {row['samples']} samples; validation: mean gap "
+        f"{100 * row['val_mean_gap']:+.1f} %, {100 * row['val_success']:.0f} % completed, "
+        f"loss {row['val_loss']:.3g}",
+        flush=True,
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    """Build (or resume) the pool; write its tables; with --leave-one-out score the base."""
+    from agents.interpolated import leave_one_out
+    from agents.pool import build_pool, pool_points
+    from agents.pool_data import load_pool
+    from agents.report import write_csv
+    from gearshift_env.infra.files import write_json
+
+    if args.training < 0:
+        raise ValueError(f"invalid --training {args.training}: must be >= 0")
+    out = writable(args.out, folder=True)
+    points = pool_points(args.training)
+    print(f"{len(points)} points into {out}; progress per point (solves are cached)")
+    rows = build_pool(
+        out,
+        points,
+        args.solutions,
+        cold=args.cold,
+        progress=lambda line: print(line, flush=True),
+        **values(args, OPTS),
+    )
+    write_csv(out / POINTS_FILE, [_flat(r) for r in rows])
+    kept = [r for r in rows if r.get("kept")]
+    modes = [t["in_mode"] for r in rows for t in r.get("tried", {}).values()]
+    summary: dict[str, Any] = {
+        "points": len(rows),
+        "solves_in_the_mode": sum(modes) / max(1, len(modes)),
+        "kept": len(kept),
+        "kept_from": {k: sum(r["kept"] == k for r in kept) for k in ("continued", "cold")},
+        "solve_hours": sum(r.get("wall_time", 0.0) for r in rows) / 3600,
+    }
+    if args.leave_one_out:
+        from agents.plots import pool_figure
+
+        pool = load_pool(out)
+        loo = leave_one_out(pool)
+        write_csv(out / LOO_FILE, loo)
+        summary["leave_one_out"] = {
+            "success": sum(r["success"] for r in loo) / len(loo),
+            **_spread("gap", [r["gap"] for r in loo]),
+            **_spread(
+                "jstar_error",
+                [abs(r["jstar_interpolated"] / r["jstar"] - 1) for r in loo],
+            ),
+            **_spread("action_error", [r["action_error"] for r in loo]),
+        }
+        pool_figure(pool, loo, out / FIGURE_FILE)
+    write_json(out / SUMMARY_FILE, summary)
+    print(json.dumps(summary, indent=1))
+    return 0 if len(kept) == len(rows) else 1
+
+
+def _spread(name: str, values: list[float]) -> dict[str, float]:
+    """Mean, median and largest of ``values``, keyed ``name_mean`` and so on."""
+    v = sorted(values)
+    return {f"{name}_mean": sum(v) / len(v), f"{name}_median": v[len(v) // 2], f"{name}_max": v[-1]}
+
+
+def _flat(row: dict[str, Any]) -> dict[str, Any]:
+    """A point's summary as one CSV row (its solves' columns prefixed by their kind)."""
+    out = {k: v for k, v in row.items() if k not in ("tried", "scenario")}
+    for field, value in row.get("scenario", {}).items():
+        if isinstance(value, float):
+            out[field] = value
+    for kind, tried in row.get("tried", {}).items():
+        out.update({f"{kind}_{k}": v for k, v in tried.items()})
+    return {
+        k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in out.items()
+    }
+
+
+__all__ = ["LOO_FILE", "POINTS_FILE", "SUMMARY_FILE", "register", "run"]

@@ -1,0 +1,157 @@
+"""The pool of optima (``agents.pool``) and the base policy interpolated from it
+(``agents.interpolated``): the shipped pool's entries and a one-point build."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import gearshift_env  # noqa: F401
+from agents import pool as P
+from agents import pool_data as D
+from agents.interpolated import BatchedPoolPolicy, PoolPolicy, batched_state, interpolate, weights
+from agents.protocol import scenarios as protocol_scenarios
+from gearshift_env.model.scenario import scenario_numbers, scenario_of
+from tests.root import ROOT
+
+SHIPPED = ROOT / "results" / "pool"
+
+
+@pytest.fixture(scope="module")
+def pool():
+    return D.load_pool(SHIPPED)
+
+
+def test_the_points_cover_the_ranges_and_leave_out_the_evaluation_scenarios():
+    points = P.pool_points(8)
+    names = [n for n, _ in points]
+    assert len(set(names)) == len(names)
+    assert {n.split("-")[0] for n in names} == {"train", "corner", "face"}
+    evaluation = {tuple(scenario_numbers(sc)) for _, sc in protocol_scenarios("all")}
+    assert not evaluation & {tuple(scenario_numbers(sc)) for _, sc in points}
+    coords = np.array([D.unit(sc) for _, sc in points])
+    assert coords.min() == pytest.approx(0.0) and coords.max() == pytest.approx(1.0)
+    parent = P.continuation_tree(points)
+    assert set(parent) == set(names)
+    seen = {P.ROOT}
+    for layer in P.layers(parent):  # every point's parent is solved before it
+        assert all(parent[n] in seen for n in layer)
+        seen |= set(layer)
+
+
+def test_shipped_entries_replay_within_one_percent_of_their_optimum_in_one_mode(pool):
+    assert len(pool) >= 8
+    np.testing.assert_allclose(pool.replay_J, pool.objective, rtol=1e-2)
+    assert D.check_replays(pool) == []  # the env today drives each nominal to its recorded J
+    traverse = np.flatnonzero(pool.phase == 2)
+    for name, sc, x in zip(pool.names, pool.scenarios, pool.x, strict=True):
+        closed = D.closure_steps(pool.phase, x, sc)
+        assert np.all(closed >= traverse[-1]), f"{name} closes the lash at {closed}, too early"
+
+
+def test_the_base_at_a_pool_point_is_that_points_optimum(pool):
+    i = len(pool) // 2
+    env = gym.make("Gearshift-v0", scenario=dataclasses.asdict(pool.scenarios[i]))
+    policy = PoolPolicy(env, pool)
+    _, info = env.reset(seed=0)
+    actions = []
+    while True:
+        actions.append(policy(info))
+        _, _, terminated, truncated, info = env.step(actions[-1])
+        if terminated or truncated:
+            break
+    np.testing.assert_allclose(np.array(actions), pool.action[i], atol=1e-6)
+    assert info["shift"]["J"] == pytest.approx(pool.replay_J[i], rel=1e-9)
+
+
+def test_the_interpolation_carries_a_linear_field_exactly(pool):
+    rng = np.random.default_rng(0)
+    slope = rng.normal(size=4)
+    field = pool.coords @ slope + 3.0
+    for q in rng.uniform(0.1, 0.9, size=(5, 4)):
+        idx, coef = weights(pool.coords, q)
+        assert coef.sum() == pytest.approx(1.0)
+        assert coef @ field[idx] == pytest.approx(q @ slope + 3.0, rel=1e-2)
+
+
+def test_the_array_base_gives_the_per_env_actions_on_a_batch(pool):
+    venv = gym.make_vec(
+        "GearshiftRandom-v0", 6, vectorization_mode="vector_entry_point", scenario_pool=16
+    ).unwrapped
+    base = BatchedPoolPolicy(venv, pool)
+    rng = np.random.default_rng(1)
+    _, info = venv.reset(seed=3)
+    form = venv.template.base_scenario.form
+    for step in range(120):
+        actions = base(info)
+        x = batched_state(info)
+        for i in range(venv.num_envs):
+            nominal = interpolate(pool, scenario_of(venv.scenarios[i].tolist(), form))
+            k = round(info["time"][i] / venv.dt)
+            np.testing.assert_allclose(actions[i], nominal.label(k, x[i]), atol=1e-6)
+        noisy = np.clip(actions + 0.02 * rng.normal(size=actions.shape), -1, 1)
+        _, _, _, _, info = venv.step(noisy.astype(np.float32))
+        assert step < 119 or np.any(info["time"] > 0)
+
+
+def test_bad_pools_are_refused(tmp_path, pool):
+    with pytest.raises(ValueError, match="no pool entry"):
+        D.load_pool(tmp_path)
+    name = next(SHIPPED.glob("point-*.npz")).name
+    for suffix in ("", ".sha256.json"):
+        (tmp_path / (name + suffix)).write_bytes((SHIPPED / (name + suffix)).read_bytes())
+    assert len(D.load_pool(tmp_path)) == 1
+    data = bytearray((tmp_path / name).read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    (tmp_path / name).write_bytes(bytes(data))
+    with pytest.raises(Exception, match="checksum"):
+        D.load_pool(tmp_path)
+
+
+def test_a_one_point_build_continues_from_the_default_and_resumes(tmp_path, monkeypatch):
+    points = [p for p in P.pool_points(0) if p[0] == "face-backlash_deg-lo"]
+    rows = P.build_pool(tmp_path / "pool", points, tmp_path / "solves", cold=False, cpus=1)
+    (row,) = rows
+    assert row["kept"] == "continued" and row["parent"] == P.ROOT
+    built = D.load_pool(tmp_path / "pool")
+    assert built.replay_J[0] == pytest.approx(row["objective"], rel=1e-2)
+    assert (
+        D.closure_steps(built.phase, built.x[0], built.scenarios[0])[0]
+        >= np.flatnonzero(built.phase == 2)[-1]
+    )
+
+    def no_solve(*args, **kwargs):
+        raise AssertionError("a stored point was solved again")
+
+    monkeypatch.setattr(P, "cached_solve", no_solve)
+    again = P.build_pool(tmp_path / "pool", points, tmp_path / "solves", cold=False, cpus=1)
+    assert json.dumps(again, sort_keys=True) == json.dumps(rows, sort_keys=True)
+
+
+def test_two_dagger_rounds_on_a_tiny_pool_lower_the_validation_loss(tmp_path, pool):
+    """Round 0 fits the expert's own states (behaviour cloning); the two DAgger rounds after it
+    add the learner's, and lower the loss on the validation points' states below round 0's."""
+    from agents.config import PoolDaggerConfig
+    from agents.evaluate import load_policy, run_episode
+    from agents.pool_dagger import pool_dagger, save_run
+
+    near = np.linalg.norm(
+        pool.coords - pool.coords[pool.names.index("face-backlash_deg-lo")], axis=1
+    )
+    tiny = pool.without(np.argsort(near)[:8])
+    config = PoolDaggerConfig(rounds=3, epochs=200, validation=0.25, hidden=(32, 32))
+    learner, history, names = pool_dagger(tiny, config)
+    assert [h["round"] for h in history] == [-1, 0, 1, 2]
+    assert len(names["validation"]) == 2 and not set(names["train"]) & set(names["validation"])
+    assert history[-1]["val_loss"] < history[1]["val_loss"]
+    assert history[1]["samples"] == 6 * len(tiny.phase)  # the expert's shifts complete
+    assert history[1]["samples"] < history[-1]["samples"] <= 3 * 6 * len(tiny.phase)
+    # the run folder is a policy of the protocol: the pool's base and the learned residual
+    save_run(tmp_path / "run", learner, config, SHIPPED, history, names)
+    spec = load_policy(str(tmp_path / "run"))
+    env = gym.make("Gearshift-v0", scenario=dataclasses.asdict(tiny.scenarios[0]))
+    assert np.isfinite(run_episode(env, spec.make(env, None)).summary["J"])
