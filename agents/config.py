@@ -237,14 +237,15 @@ class PoolDaggerConfig:
     smooth: float = 1.0  # weight of the mean squared change of the residual from step to step
     residual_tau: float = 0.02  # the applied residual's filter time constant [s] (0: none)
     validation: float = 0.2  # share of the pool's points held out to choose the best round
-    epochs: int = 300  # full-batch Adam steps per refit
+    updates: int = 1000  # Adam steps per refit
+    batch: int = 2048  # env steps per Adam step
     learning_rate: float = 1e-3  # learning rate of Adam
     hidden: tuple[int, ...] = (128, 128)  # the learner's hidden layers
     seed: int = 0  # seed of the split, the rollouts and the network's initial weights
 
     def __post_init__(self) -> None:
-        if self.rounds < 1 or self.epochs < 1:
-            raise ValueError("rounds and epochs must be >= 1")
+        if self.rounds < 1 or self.updates < 1 or self.batch < 1:
+            raise ValueError("rounds, updates and batch must be >= 1")
         if not 0.0 <= self.beta <= 1.0 or self.noise < 0.0 or self.noise_tau <= 0.0:
             raise ValueError(f"invalid beta {self.beta}, noise {self.noise}, tau {self.noise_tau}")
         if not 0.0 < self.reach <= 2.0 or self.smooth < 0.0 or self.residual_tau < 0.0:

@@ -444,6 +444,13 @@ def build_pool(
     return [rows[name] for layer in layers(parent) for name in layer]
 
 
+def stored_rows(folder: str | Path) -> list[dict[str, Any]]:
+    """The summaries of the entries a pool folder holds (checked), by name."""
+    store = Store(Path(folder))
+    rows = [read_summary(store.check(p.name)) for p in Path(folder).glob(f"{ENTRY}-*.npz")]
+    return sorted(rows, key=lambda r: r["name"])
+
+
 def _run(tasks: list[Task], address: str | None, cpus: int | None) -> Iterable[sweep.Outcome]:
     """``solve_point`` of every task: on Ray (``infra.sweep``), or in this process where one CPU
     is asked for (or Ray is not installed)."""
@@ -468,4 +475,5 @@ __all__ = [
     "layers",
     "pool_points",
     "solve_point",
+    "stored_rows",
 ]

@@ -25,6 +25,8 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
+import os
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -130,25 +132,28 @@ def rollout(
 def fit(
     learner: Learner, data: list[tuple[np.ndarray, np.ndarray]], config: PoolDaggerConfig
 ) -> None:
-    """Refit to every rollout's (inputs, labels): mean squared error, plus ``smooth`` times the
-    mean squared change of the residual between consecutive steps of a rollout."""
+    """Refit to every rollout's (inputs, labels): ``updates`` Adam steps on minibatches of
+    ``batch`` steps (drawn from those with a predecessor in their rollout): the labels' mean
+    squared error plus ``smooth`` times the mean squared change of the residual from the
+    predecessor."""
     obs = np.concatenate([o for o, _ in data])
     learner.mean.copy_(torch.as_tensor(obs.mean(axis=0), dtype=torch.float32))
     learner.std.copy_(torch.as_tensor(obs.std(axis=0) + 1e-6, dtype=torch.float32))
     x = torch.as_tensor(obs, dtype=torch.float32)
     y = torch.as_tensor(np.concatenate([lab for _, lab in data]), dtype=torch.float32)
     ends = np.cumsum([len(o) for o, _ in data])
-    first = np.ones(len(obs), bool)
-    first[ends[:-1]] = False  # no change is counted across two rollouts
-    first[0] = False
-    follow = torch.as_tensor(np.flatnonzero(first))
+    has_before = np.ones(len(obs), bool)
+    has_before[np.r_[0, ends[:-1]]] = False  # no change is counted across two rollouts
+    follow = np.flatnonzero(has_before)
+    gen = torch.Generator().manual_seed(config.seed)
     opt = torch.optim.Adam(learner.parameters(), lr=config.learning_rate)
-    for _ in range(config.epochs):
+    for _ in range(config.updates):
+        b = torch.as_tensor(follow)[torch.randint(len(follow), (config.batch,), generator=gen)]
         opt.zero_grad()
-        r = learner(x)
-        loss = torch.mean((r - y) ** 2)
-        if config.smooth > 0 and len(follow):
-            loss = loss + config.smooth * torch.mean((r[follow] - r[follow - 1]) ** 2)
+        r = learner(x[b])
+        loss = torch.mean((r - y[b]) ** 2)
+        if config.smooth > 0:
+            loss = loss + config.smooth * torch.mean((r - learner(x[b - 1])) ** 2)
         loss.backward()
         opt.step()
 
@@ -269,17 +274,27 @@ def save_run(
     pool_folder: str | Path,
     history: list[dict[str, Any]],
     names: dict[str, list[str]],
+    wall_time: float = math.nan,
 ) -> Path:
-    """The learner (``agents.dagger.save_learner``) and the run's record into ``folder``."""
+    """The learner (``agents.dagger.save_learner``), the run's record (its pool named relative
+    to the folder) and a run card (wall time, env steps of the training rollouts, the
+    configuration; as ``gearshift train``'s) into ``folder``."""
     out = Path(folder)
     save_learner(learner, config, out)
     record = {
         "config": dataclasses.asdict(config),
-        "pool": str(pool_folder),
+        "pool": os.path.relpath(Path(pool_folder).resolve(), out.resolve()),
         "split": names,
         "rounds": history,
     }
     write_json(out / RUN_FILE, record)
+    card = {
+        "command": "gearshift pool-dagger",
+        "wall_time_s": wall_time,
+        "timesteps_done": history[-1]["samples"],
+        "config": record["config"],
+    }
+    write_json(out / "run_card.json", card)
     return out
 
 
@@ -291,7 +306,7 @@ def is_run(folder: str | Path) -> bool:
 def load_run(folder: str | Path) -> tuple[Learner, Pool, PoolDaggerConfig]:
     """The learner of a run folder, the pool it was trained on and the run's configuration."""
     record = json.loads(check(Path(folder) / RUN_FILE).read_text())
-    pool_folder = Path(record["pool"])
+    pool_folder = Path(folder) / record["pool"]
     if not is_pool(pool_folder):
         raise FileNotFoundError(f"{folder}: its pool {pool_folder} is not there")
     config = dict(record["config"])

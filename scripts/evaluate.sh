@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Score the baselines (the tuned heuristic of results/heuristic/ too) and every shipped agent
+# Score the baselines (the tuned heuristic of results/heuristic/ too, the base policy
+# interpolated from the pool of optima in results/pool/) and every shipped agent
 # (results/agents/*) on evaluation protocol 1 and
 # print the overview the README shows. J* comes from results/jstar/, the protocol's optima as
 # shipped (valid while the model and OCP sources are those they were solved with: the file names
@@ -9,8 +10,10 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 export MPLBACKEND=Agg OMP_NUM_THREADS=1
 jstar=results/jstar
-for policy in heuristic results/heuristic/heuristic-tuned.json random ocp-replay results/agents/*/; do
+for policy in heuristic results/heuristic/heuristic-tuned.json random ocp-replay results/pool \
+  results/agents/*/; do
   name=$(basename "$policy" .json)
+  [ "$policy" = results/pool ] && name=pool-base
   .venv/bin/gearshift evaluate "$policy" --no-plots --jstar-cache "$jstar" \
     --out "results/evaluate/$name" "$@" > /dev/null
 done

@@ -6,6 +6,8 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import time
+from collections import Counter
 from typing import Any
 
 from gearshift_cli.common import writable
@@ -25,7 +27,8 @@ DAGGER_OPTS = tuple(
         "noise_tau",
         "smooth",
         "validation",
-        "epochs",
+        "updates",
+        "batch",
         "learning_rate",
         "seed",
     )
@@ -53,6 +56,11 @@ def register(command: Any) -> None:
         help="continuation only (no solve from the heuristic guess per point)",
     )
     p.add_argument(
+        "--report",
+        action="store_true",
+        help="solve nothing: the tables (and --leave-one-out) of the entries the folder holds",
+    )
+    p.add_argument(
         "--leave-one-out",
         action="store_true",
         help="then score the interpolated base policy at each point from the others",
@@ -78,8 +86,9 @@ def run_dagger(args: argparse.Namespace) -> int:
     config = PoolDaggerConfig(**values(args, DAGGER_OPTS))
     out = writable(args.out, folder=True)
     pool = load_pool(args.pool)
+    t0 = time.perf_counter()
     learner, history, names = pool_dagger(pool, config, progress=_print_round)
-    save_run(out, learner, config, args.pool, history, names)
+    save_run(out, learner, config, args.pool, history, names, time.perf_counter() - t0)
     print(f"wrote {out} (gearshift evaluate {out} scores it)")
     return 0
 
@@ -97,7 +106,7 @@ def _print_round(row: dict[str, Any]) -> None:
 def run(args: argparse.Namespace) -> int:
     """Build (or resume) the pool; write its tables; with --leave-one-out score the base."""
     from agents.interpolated import leave_one_out
-    from agents.pool import build_pool, pool_points
+    from agents.pool import build_pool, pool_points, stored_rows
     from agents.pool_data import load_pool
     from agents.report import write_csv
     from gearshift_env.infra.files import write_json
@@ -106,23 +115,29 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"invalid --training {args.training}: must be >= 0")
     out = writable(args.out, folder=True)
     points = pool_points(args.training)
-    print(f"{len(points)} points into {out}; progress per point (solves are cached)")
-    rows = build_pool(
-        out,
-        points,
-        args.solutions,
-        cold=args.cold,
-        progress=lambda line: print(line, flush=True),
-        **values(args, OPTS),
-    )
+    if args.report:
+        rows = stored_rows(out)
+    else:
+        print(f"{len(points)} points into {out}; progress per point (solves are cached)")
+        rows = build_pool(
+            out,
+            points,
+            args.solutions,
+            cold=args.cold,
+            progress=lambda line: print(line, flush=True),
+            **values(args, OPTS),
+        )
     write_csv(out / POINTS_FILE, [_flat(r) for r in rows])
     kept = [r for r in rows if r.get("kept")]
     modes = [t["in_mode"] for r in rows for t in r.get("tried", {}).values()]
     summary: dict[str, Any] = {
-        "points": len(rows),
+        "points": len(points),
+        "solved": len(rows),
+        "cold_starts": sum("cold" in r.get("tried", {}) for r in rows),
         "solves_in_the_mode": sum(modes) / max(1, len(modes)),
         "kept": len(kept),
-        "kept_from": {k: sum(r["kept"] == k for r in kept) for k in ("continued", "cold")},
+        "kept_from": dict(Counter(r["kept"] for r in kept)),
+        "continued_from": dict(Counter(r.get("continued_from") for r in rows)),
         "solve_hours": sum(r.get("wall_time", 0.0) for r in rows) / 3600,
     }
     if args.leave_one_out:
@@ -143,7 +158,7 @@ def run(args: argparse.Namespace) -> int:
         pool_figure(pool, loo, out / FIGURE_FILE)
     write_json(out / SUMMARY_FILE, summary)
     print(json.dumps(summary, indent=1))
-    return 0 if len(kept) == len(rows) else 1
+    return 0 if len(kept) == len(rows) or args.report else 1
 
 
 def _spread(name: str, values: list[float]) -> dict[str, float]:

@@ -78,6 +78,24 @@ def test_the_interpolation_carries_a_linear_field_exactly(pool):
         assert coef @ field[idx] == pytest.approx(q @ slope + 3.0, rel=1e-2)
 
 
+def test_the_states_interpolate_relative_to_their_scenario(pool):
+    from agents.interpolated import Interpolator, state_scale
+
+    i = len(pool) // 3
+    sc = pool.scenarios[i]
+    s = state_scale(sc)
+    assert s[0] == pytest.approx(sc.w_e0 / 146.6246256369727)  # the engine speed's
+    nominal = Interpolator(pool).nominal(sc)  # at a pool point: that point's own
+    np.testing.assert_allclose(nominal.x, pool.x[i], rtol=1e-12)
+    np.testing.assert_allclose(nominal.gains, pool.gains[i], rtol=1e-6)
+    open_loop = Interpolator(pool, feedback=0.0).nominal(sc)
+    off = pool.x[i][7] * 1.01
+    np.testing.assert_allclose(open_loop.label(7, off), pool.action[i][7], atol=1e-7)
+    for bad in ({"k": 0}, {"feedback": -1.0}):
+        with pytest.raises(ValueError):
+            Interpolator(pool, **bad)
+
+
 def test_the_array_base_gives_the_per_env_actions_on_a_batch(pool):
     venv = gym.make_vec(
         "GearshiftRandom-v0", 6, vectorization_mode="vector_entry_point", scenario_pool=16
@@ -143,7 +161,7 @@ def test_two_dagger_rounds_on_a_tiny_pool_lower_the_validation_loss(tmp_path, po
         pool.coords - pool.coords[pool.names.index("face-backlash_deg-lo")], axis=1
     )
     tiny = pool.without(np.argsort(near)[:8])
-    config = PoolDaggerConfig(rounds=3, epochs=200, validation=0.25, hidden=(32, 32))
+    config = PoolDaggerConfig(rounds=3, updates=200, batch=512, validation=0.25, hidden=(32, 32))
     learner, history, names = pool_dagger(tiny, config)
     assert [h["round"] for h in history] == [-1, 0, 1, 2]
     assert len(names["validation"]) == 2 and not set(names["train"]) & set(names["validation"])
