@@ -219,6 +219,7 @@ def pool_dagger(
     beta = config.beta
     for r in range(config.rounds):
         residual = Residual(learner if r > 0 else None, config.reach, alpha)
+        new = len(data)
         for i in train:
             expert_acts = r == 0 or rng.random() < beta
             o, lab, _ = rollout(
@@ -231,11 +232,14 @@ def pool_dagger(
                 rng,
             )
             data.append((o, lab))
+        before = imitation_loss(learner, data[new:])
         fit(learner, data, config)
         row = {
             "round": r,
             "beta": beta,
             "samples": int(sum(len(o) for o, _ in data)),
+            "loss_new_before": before,  # on the round's new states, before and after the refit
+            "loss_new_after": imitation_loss(learner, data[new:]),
             **validate(Residual(learner, config.reach, alpha)),
         }
         history.append(row)
