@@ -134,6 +134,11 @@ def _entry_name(name: str, scenario: Scenario) -> str:
     return f"{ENTRY}-{name}-{entry_key(scenario)}.npz"
 
 
+def _kept_name(name: str, scenario: Scenario) -> str:
+    """The solutions' entry of the optimum a point kept."""
+    return f"kept-{name}-{entry_key(scenario)}.npz"
+
+
 def in_mode(sol: Solution) -> bool:
     """Whether a solved optimum closes the lash at the traverse's last node (the pool's mode)."""
     from gearshift_env.model.phases import Phase
@@ -186,9 +191,8 @@ def kept_solution(solutions: str | Path, name: str, scenario: Scenario) -> Solut
     """The optimum a point's entry kept (the root's: the shipped J*), None before it is solved."""
     if name == ROOT:
         return jstar(Scenario(), SHIPPED_JSTAR, solve=False)
-    store = Store(Path(solutions))
-    return store.load(
-        f"kept-{name}-{entry_key(scenario)}.npz", load_solution, key=entry_key(scenario)
+    return Store(Path(solutions)).load(
+        _kept_name(name, scenario), load_solution, entry_key(scenario)
     )
 
 
@@ -285,7 +289,7 @@ def _solve_and_store(
         summary["kept"] = kind
         summary["objective"] = float(sol.objective)
         kept = Store(solutions)
-        name = f"kept-{task.name}-{key}.npz"
+        name = _kept_name(task.name, task.scenario)
         with kept.lock(name):
             kept.put(name, lambda p: save_solution(sol, p), key=key)
     store.put_with(entry, lambda f: _dump(f, summary), key=key)
@@ -321,7 +325,7 @@ def _teacher_of(
     """A solved point's nominal and gains: its entry's (the root's: computed from ``sol``)."""
     if name == ROOT:
         return _teacher_arrays(sol, scenario)
-    path = Store(Path(folder)).check(f"{ENTRY}-{name}-{entry_key(scenario)}.npz")
+    path = Store(Path(folder)).check(_entry_name(name, scenario))
     with np.load(path, allow_pickle=False) as data:
         return {k: data[k] for k in ("x", "action", "gains")}
 

@@ -11,7 +11,6 @@ replay (``check_replays``), a damaged one by its checksum.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
@@ -20,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from baselines.expert import jstar_options, solver_version
+from baselines.expert import jstar_options, problem_key
 from gearshift_env.env import RANDOM_RANGES
 from gearshift_env.infra.files import Store
 from gearshift_env.model.params import Params
@@ -40,14 +39,7 @@ def entry_key(scenario: Scenario) -> str:
     schedule, and the solver; not the code (an entry made by other code is found out by its
     replay, ``check_replays``, and a cached solve by its own key)."""
     options = jstar_options()
-    spec = {
-        "params": dataclasses.asdict(Params()),
-        "scenario": dataclasses.asdict(scenario),
-        "options": dataclasses.asdict(options),
-        "schedule": dataclasses.asdict(options.schedule()),
-        "solver": solver_version(),
-    }
-    return hashlib.sha256(json.dumps(spec, sort_keys=True, default=str).encode()).hexdigest()[:24]
+    return problem_key(Params(), scenario, options, options.schedule())
 
 
 def closure_steps(phase: np.ndarray, x: np.ndarray, scenario: Scenario) -> np.ndarray:

@@ -40,20 +40,32 @@ RESCUE_MAX_ITER = 2000  # IPOPT iterations per rung of the J* rescue
 _TRANSCRIPTION = "baselines.ocp.closure"
 
 
-def solution_key(
-    params: Params, scenario: Scenario, options: OcpOptions, schedule: Schedule | None = None
+def problem_key(
+    params: Params,
+    scenario: Scenario,
+    options: OcpOptions,
+    schedule: Schedule | None = None,
+    **more: Any,
 ) -> str:
-    """Hash of everything that determines an optimum (the solver's own options included, the
-    solver's version, and the code of every module the transcription imports)."""
+    """Hash of what poses a problem (the parameters, scenario, options and schedule) and the
+    solver's version, with ``more`` entries: a key of anything determined by that problem."""
     spec = {
         "params": dataclasses.asdict(params),
         "scenario": dataclasses.asdict(scenario),
         "options": dataclasses.asdict(options),
         "schedule": dataclasses.asdict(schedule or Schedule()),
-        "source": code_digest(_TRANSCRIPTION),
         "solver": solver_version(),
+        **more,
     }
     return hashlib.sha256(json.dumps(spec, sort_keys=True, default=str).encode()).hexdigest()[:24]
+
+
+def solution_key(
+    params: Params, scenario: Scenario, options: OcpOptions, schedule: Schedule | None = None
+) -> str:
+    """Hash of everything that determines an optimum (the solver's own options included, the
+    solver's version, and the code of every module the transcription imports)."""
+    return problem_key(params, scenario, options, schedule, source=code_digest(_TRANSCRIPTION))
 
 
 def solver_version() -> str:
