@@ -4,13 +4,14 @@ For a scenario θ (its ``pool.unit`` coordinates) the nominal states x(θ)_k, ac
 gains K(θ)_k of every env step k are a weighted sum of the nearest pool points' (``weights``:
 the local linear fit of the ``k`` nearest, weights 1/d², a light ridge on the slopes, so that
 a quantity that varies linearly across the ranges is carried exactly; at a pool point the point
-alone). The states are summed relative to their scenario (``state_scale``: the speeds over the
-start speed, the lash over its half gap; the gains correspondingly), so that a neighbour's
-shift is carried over at this scenario's speeds and lash. The action is that of TVLQR around
-the interpolated nominal,
-a = clip(a(θ)_k - K(θ)_k (x - x(θ)_k), -1, 1), with x the env's dynamic states and applied
-controls (``baselines.tvlqr.state_of``). On the fixed schedule every scenario's step k lies in
-the same phase, so the nominals line up step by step.
+alone). The states are summed in coordinates relative to their scenario (``relative_states``:
+the speeds over the start speed; the lash scaled to the default's gap inside it and moved by
+the half gap's change in contact, the twist moved with it so the shaft's torque is kept; the
+gains by the map's Jacobian), so that a neighbour's shift is carried over at this scenario's
+speeds and lash. The action is that of TVLQR around the interpolated nominal,
+a = clip(a(θ)_k - K(θ)_k (r(x) - x(θ)_k), -1, 1), with x the env's dynamic states and applied
+controls (``baselines.tvlqr.state_of``) and r the relative map. On the fixed schedule every
+scenario's step k lies in the same phase, so the nominals line up step by step.
 
 ``PoolPolicy`` is the policy of one ``GearshiftEnv`` (it interpolates a scenario's whole nominal
 at the shift's start); ``BatchedPoolPolicy`` gives the actions of every env of a
@@ -33,7 +34,9 @@ from gearshift_env.model.scenario import NUMERIC_FIELDS, Scenario, scenario_of
 
 from .pool_data import FIELDS, Pool, unit
 
-NEIGHBOURS = 12  # points in the local fit (4 coordinates: 5 unknowns per quantity)
+# the points in the fit: the nearest alone (with 4 or 12, a local linear fit of 5 unknowns per
+# quantity, the pool's leave-one-out completed 98 and 91 % against 100 %; docs/teacher.md)
+NEIGHBOURS = 1
 FEEDBACK = 1.0  # the share of TVLQR's gains applied
 RIDGE = 1e-3  # on the slopes, relative to their normal matrix's mean diagonal
 _AT_POINT = 1e-9  # a query this close (unit coordinates) to a point is that point
@@ -62,36 +65,69 @@ def weights(
     return idx, coef
 
 
+_REF = Scenario()  # the relative coordinates are the default shift's
+
+
+def relative_states(x: np.ndarray, ratio: Any, half: Any, half0: float) -> np.ndarray:
+    """States and controls x (..., 12) relative to a scenario whose start speed is ``ratio``
+    times the default's and whose half gap is ``half`` (the default's ``half0``), as they
+    would read in the default shift: the engine, transmission and wheel speeds over
+    ``ratio``; the lash inside the gap scaled to the default's gap, in contact moved by the
+    change of the half gap; the twist theta_tw moved with the lash, so that the shaft's
+    twist theta_tw - theta_bl (its torque, eq. 12) is kept. ``ratio`` and ``half`` are scalars
+    or one per row of x."""
+    ratio, half = np.asarray(ratio, float)[..., None], np.asarray(half, float)
+    out = np.array(x, float)
+    out[..., [S.W_E, S.W_TR, S.W_W]] /= ratio
+    th = out[..., S.TH_BL]
+    inside = np.abs(th) <= half
+    moved = np.where(inside, th * half0 / half, th - np.sign(th) * (half - half0))
+    out[..., S.TH_TW] += moved - th
+    out[..., S.TH_BL] = moved
+    return out
+
+
+def relative_jacobian(x: np.ndarray, ratio: float, half: float, half0: float) -> np.ndarray:
+    """d relative_states(x) / dx (..., 12, 12) (of one scenario)."""
+    jac = np.broadcast_to(np.eye(S.N_X + S.N_U), (*x.shape[:-1], S.N_X + S.N_U, S.N_X + S.N_U))
+    jac = jac.copy()
+    for i in (S.W_E, S.W_TR, S.W_W):
+        jac[..., i, i] = 1.0 / ratio
+    slope = np.where(np.abs(x[..., S.TH_BL]) <= half, half0 / half, 1.0)
+    jac[..., S.TH_BL, S.TH_BL] = slope
+    jac[..., S.TH_TW, S.TH_BL] = slope - 1.0
+    return jac
+
+
+def scale_of(sc: Scenario | None, p: Params | None = None) -> tuple[float, float, float]:
+    """``relative_states``'s (ratio, half, half0) for a scenario (None: the identity)."""
+    p = p or Params()
+    half0 = _REF.beta(p) / 2.0
+    if sc is None:
+        return 1.0, half0, half0
+    return sc.w_e0 / _REF.w_e0, sc.beta(p) / 2.0, half0
+
+
 @dataclass(frozen=True)
 class Interpolated:
-    """One scenario's interpolated nominal and gains, and TVLQR around them."""
+    """One scenario's interpolated nominal and gains in ``relative_states``
+    coordinates (those of ``scale``), and TVLQR around them."""
 
     x: np.ndarray  # (K + 1, 12)
     action: np.ndarray  # (K, 3)
     gains: np.ndarray  # (K, 3, 12)
+    scale: tuple[float, float, float] = scale_of(None)  # ``scale_of``: the identity
 
     def label(self, k: int, x: np.ndarray) -> np.ndarray:
         """The action at env step ``k`` for the state ``x`` (``state_of``)."""
         k = min(k, len(self.action) - 1)
-        a = self.action[k] - self.gains[k] @ (x - self.x[k])
+        a = self.action[k] - self.gains[k] @ (relative_states(x, *self.scale) - self.x[k])
         return np.clip(a, -1.0, 1.0).astype(np.float32)
 
 
-def state_scale(sc: Scenario, p: Params | None = None) -> np.ndarray:
-    """Per entry of x (``state_of``), the scenario's scale of it against the default shift's:
-    the engine, transmission and wheel speeds by the start speed, the lash by its half gap;
-    1 for the others (pressures, turbo speed, twist, energy and the controls)."""
-    p = p or Params()
-    ref = Scenario()
-    s = np.ones(S.N_X + S.N_U)
-    s[[S.W_E, S.W_TR, S.W_W]] = sc.w_e0 / ref.w_e0
-    s[S.TH_BL] = sc.beta(p) / ref.beta(p)
-    return s
-
-
 class Interpolator:
-    """A pool's nominals and gains relative to their scenarios (``relative``; else as they
-    are), and their weighted sums; ``feedback`` scales the gains (1: TVLQR's own)."""
+    """A pool's nominals and gains in coordinates relative to their scenarios (``relative``;
+    else as they are), and their weighted sums; ``feedback`` scales the gains (1: TVLQR's)."""
 
     def __init__(
         self, pool: Pool, k: int = NEIGHBOURS, feedback: float = FEEDBACK, relative: bool = True
@@ -99,13 +135,17 @@ class Interpolator:
         if not (k >= 1 and feedback >= 0.0):
             raise ValueError(f"invalid k = {k} or feedback = {feedback}: k >= 1, feedback >= 0")
         self.pool, self.k, self.relative = pool, k, relative
-        scale = np.array([self.scale_of(sc) for sc in pool.scenarios])
-        self.x = pool.x / scale[:, None, :]
-        self.gains = feedback * pool.gains.astype(np.float64) * scale[:, None, None, :]
+        xs, gains = [], []
+        for sc, x, g in zip(pool.scenarios, pool.x, pool.gains, strict=True):
+            s = self.scale_of(sc)
+            xs.append(relative_states(x, *s))
+            inverse = np.linalg.inv(relative_jacobian(x[:-1], *s))
+            gains.append(feedback * np.einsum("kab,kbc->kac", g.astype(np.float64), inverse))
+        self.x, self.gains = np.array(xs), np.array(gains)
 
-    def scale_of(self, sc: Scenario) -> np.ndarray:
-        """``state_scale`` (ones where not ``relative``)."""
-        return state_scale(sc) if self.relative else np.ones(S.N_X + S.N_U)
+    def scale_of(self, sc: Scenario) -> tuple[float, float, float]:
+        """``scale_of`` the scenario (the identity where not ``relative``)."""
+        return scale_of(sc if self.relative else None)
 
     def weights(self, coords: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``weights`` at ``unit`` coordinates."""
@@ -114,22 +154,22 @@ class Interpolator:
     def nominal(self, scenario: Scenario) -> Interpolated:
         """A scenario's whole interpolated nominal."""
         idx, coef = self.weights(unit(scenario))
-        s = self.scale_of(scenario)
         return Interpolated(
-            np.tensordot(coef, self.x[idx], axes=1) * s,
+            np.tensordot(coef, self.x[idx], axes=1),
             np.tensordot(coef, self.pool.action[idx], axes=1),
-            np.tensordot(coef, self.gains[idx], axes=1) / s,
+            np.tensordot(coef, self.gains[idx], axes=1),
+            self.scale_of(scenario),
         )
 
     def at(
-        self, idx: np.ndarray, coef: np.ndarray, scale: np.ndarray, step: np.ndarray
+        self, idx: np.ndarray, coef: np.ndarray, step: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The nominal states (N, 12), actions (N, 3) and gains (N, 3, 12) of N scenarios at
-        their steps, from their neighbours ``idx`` (N, k), weights ``coef`` and scales."""
+        """The nominal relative states (N, 12), actions (N, 3) and relative gains (N, 3, 12)
+        of N scenarios at their steps, from their neighbours ``idx`` (N, k) and weights."""
         at = (idx, step[:, None])
-        x = np.einsum("nj,njd->nd", coef, self.x[at]) * scale
+        x = np.einsum("nj,njd->nd", coef, self.x[at])
         a = np.einsum("nj,njd->nd", coef, self.pool.action[at])
-        gains = np.einsum("nj,njab->nab", coef, self.gains[at]) / scale[:, None, :]
+        gains = np.einsum("nj,njab->nab", coef, self.gains[at])
         return x, a, gains
 
 
@@ -175,7 +215,7 @@ class BatchedPoolPolicy:
         n, fit = venv.num_envs, min(self.interpolator.k, len(pool))
         self.idx = np.zeros((n, fit), np.int64)
         self.coef = np.zeros((n, fit))
-        self.scale = np.ones((n, S.N_X + S.N_U))
+        self.scale = np.tile(scale_of(None), (n, 1))  # ``scale_of`` per env
         self.rows = np.full((n, len(NUMERIC_FIELDS)), np.nan)  # the scenarios they were found for
         self.last = len(pool.phase) - 1
         self.form = venv.template.base_scenario.form
@@ -193,8 +233,10 @@ class BatchedPoolPolicy:
     def __call__(self, info: dict[str, Any]) -> np.ndarray:
         self._refit(np.asarray(self.venv.scenarios))
         step = np.clip(np.rint(info["time"] / self.venv.dt).astype(np.int64), 0, self.last)
-        x_nom, a_nom, gains = self.interpolator.at(self.idx, self.coef, self.scale, step)
-        a = a_nom - np.einsum("nab,nb->na", gains, batched_state(info) - x_nom)
+        x_nom, a_nom, gains = self.interpolator.at(self.idx, self.coef, step)
+        ratio, half, half0 = self.scale.T
+        x = relative_states(batched_state(info), ratio, half, float(half0[0]))
+        a = a_nom - np.einsum("nab,nb->na", gains, x - x_nom)
         return np.clip(a, -1.0, 1.0).astype(np.float32)
 
 
@@ -250,7 +292,9 @@ __all__ = [
     "batched_state",
     "interpolate",
     "leave_one_out",
+    "relative_jacobian",
+    "relative_states",
     "run_base",
-    "state_scale",
+    "scale_of",
     "weights",
 ]

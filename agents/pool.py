@@ -8,18 +8,19 @@ the evaluation protocol (``agents.protocol``). Each point's optimum is that of t
 Continuation: the points form a tree, the minimum spanning tree of their coordinates in the
 unit cube of the ranges, rooted at the default shift (whose optimum is the shipped J*). Each
 point is solved warm-started from its parent's kept optimum (``expert.cached_solve(warm=...)``)
-and, unless told not to, once from the heuristic guess (``expert.single_path_jstar``); the
-lower of the two that lies in the pool's mode is kept. The mode: the lash closes at the
-traverse's last node, as it does in the default's optimum (``baselines.ocp.closure``), so that
-interpolating between optima never mixes a shift that closes the lash early with one that
-closes it late. A point with no optimum in the mode is recorded and left out.
+and, unless told not to, once from the heuristic guess (``expert.single_path_jstar``; told
+not to, a cached one still counts); the lower of the two that lies in the pool's mode is
+kept. The mode: the lash closes at the traverse's last node, as it does in the default's
+optimum (``baselines.ocp.closure``), so that interpolating between optima never mixes a shift
+that closes the lash early with one that closes it late. A point with no optimum in the mode
+is recorded and left out.
 
 Each kept optimum is replayed in its env (``baselines.tvlqr.TvlqrPolicy``): the nominal states
-and actions per env step and the TVLQR gains around them, in one entry per point of the pool
-folder's ``Store`` (checked, keyed by what determines it), written by the worker that solved
-it; the solves are cached apart (``solutions``), so an interrupted build resumes and a pool's
-folder holds only what a learner needs (``agents.pool_data`` reads it). The tree's layers (the
-points at one depth) are solved in parallel on Ray (``infra.sweep``).
+and actions per env step and the TVLQR gains around them (``pool_data.TEACHER``), in one entry
+per point of the pool folder's ``Store`` (checked, keyed by what determines it), written by the
+worker that solved it; the solves are cached apart (``solutions``), so an interrupted build
+resumes and a pool's folder holds only what a learner needs (``agents.pool_data`` reads it).
+The tree's layers (the points at one depth) are solved in parallel on Ray (``infra.sweep``).
 """
 
 from __future__ import annotations
@@ -47,7 +48,8 @@ from gearshift_env.model.params import Params
 from gearshift_env.model.scenario import Scenario, scenario_numbers
 from gearshift_env.steady import shift_boundary
 
-from .pool_data import ENTRY, FIELDS, entry_key, read_summary, unit
+from .pool_data import ENTRY, FIELDS, entry_key, optimum_key, read_summary, unit
+from .pool_replay import parent_replay_guess, teacher_arrays
 from .protocol import scenarios as protocol_scenarios
 
 ROOT = "default"  # the tree's root: the paper's shift, its optimum the shipped J*
@@ -136,7 +138,7 @@ def _entry_name(name: str, scenario: Scenario) -> str:
 
 def _kept_name(name: str, scenario: Scenario) -> str:
     """The solutions' entry of the optimum a point kept."""
-    return f"kept-{name}-{entry_key(scenario)}.npz"
+    return f"kept-{name}-{optimum_key(scenario)}.npz"
 
 
 def in_mode(sol: Solution) -> bool:
@@ -175,8 +177,8 @@ def solve_in_mode(ocp: ShiftOcp, start: Solution) -> Solution:
 
 @dataclass(frozen=True)
 class Task:
-    """One point to solve: its name and scenario, its parent's, the pool folder (its entries)
-    and the folder of the cached solves."""
+    """One point to solve: its name and scenario, its parent's, the pool folder (its entries),
+    the folder of the cached solves, and the neighbours it is also continued from."""
 
     name: str
     scenario: Scenario
@@ -185,6 +187,7 @@ class Task:
     folder: str
     solutions: str
     cold: bool = True
+    via: tuple[tuple[str, Scenario], ...] = ()  # neighbours to continue from too (smoothing)
 
 
 def kept_solution(solutions: str | Path, name: str, scenario: Scenario) -> Solution | None:
@@ -192,7 +195,7 @@ def kept_solution(solutions: str | Path, name: str, scenario: Scenario) -> Solut
     if name == ROOT:
         return jstar(Scenario(), SHIPPED_JSTAR, solve=False)
     return Store(Path(solutions)).load(
-        _kept_name(name, scenario), load_solution, entry_key(scenario)
+        _kept_name(name, scenario), load_solution, optimum_key(scenario)
     )
 
 
@@ -216,7 +219,13 @@ def solve_point(task: Task) -> dict[str, Any]:
 def _done(summary: dict[str, Any], task: Task) -> bool:
     """Whether a stored entry answers the task (a continuation-only entry does not answer a
     task with the cold start: the entry is made again, its continuation read from the cache)."""
-    return not task.cold or "cold" in summary["tried"]
+    tried = summary["tried"]
+    return (not task.cold or "cold" in tried) and all(_via(n) in tried for n, _ in task.via)
+
+
+def _via(neighbour: str) -> str:
+    """The name of a point's continuation from a neighbour other than its parent."""
+    return f"from {neighbour}"
 
 
 def _continued(task: Task, ocp: ShiftOcp, before: dict[str, Any] | None) -> tuple[Solution, str]:
@@ -224,19 +233,29 @@ def _continued(task: Task, ocp: ShiftOcp, before: dict[str, Any] | None) -> tupl
     problem with the pool's mode imposed (``in_mode_ocp``), so the continuation stays in it."""
     from baselines.expert import cached_solution
 
-    solutions, name = Path(task.solutions), f"continued-in-mode-{task.name}"
+    solutions = Path(task.solutions)
+    for name in (f"continued-in-mode-{task.name}", f"continued-{task.name}"):  # (an earlier
+        found = cached_solution(None, task.scenario, ocp.options, solutions, name)  # build's)
+        if found is not None:
+            return found, (before or {}).get("continued_from", "cached")
+    return _continue_from(task, ocp, task.parent, task.parent_scenario, "continued-in-mode")
+
+
+def _continue_from(
+    task: Task, ocp: ShiftOcp, source: str, scenario: Scenario, prefix: str
+) -> tuple[Solution, str]:
+    """Solve the point in the mode from a solved point ``source`` (cached): its TVLQR's replay
+    in this scenario as the start (``parent_replay_guess``), its kept optimum as the warm start."""
+    from baselines.expert import cached_solution
+
+    solutions, name = Path(task.solutions), f"{prefix}-{task.name}"
     found = cached_solution(None, task.scenario, ocp.options, solutions, name)
     if found is not None:
-        return found, (before or {}).get("continued_from", "cached")
-    old = cached_solution(None, task.scenario, ocp.options, solutions, f"continued-{task.name}")
-    if old is not None:  # an earlier build's continuation of the free problem
-        return old, (before or {}).get("continued_from", "cached")
-    warm = kept_solution(solutions, task.parent, task.parent_scenario)
+        return found, "cached"
+    warm = kept_solution(solutions, source, scenario)
     if warm is None:
-        raise RuntimeError(f"{task.name}: its parent {task.parent} has no kept optimum")
-    guess, start = parent_replay_guess(
-        ocp, _teacher_of(task.folder, task.parent, task.parent_scenario, warm)
-    )
+        raise RuntimeError(f"{task.name}: {source} has no kept optimum")
+    guess, start = parent_replay_guess(ocp, _teacher_of(task.folder, source, scenario, warm))
     closed = in_mode_ocp(ocp, warm)
     return cached_solve(closed, solutions, warm=warm, guess=guess, name=name), start
 
@@ -244,20 +263,22 @@ def _continued(task: Task, ocp: ShiftOcp, before: dict[str, Any] | None) -> tupl
 def _solve_and_store(
     task: Task, store: Store, entry: str, key: str, before: dict[str, Any] | None
 ) -> dict[str, Any]:
-    solutions = Path(task.solutions)
+    solutions, optimum = Path(task.solutions), optimum_key(task.scenario)
     t0 = time.perf_counter()
     ocp = ShiftOcp(None, task.scenario, jstar_options())
     continued, start = _continued(task, ocp, before)
     candidates = {"continued": continued}
-    if task.cold:
-        cold = single_path_jstar(task.scenario, None, solutions, solve=True)
-        if cold is not None:
-            candidates["cold"] = cold
+    for neighbour, scenario in task.via:
+        prefix = f"from-{neighbour}-in-mode"
+        candidates[_via(neighbour)] = _continue_from(task, ocp, neighbour, scenario, prefix)[0]
+    cold = single_path_jstar(task.scenario, None, solutions, solve=task.cold)  # else cached
+    if cold is not None:
+        candidates["cold"] = cold
     for kind, sol in list(candidates.items()):
         if sol.stats.success and not in_mode(sol):  # that start's optimum closes early
-            name = f"{kind}-in-mode-{task.name}-{key}.npz"
+            name = f"{kind}-in-mode-{task.name}-{optimum}.npz"
             make = functools.partial(_save_in_mode, ocp, sol)
-            made = Store(solutions).get(name, make, load_solution, key)
+            made = Store(solutions).get(name, make, load_solution, optimum)
             candidates[f"{kind}, in the mode"] = made
     seconds = time.perf_counter() - t0 + (before or {}).get("wall_time", 0.0)  # both passes
     tried = {
@@ -285,13 +306,13 @@ def _solve_and_store(
     if good:
         kind = min(good, key=lambda k: good[k].objective)
         sol = good[kind]
-        summary.update(_teacher_arrays(sol, task.scenario))
+        summary.update(teacher_arrays(sol, task.scenario))
         summary["kept"] = kind
         summary["objective"] = float(sol.objective)
         kept = Store(solutions)
         name = _kept_name(task.name, task.scenario)
         with kept.lock(name):
-            kept.put(name, lambda p: save_solution(sol, p), key=key)
+            kept.put(name, lambda p: save_solution(sol, p), key=optimum)
     store.put_with(entry, lambda f: _dump(f, summary), key=key)
     return {k: v for k, v in summary.items() if not isinstance(v, np.ndarray)}
 
@@ -300,83 +321,15 @@ def _save_in_mode(ocp: ShiftOcp, start: Solution, path: Path) -> None:
     save_solution(solve_in_mode(ocp, start), path)
 
 
-def _teacher_arrays(sol: Solution, scenario: Scenario) -> dict[str, Any]:
-    """The optimum's replay in its env: the nominal, the TVLQR gains and the replay's J."""
-    import gymnasium as gym
-
-    import gearshift_env  # noqa: F401  (registers the ids)
-    from baselines.tvlqr import TvlqrPolicy
-
-    env = gym.make("Gearshift-v0", scenario=dataclasses.asdict(scenario))
-    policy = TvlqrPolicy(env, sol)
-    nominal = policy.nominal
-    return {
-        "phase": nominal.phase.astype(np.int64),
-        "x": nominal.x,
-        "action": nominal.action,
-        "gains": policy.gains.astype(np.float32),  # half the size; far below their accuracy
-        "replay_J": float(nominal.J),
-    }
-
-
 def _teacher_of(
     folder: str | Path, name: str, scenario: Scenario, sol: Solution
 ) -> dict[str, np.ndarray]:
     """A solved point's nominal and gains: its entry's (the root's: computed from ``sol``)."""
     if name == ROOT:
-        return _teacher_arrays(sol, scenario)
+        return teacher_arrays(sol, scenario)
     path = Store(Path(folder)).check(_entry_name(name, scenario))
     with np.load(path, allow_pickle=False) as data:
         return {k: data[k] for k in ("x", "action", "gains")}
-
-
-def parent_replay_guess(
-    ocp: ShiftOcp, teacher: dict[str, np.ndarray]
-) -> tuple[np.ndarray | None, str]:
-    """The continuation's start: the parent's TVLQR (its nominal and gains; where that shift
-    fails, its actions open loop) driving this point's scenario in the env, as a guess of this
-    point's NLP. Unlike the parent's optimum itself, it obeys this scenario's dynamics (the
-    lash size, the mass and the speeds move the states of every node), so the solve starts
-    nearly feasible. None where neither shift completes (then the parent's optimum is the
-    start); and which start it is."""
-    gains = teacher["gains"].astype(np.float64)
-    for name, k in (("parent's TVLQR", gains), ("parent's actions", np.zeros_like(gains))):
-        t, phase, z, u, done = _drive(ocp.scenario, teacher["x"], teacher["action"], k)
-        if done:
-            return ocp.guess_from_trajectory(t, z, u, phase), name
-    return None, "parent's optimum"
-
-
-def _drive(
-    scenario: Scenario, x: np.ndarray, action: np.ndarray, gains: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool]:
-    """TVLQR around (x, action) in the scenario's env: the samples (t, phase, z, u) of the
-    shift and whether it completed."""
-    import gymnasium as gym
-
-    import gearshift_env  # noqa: F401  (registers the ids)
-    from baselines.tvlqr import state_of
-    from gearshift_env.model import state as S
-    from gearshift_env.model.phases import phase_of_label
-
-    env = gym.make("Gearshift-v0", scenario=dataclasses.asdict(scenario))
-    _, info = env.reset(seed=0)
-    t, phase, z, u, fuel, k, ended = [], [], [], [], 0.0, 0, False
-    while True:
-        t.append(info["time"])
-        phase.append(phase_of_label(info["phase"]))
-        z.append([info["state"][n] for n in S.STATE_NAMES] + [fuel])
-        u.append([info["controls"][n] for n in S.CONTROL_NAMES])
-        if ended:
-            break
-        j = min(k, len(action) - 1)
-        a = np.clip(action[j] - gains[j] @ (state_of(info) - x[j]), -1.0, 1.0)
-        _, _, terminated, truncated, info = env.step(a.astype(np.float32))
-        fuel += info["fuel"]
-        k += 1
-        ended = terminated or truncated
-    arrays = (np.array(t), np.array(phase), np.array(z), np.array(u))
-    return (*arrays, bool(info["shift"]["success"]))
 
 
 def _dump(f: Any, summary: dict[str, Any]) -> None:
@@ -391,15 +344,16 @@ def build_pool(
     points: list[tuple[str, Scenario]] | None = None,
     solutions: str | Path | None = None,
     cold: bool = True,
+    smooth: int = 0,
     address: str | None = None,
     cpus: int | None = None,
     progress: Callable[[str], None] = print,
 ) -> list[dict[str, Any]]:
     """Solve every point of ``points`` (default ``pool_points()``) on Ray (what is stored is
     reused): the continuation layer by layer, then (``cold``) every point's cold start at once,
-    each point's entry made again with the better of the two; every point's summary, in tree
-    order. A point whose parent kept no optimum is continued from its nearest ancestor that
-    did."""
+    then ``smooth`` rounds of ``smoothing``; each point's entry made again with the lowest
+    optimum in the mode; every point's summary, in tree order. A point whose parent kept no
+    optimum is continued from its nearest ancestor that did."""
     named = dict(points if points is not None else pool_points())
     parent = continuation_tree(list(named.items()))
     named[ROOT] = Scenario()
@@ -413,39 +367,86 @@ def build_pool(
             up = parent[up]
         return up
 
-    def task(name: str, with_cold: bool) -> Task:
+    def task(name: str, with_cold: bool, via: tuple[str, ...] = ()) -> Task:
         up = source(name)
-        return Task(name, named[name], up, named[up], str(folder), cache, with_cold)
+        around = tuple((n, named[n]) for n in via)
+        return Task(name, named[name], up, named[up], str(folder), cache, with_cold, around)
+
+    def run(stage: str, tasks: list[Task]) -> None:
+        for done, out in enumerate(_run(tasks, address, cpus), start=1):
+            rows[out.item.name] = _row(out)
+            progress(
+                f"[{time.perf_counter() - t0:.0f} s] {stage}, {done}/{len(tasks)}: "
+                + _line(rows[out.item.name], out.item)
+            )
 
     # the continuation layer by layer, then the cold starts, which depend on nothing, at once
-    stages = [(f"layer {d}", names, False) for d, names in enumerate(layers(parent), start=1)]
+    for depth, names in enumerate(layers(parent), start=1):
+        run(f"layer {depth}", [task(n, False) for n in names])
+    everyone = [n for layer in layers(parent) for n in layer]
     if cold:
-        stages.append(("cold starts", [n for layer in layers(parent) for n in layer], True))
-    for stage, names, with_cold in stages:
-        done = 0
-        for out in _run([task(n, with_cold) for n in names], address, cpus):
-            name = out.item.name
-            if out.error is not None:
-                rows[name] = {
-                    "name": name,
-                    "parent": out.item.parent,
-                    "kept": None,
-                    "error": str(out.error).splitlines()[0],
-                }
-            else:
-                assert out.result is not None
-                rows[name] = out.result
-            row, done = rows[name], done + 1
-            progress(
-                f"[{time.perf_counter() - t0:.0f} s] {stage}, {done}/{len(names)}: "
-                f"{name} from {out.item.parent}: "
-                + (
-                    f"J* {row['objective']:.4g} ({row['kept']})"
-                    if row.get("kept")
-                    else f"left out ({row.get('error') or 'no optimum in the mode'})"
-                )
-            )
-    return [rows[name] for layer in layers(parent) for name in layer]
+        run("cold starts", [task(n, True) for n in everyone])
+    for r in range(1, smooth + 1):
+        again = smoothing(rows, named)
+        run(f"smoothing {r}", [task(n, cold, via) for n, via in again.items()])
+    return [rows[name] for name in everyone]
+
+
+SMOOTH_NEIGHBOURS = 4  # the nearest points a point is compared with
+SMOOTH_RATIO = 2.0 / 3.0  # a neighbour's J* below this share of a point's: continue from it
+
+
+def smoothing(
+    rows: dict[str, dict[str, Any]], named: dict[str, Scenario]
+) -> dict[str, tuple[str, ...]]:
+    """The points to continue again, each with every neighbour to continue from (those its
+    entry tried, and the new one): a point whose ``SMOOTH_NEIGHBOURS`` nearest (in the unit
+    cube) hold an optimum below ``SMOOTH_RATIO`` of its J* is continued from the lowest of
+    them that is not itself continued again this round (so each round reads fixed optima) nor
+    its parent, as it was from its parent, so that neighbouring optima come to lie in one
+    basin."""
+    kept = [n for n, r in rows.items() if r.get("kept") is not None and n != ROOT]
+    if len(kept) <= SMOOTH_NEIGHBOURS:
+        return {}
+    coords = np.array([unit(named[n]) for n in kept])
+    cost = np.array([rows[n]["objective"] for n in kept])
+    d = np.linalg.norm(coords[:, None] - coords[None], axis=2)
+    np.fill_diagonal(d, np.inf)
+    near = np.argsort(d, axis=1)[:, :SMOOTH_NEIGHBOURS]
+    lowest = cost[near].min(axis=1)
+    rough = lowest < SMOOTH_RATIO * cost  # a source is not one (its optimum stays this round)
+    again = {}
+    for i in np.flatnonzero(rough):
+        sources = [j for j in near[i] if not rough[j] and cost[j] < SMOOTH_RATIO * cost[i]]
+        tried = tuple(k[len(_via("")) :] for k in rows[kept[i]]["tried"] if k.startswith(_via("")))
+        if sources:
+            low = kept[min(sources, key=lambda j: cost[j])]
+            if low not in tried and low != rows[kept[i]].get("parent"):  # (as continued)
+                again[kept[i]] = (*tried, low)
+    return again
+
+
+def _row(out: sweep.Outcome) -> dict[str, Any]:
+    """A solved point's summary; a failed one's error."""
+    if out.error is None:
+        assert out.result is not None
+        return out.result
+    item = out.item
+    return {
+        "name": item.name,
+        "parent": item.parent,
+        "kept": None,
+        "error": str(out.error).splitlines()[0],
+    }
+
+
+def _line(row: dict[str, Any], task: Task) -> str:
+    """A point's progress line."""
+    via = f" (and {', '.join(n for n, _ in task.via)})" if task.via else ""
+    if row.get("kept"):
+        return f"{task.name} from {task.parent}{via}: J* {row['objective']:.4g} ({row['kept']})"
+    why = row.get("error") or "no optimum in the mode"
+    return f"{task.name} from {task.parent}{via}: left out ({why})"
 
 
 def stored_rows(folder: str | Path) -> list[dict[str, Any]]:
@@ -478,6 +479,7 @@ __all__ = [
     "in_mode",
     "layers",
     "pool_points",
+    "smoothing",
     "solve_point",
     "stored_rows",
 ]

@@ -3,9 +3,9 @@
 An entry (``agents.pool`` writes them) is one point of the training range: its scenario, the
 J* problem's optimum there and how it was found (JSON), and the optimum's replay in its env as
 arrays: the phase of each env step, the nominal states ``x`` before each step, the actions and
-the TVLQR gains (``baselines.tvlqr``). Entries are keyed by what determines the optimum
-(parameters, scenario, options, schedule, solver); one made by other code is found out by its
-replay (``check_replays``), a damaged one by its checksum.
+the TVLQR gains (``baselines.tvlqr``, ``TEACHER``). Entries are keyed by what determines the
+optimum (parameters, scenario, options, schedule, solver) and the gains; one made by other
+code is found out by its replay (``check_replays``), a damaged one by its checksum.
 """
 
 from __future__ import annotations
@@ -27,6 +27,9 @@ from gearshift_env.model.scenario import Scenario
 
 FIELDS = tuple(RANDOM_RANGES)  # a point's coordinates: m_veh, grade, backlash_deg, w_e0
 ENTRY = "point"  # entry names: point-NAME-KEY.npz
+# the entries' gains: TVLQR on the shift's own cost (``baselines.tvlqr.TvlqrPolicy``), its
+# tracking term three times TVLQR's default (chosen on the default shift's neighbours)
+TEACHER: dict[str, Any] = {"cost": "shift", "q": 3.0, "r": 3.0}
 
 
 def unit(sc: Scenario) -> np.ndarray:
@@ -34,12 +37,19 @@ def unit(sc: Scenario) -> np.ndarray:
     return np.array([(getattr(sc, k) - lo) / (hi - lo) for k, (lo, hi) in RANDOM_RANGES.items()])
 
 
-def entry_key(scenario: Scenario) -> str:
-    """What determines a point's entry: the J* problem's parameters, scenario, options and
+def optimum_key(scenario: Scenario) -> str:
+    """What determines a point's optimum: the J* problem's parameters, scenario, options and
     schedule, and the solver; not the code (an entry made by other code is found out by its
     replay, ``check_replays``, and a cached solve by its own key)."""
     options = jstar_options()
     return problem_key(Params(), scenario, options, options.schedule())
+
+
+def entry_key(scenario: Scenario) -> str:
+    """What determines a point's entry: its optimum (``optimum_key``) and the TVLQR that gave
+    its gains (``TEACHER``)."""
+    options = jstar_options()
+    return problem_key(Params(), scenario, options, options.schedule(), teacher=TEACHER)
 
 
 def closure_steps(phase: np.ndarray, x: np.ndarray, scenario: Scenario) -> np.ndarray:
@@ -171,12 +181,14 @@ def check_replays(pool: Pool, rel: float = 1e-6) -> list[str]:
 __all__ = [
     "ENTRY",
     "FIELDS",
+    "TEACHER",
     "Pool",
     "check_replays",
     "closure_steps",
     "entry_key",
     "is_pool",
     "load_pool",
+    "optimum_key",
     "read_summary",
     "replay_cost",
     "unit",

@@ -5,7 +5,8 @@ the actions a*_k. The env step of each phase is a CasADi function of the shared 
 (``kernel.phase_function``), so its Jacobians along the nominal give the linear dynamics
 x_{k+1} - x*_{k+1} = A_k (x_k - x*_k) + B_k (a_k - a*_k), across phase ends too (the state map
 into the next phase is part of the step that ends a phase). A backward Riccati recursion with
-a diagonal tracking cost on the scaled states and actions gives the gains K_k, and the policy
+a diagonal tracking cost on the scaled states and actions (with ``cost="shift"`` also the
+shift's own cost, ``TvlqrPolicy``) gives the gains K_k, and the policy
 is a_k = clip(a*_k - K_k (x_k - x*_k), -1, 1): the optimum's actions where the shift runs on
 the optimum, a correction where it does not. It labels any state of the shift it was built
 for at a known step index, in microseconds, so it can serve as an expert that relabels the
@@ -15,7 +16,7 @@ states a learner visits.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import casadi as ca
 import gymnasium as gym
@@ -67,71 +68,113 @@ def replay(env: gym.Env, sol: Solution) -> Nominal:
     return Nominal(np.array(phases), np.array(xs), np.array(actions, float), info["shift"]["J"])
 
 
-def _step_jacobians(inner: Any) -> list[ca.Function]:
-    """Per phase: (row) -> d(x', for the phase going on and for the next one)/d(x, action)."""
+def lqr_gains(
+    inner: Any, nominal: Nominal, q: float = 1.0, r: float = 1.0, shift_cost: bool = False
+) -> np.ndarray:
+    """The TVLQR gains K_k (K, 3, N_X) along ``nominal`` in the env ``inner`` (unwrapped):
+    the backward Riccati recursion over the linearised steps with the stage cost of
+    ``TvlqrPolicy`` (a cross term between state and action where ``shift_cost``)."""
+    sim = inner.sim
+    lo, hi = control_box(sim.params)
+    scale = np.r_[SCALE, np.subtract(hi, lo)]
+    scale[S.TH_BL] = sim.scenario.beta(sim.params) / 2.0
+    tracking = np.zeros((N_X + S.N_U, N_X + S.N_U))
+    tracking[:N_X, :N_X] = q * np.diag(1.0 / scale**2)
+    tracking[N_X:, N_X:] = r * np.eye(S.N_U)
+    fns = _step_functions(inner, shift_cost)
+    # the state and the controls after a step do not depend on the times in the row
+    rest = np.zeros(N_IN)
+    rest[IN["scenario"]] = scenario_numbers(sim.scenario)
+    rest[IN["w"]] = [getattr(sim.weights, k) for k in WEIGHT_FIELDS]
+    phases = nominal.phase
+    n = len(phases)
+    steps = []
+    for k in range(n):
+        x = nominal.x[k]
+        v = np.r_[x[: S.N_X], x[S.N_X :], nominal.action[k]]
+        parts = [np.array(m) for m in fns[phases[k]](v, rest)]
+        ends_phase = k + 1 < n and phases[k + 1] != phases[k]  # as the replay did
+        jac = parts[1] if ends_phase else parts[0]
+        stage = tracking.copy()
+        if shift_cost:
+            stage += _psd(parts[2])
+            if ends_phase or k + 1 == n:
+                stage += 2.0 * sim.weights.boundary * parts[3].T @ parts[3]
+        steps.append((jac[:, :N_X], jac[:, N_X:], stage))
+    p_mat: Any = tracking[:N_X, :N_X].copy()
+    gains: list[Any] = [None] * n
+    for k in reversed(range(n)):
+        a, b, stage = steps[k]
+        qm, rm, cross = stage[:N_X, :N_X], stage[N_X:, N_X:], stage[:N_X, N_X:]
+        gains[k] = np.linalg.solve(rm + b.T @ p_mat @ b, cross.T + b.T @ p_mat @ a)
+        p_mat = qm + a.T @ p_mat @ a - (cross + a.T @ p_mat @ b) @ gains[k]
+        p_mat = 0.5 * (p_mat + p_mat.T)
+    return np.array(gains)
+
+
+def _step_functions(inner: Any, shift_cost: bool) -> list[ca.Function]:
+    """Per phase: (v = (x, action), the rest of the step's row) -> d(x', for the phase going
+    on and for the next one)/dv; with ``shift_cost`` also the Hessian of the step's running
+    cost (eq. 25) and the Jacobian of the phase's end residuals over their tolerances at the
+    step's end (``kernel.OUT``)."""
     sim = inner.sim
     form = sim.scenario.form
+    select = np.r_[
+        np.arange(IN["z"].start, IN["z"].start + S.N_X),
+        np.arange(IN["u"].start, IN["u"].stop),
+        np.arange(IN["action"].start, IN["action"].stop),
+    ]
     out = []
-    for k in range(len(PHASES)):
+    for k, spec in enumerate(PHASES):
         f = phase_function(k, sim.params, sim.dt, sim.h_max, sim.h_lash, form)
-        row = ca.SX.sym("row", N_IN)
-        y = f(row)
+        v, rest = ca.SX.sym("v", len(select)), ca.SX.sym("rest", N_IN)
+        at = {int(i): j for j, i in enumerate(select)}
+        y = f(ca.vertcat(*[v[at[i]] if i in at else rest[i] for i in range(N_IN)]))
         going = ca.vertcat(y[OUT["z"]][: S.N_X], y[OUT["u"]])
         entered = ca.vertcat(y[OUT["z_next"]][: S.N_X], y[OUT["u"]])
-        jac = [ca.jacobian(e, row) for e in (going, entered)]
-        select = np.r_[
-            np.arange(IN["z"].start, IN["z"].start + S.N_X),
-            np.arange(IN["u"].start, IN["u"].stop),
-            np.arange(IN["action"].start, IN["action"].stop),
-        ]
-        out.append(ca.Function(f"jac_{k}", [row], [j[:, list(select)] for j in jac]))
+        outs = [ca.jacobian(going, v), ca.jacobian(entered, v)]
+        if shift_cost:
+            tol = ca.DM([c.tol for c in spec.end_conditions])
+            residuals = y[OUT["residuals"]][: len(spec.end_conditions)] / tol
+            outs += [ca.hessian(y[OUT["cost"]], v)[0], ca.jacobian(residuals, v)]
+        out.append(ca.Function(f"step_{k}", [v, rest], outs))
     return out
+
+
+def _psd(h: np.ndarray) -> np.ndarray:
+    """The nearest positive semidefinite matrix (negative eigenvalues set to zero)."""
+    w, v = np.linalg.eigh(0.5 * (h + h.T))
+    return (v * np.clip(w, 0.0, None)) @ v.T
 
 
 class TvlqrPolicy:
     """The optimum's actions with time-varying LQR feedback, for the env it was built in.
 
-    ``q`` weighs the tracking of each scaled state and control, ``r`` the scaled action; the
-    step index is counted from ``reset`` (call the policy once per step, from the first).
+    ``q`` weighs the tracking of each scaled state and control, ``r`` the scaled action. With
+    ``cost="shift"`` the stage cost adds the shift's own: the Hessian of each step's running
+    cost (the jerk, time and fuel of eq. 25; its negative curvature dropped) and, at each phase
+    end, the Gauss-Newton term of the boundary penalty (eq. 28's residuals over their
+    tolerances, by the env's boundary weight), so the feedback spends its effort where the
+    jerk and the boundary are sensitive (the torque at the gear's release, the lash closing)
+    rather than on every state alike. The step index is counted from ``reset`` (call the
+    policy once per step, from the first).
     """
 
-    def __init__(self, env: gym.Env, sol: Solution, q: float = 1.0, r: float = 1.0) -> None:
+    def __init__(
+        self,
+        env: gym.Env,
+        sol: Solution,
+        q: float = 1.0,
+        r: float = 1.0,
+        cost: Literal["tracking", "shift"] = "tracking",
+    ) -> None:
         inner: Any = env.unwrapped
         if inner.sim.schedule.mode != "fixed":
             raise ValueError("TvlqrPolicy needs the fixed schedule (the steps' phases are known)")
+        if cost not in ("tracking", "shift"):
+            raise ValueError(f"cost = {cost!r}: 'tracking' or 'shift'")
         self.nominal = replay(env, sol)
-        sim = inner.sim
-        lo, hi = control_box(sim.params)
-        scale = np.r_[SCALE, np.subtract(hi, lo)]
-        scale[S.TH_BL] = sim.scenario.beta(sim.params) / 2.0
-        qm = q * np.diag(1.0 / scale**2)
-        rm = r * np.eye(S.N_U)
-        jacs = _step_jacobians(inner)
-        # the state and the controls after a step do not depend on the times in the row
-        row = np.zeros(N_IN)
-        row[IN["scenario"]] = scenario_numbers(sim.scenario)
-        row[IN["w"]] = [getattr(sim.weights, k) for k in WEIGHT_FIELDS]
-        phases = self.nominal.phase
-        n = len(phases)
-        a_k, b_k = [], []
-        for k in range(n):
-            x = self.nominal.x[k]
-            row[IN["z"]] = [*x[: S.N_X], 0.0]
-            row[IN["u"]] = x[S.N_X :]
-            row[IN["action"]] = self.nominal.action[k]
-            going, entered = (np.array(j) for j in jacs[phases[k]](row))
-            ends_phase = k + 1 < n and phases[k + 1] != phases[k]  # as the replay did
-            jac = entered if ends_phase else going
-            a_k.append(jac[:, :N_X])
-            b_k.append(jac[:, N_X:])
-        p_mat: Any = qm.copy()
-        gains: list[Any] = [None] * n
-        for k in reversed(range(n)):
-            a, b = a_k[k], b_k[k]
-            gains[k] = np.linalg.solve(rm + b.T @ p_mat @ b, b.T @ p_mat @ a)
-            p_mat = qm + a.T @ p_mat @ (a - b @ gains[k])
-            p_mat = 0.5 * (p_mat + p_mat.T)
-        self.gains = np.array(gains)
+        self.gains = lqr_gains(inner, self.nominal, q, r, cost == "shift")
         self.k = 0
 
     def reset(self) -> None:

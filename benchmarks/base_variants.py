@@ -3,7 +3,7 @@ the states as they are or relative to their scenario, the number of neighbours i
 and the share of TVLQR's gains applied (``agents.interpolated.Interpolator``). Each pool point
 is driven by the base built from the other points and scored against the point's own J*.
 
-    python benchmarks/base_variants.py [--pool results/pool]
+    python benchmarks/base_variants.py [--pool results/pool] [--jobs 2]
         [--out results/benchmarks/base_variants.json]
 """
 
@@ -11,42 +11,56 @@ from __future__ import annotations
 
 import argparse
 import itertools
+from concurrent.futures import ProcessPoolExecutor
+from typing import Any
 
 import numpy as np
 
 from agents.interpolated import leave_one_out
 from agents.pool_data import load_pool
 from gearshift_env.infra.files import write_json
+from gearshift_env.infra.machine import cpu_model
+
+VARIANTS = list(itertools.product((False, True), (1, 4, 12), (0.0, 1.0)))  # relative, k, feedback
+
+
+def variant(pool_folder: str, relative: bool, k: int, feedback: float) -> dict[str, Any]:
+    """One variant's leave-one-out success and gaps."""
+    loo = leave_one_out(load_pool(pool_folder), k=k, feedback=feedback, relative=relative)
+    gaps = np.array([r["gap"] for r in loo])
+    return {
+        "relative": relative,
+        "k": k,
+        "feedback": feedback,
+        "success": float(np.mean([r["success"] for r in loo])),
+        "median_gap": float(np.median(gaps)),
+        "mean_gap": float(np.mean(gaps)),
+    }
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--pool", default="results/pool")
+    ap.add_argument("--jobs", type=int, default=1, help="variants run side by side")
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
-    pool = load_pool(args.pool)
-    rows = []
-    print(f"{len(pool)} pool points; the gap of each from the others")
+    points = len(load_pool(args.pool))
+    print(f"{points} pool points; the gap of each from the others")
     print("relative  k  feedback  success  median gap   mean gap")
-    for relative, k, feedback in itertools.product((False, True), (1, 4, 12), (0.0, 0.3, 1.0)):
-        loo = leave_one_out(pool, k=k, feedback=feedback, relative=relative)
-        gaps = np.array([r["gap"] for r in loo])
-        row = {
-            "relative": relative,
-            "k": k,
-            "feedback": feedback,
-            "success": float(np.mean([r["success"] for r in loo])),
-            "median_gap": float(np.median(gaps)),
-            "mean_gap": float(np.mean(gaps)),
-        }
-        rows.append(row)
-        print(
-            f"{relative!s:8s} {k:2d}  {feedback:8.1f}  {100 * row['success']:6.1f} %"
-            f"  {100 * row['median_gap']:+9.0f} %  {100 * row['mean_gap']:+9.0f} %",
-            flush=True,
-        )
+    with ProcessPoolExecutor(args.jobs) as ex:
+        jobs = [ex.submit(variant, args.pool, *v) for v in VARIANTS]
+        rows = []
+        for job in jobs:
+            row = job.result()
+            rows.append(row)
+            print(
+                f"{row['relative']!s:8s} {row['k']:2d}  {row['feedback']:8.1f}  "
+                f"{100 * row['success']:6.1f} %  {100 * row['median_gap']:+9.0f} %  "
+                f"{100 * row['mean_gap']:+9.0f} %",
+                flush=True,
+            )
     if args.out:
-        write_json(args.out, {"points": len(pool), "variants": rows})
+        write_json(args.out, {"cpu": cpu_model(), "points": points, "variants": rows})
 
 
 if __name__ == "__main__":

@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import statistics
 import time
 from collections import Counter
 from typing import Any
@@ -49,6 +50,13 @@ def register(command: Any) -> None:
     )
     p.add_argument("--training", type=int, default=N_TRAINING, help="training-pool draws")
     add(p, build_pool, OPTS)
+    p.add_argument(
+        "--smooth",
+        type=int,
+        default=0,
+        help="then N rounds continuing again each point whose nearest neighbours hold a far "
+        "lower optimum, from the lowest of them (default: 0)",
+    )
     p.add_argument(
         "--no-cold",
         dest="cold",
@@ -124,6 +132,7 @@ def run(args: argparse.Namespace) -> int:
             points,
             args.solutions,
             cold=args.cold,
+            smooth=args.smooth,
             progress=lambda line: print(line, flush=True),
             **values(args, OPTS),
         )
@@ -136,7 +145,7 @@ def run(args: argparse.Namespace) -> int:
         "cold_starts": sum("cold" in r.get("tried", {}) for r in rows),
         "solves_in_the_mode": sum(modes) / max(1, len(modes)),
         "kept": len(kept),
-        "kept_from": dict(Counter(r["kept"] for r in kept)),
+        "kept_from": dict(Counter(_kind(r["kept"]) for r in kept)),
         "continued_from": dict(Counter(r.get("continued_from") for r in rows)),
         "solve_hours": sum(r.get("wall_time", 0.0) for r in rows) / 3600,
     }
@@ -163,8 +172,16 @@ def run(args: argparse.Namespace) -> int:
 
 def _spread(name: str, values: list[float]) -> dict[str, float]:
     """Mean, median and largest of ``values``, keyed ``name_mean`` and so on."""
-    v = sorted(values)
-    return {f"{name}_mean": sum(v) / len(v), f"{name}_median": v[len(v) // 2], f"{name}_max": v[-1]}
+    return {
+        f"{name}_mean": statistics.fmean(values),
+        f"{name}_median": statistics.median(values),
+        f"{name}_max": max(values),
+    }
+
+
+def _kind(kind: str) -> str:
+    """A kept or tried solve's kind, the continuations from neighbours as one."""
+    return "from a neighbour" if kind.startswith("from ") else kind
 
 
 def _flat(row: dict[str, Any]) -> dict[str, Any]:
@@ -173,7 +190,11 @@ def _flat(row: dict[str, Any]) -> dict[str, Any]:
     for field, value in row.get("scenario", {}).items():
         if isinstance(value, float):
             out[field] = value
+    neighbours = [k for k in row.get("tried", {}) if _kind(k) != k]
     for kind, tried in row.get("tried", {}).items():
+        if kind in neighbours:  # one column set per continuation from a neighbour
+            out[f"{_kind(kind)} {neighbours.index(kind) + 1}_name"] = kind.split(" ", 1)[1]
+            kind = f"{_kind(kind)} {neighbours.index(kind) + 1}"
         out.update({f"{kind}_{k}": v for k, v in tried.items()})
     return {
         k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in out.items()

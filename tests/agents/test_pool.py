@@ -73,21 +73,47 @@ def test_the_interpolation_carries_a_linear_field_exactly(pool):
     slope = rng.normal(size=4)
     field = pool.coords @ slope + 3.0
     for q in rng.uniform(0.1, 0.9, size=(5, 4)):
-        idx, coef = weights(pool.coords, q)
+        idx, coef = weights(pool.coords, q, k=12)  # the local linear fit (not the default)
         assert coef.sum() == pytest.approx(1.0)
         assert coef @ field[idx] == pytest.approx(q @ slope + 3.0, rel=1e-2)
 
 
 def test_the_states_interpolate_relative_to_their_scenario(pool):
-    from agents.interpolated import Interpolator, state_scale
+    from agents.interpolated import (
+        Interpolator,
+        relative_jacobian,
+        relative_states,
+        scale_of,
+    )
+    from gearshift_env.model import state as S
 
     i = len(pool) // 3
     sc = pool.scenarios[i]
-    s = state_scale(sc)
-    assert s[0] == pytest.approx(sc.w_e0 / 146.6246256369727)  # the engine speed's
+    ratio, half, half0 = scale_of(sc)
+    assert ratio == pytest.approx(sc.w_e0 / 146.6246256369727)  # the engine speed's
+    x = pool.x[i]
+    rel = relative_states(x, ratio, half, half0)
+    np.testing.assert_allclose(rel[:, S.W_W], x[:, S.W_W] / ratio)
+    twist = x[:, S.TH_TW] - x[:, S.TH_BL]  # the shaft's torque is kept, in contact and in the gap
+    np.testing.assert_allclose(rel[:, S.TH_TW] - rel[:, S.TH_BL], twist, atol=1e-15)
+    contact = np.abs(x[:, S.TH_BL]) > half
+    assert contact.any() and (~contact).any()
+    np.testing.assert_allclose(  # the contact at the default's half gap, the gap scaled to it
+        np.abs(rel[contact, S.TH_BL]) - half0, np.abs(x[contact, S.TH_BL]) - half, atol=1e-15
+    )
+    np.testing.assert_allclose(rel[~contact, S.TH_BL], x[~contact, S.TH_BL] * half0 / half)
+    step = 1e-7 * np.maximum(np.abs(x[10]), 1.0)  # the Jacobian is the map's
+    numeric = [
+        (relative_states(x[10] + e, *scale_of(sc)) - rel[10]) / h
+        for e, h in zip(np.diag(step), step, strict=True)
+    ]
+    np.testing.assert_allclose(
+        relative_jacobian(x[10], *scale_of(sc)), np.array(numeric).T, atol=1e-6
+    )
     nominal = Interpolator(pool).nominal(sc)  # at a pool point: that point's own
-    np.testing.assert_allclose(nominal.x, pool.x[i], rtol=1e-12)
-    np.testing.assert_allclose(nominal.gains, pool.gains[i], rtol=1e-6)
+    np.testing.assert_allclose(nominal.x, rel, rtol=1e-12)
+    for k in (0, 150, 250, 399):
+        np.testing.assert_allclose(nominal.label(k, x[k]), pool.action[i][k], atol=1e-6)
     open_loop = Interpolator(pool, feedback=0.0).nominal(sc)
     off = pool.x[i][7] * 1.01
     np.testing.assert_allclose(open_loop.label(7, off), pool.action[i][7], atol=1e-7)
@@ -128,6 +154,30 @@ def test_bad_pools_are_refused(tmp_path, pool):
     (tmp_path / name).write_bytes(bytes(data))
     with pytest.raises(Exception, match="checksum"):
         D.load_pool(tmp_path)
+
+
+def test_smoothing_continues_a_point_from_its_lowest_settled_neighbour():
+    """Eight points on a line of masses: a point with a neighbour (of its 4 nearest) below 2/3
+    of its J* is continued from the lowest of them that is not itself continued again; a
+    neighbour once tried is not tried again."""
+    import dataclasses as dc
+
+    from gearshift_env.model.scenario import Scenario
+
+    masses = [30_000.0 + 1_000.0 * i for i in range(8)]
+    named = {f"p{i}": dc.replace(Scenario(), m_veh=m) for i, m in enumerate(masses)}
+    cost = [10.0, 10.5, 30.0, 11.0, 11.5, 12.0, 40.0, 12.5]
+    rows = {
+        n: {"kept": "continued", "objective": c, "tried": {"continued": {}}}
+        for n, c in zip(named, cost, strict=True)
+    }
+    assert P.smoothing(rows, named) == {"p2": ("p0",), "p6": ("p3",)}
+    rows["p2"]["tried"]["from p0"] = {}
+    rows["p2"]["objective"] = 25.0  # still far above p0, which it was continued from
+    assert P.smoothing(rows, named) == {"p6": ("p3",)}
+    rows["p6"]["objective"] = 12.0
+    rows["p2"]["objective"] = 12.0
+    assert P.smoothing(rows, named) == {}
 
 
 def test_a_one_point_build_continues_from_the_default_and_resumes(tmp_path, monkeypatch):

@@ -53,6 +53,26 @@ def test_the_feedback_halves_the_cost_of_disturbed_shifts(setting):
     assert closed < 0.7 * replay
 
 
+def test_the_shifts_own_cost_steers_better_off_its_scenario(setting):
+    """The default's TVLQR driving a vehicle 5 % heavier: with the shift's own cost as the
+    stage cost the shift costs far less than with the uniform tracking cost (measured 19.7
+    against 37.2; J* of the default 16.0); on the optimum both are silent."""
+    import dataclasses
+
+    from gearshift_env.model.scenario import Scenario
+
+    env, sol, tracking = setting
+    shift = TvlqrPolicy(env, sol, q=3.0, r=3.0, cost="shift")
+    k = 120
+    np.testing.assert_allclose(shift.label(k, shift.nominal.x[k]), shift.nominal.action[k])
+    heavy = Scenario(m_veh=Scenario().m_veh * 1.05)
+    other = gym.make("Gearshift-v0", scenario=dataclasses.asdict(heavy))
+    costs = [_shift(other, policy, 0.0, 0) for policy in (tracking, shift)]
+    assert costs[1] < 0.7 * costs[0]
+    with pytest.raises(ValueError, match="cost"):
+        TvlqrPolicy(env, sol, cost="jerk")  # type: ignore[arg-type]
+
+
 def test_the_label_follows_the_state_and_bad_input_is_refused(setting):
     env, sol, policy = setting
     _, info = env.reset(seed=0)
