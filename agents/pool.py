@@ -223,9 +223,17 @@ def _done(summary: dict[str, Any], task: Task) -> bool:
     return (not task.cold or "cold" in tried) and all(_via(n) in tried for n, _ in task.via)
 
 
+_FROM = "from "  # the kind of a point's continuation from a neighbour other than its parent
+
+
 def _via(neighbour: str) -> str:
-    """The name of a point's continuation from a neighbour other than its parent."""
-    return f"from {neighbour}"
+    """The kind of a point's continuation from a neighbour other than its parent."""
+    return _FROM + neighbour
+
+
+def neighbour_of(kind: str) -> str | None:
+    """The neighbour a tried solve's kind was continued from (``_via``); None for the others."""
+    return kind[len(_FROM) :] if kind.startswith(_FROM) else None
 
 
 def _continued(task: Task, ocp: ShiftOcp, before: dict[str, Any] | None) -> tuple[Solution, str]:
@@ -418,7 +426,7 @@ def smoothing(
     again = {}
     for i in np.flatnonzero(rough):
         sources = [j for j in near[i] if not rough[j] and cost[j] < SMOOTH_RATIO * cost[i]]
-        tried = tuple(k[len(_via("")) :] for k in rows[kept[i]]["tried"] if k.startswith(_via("")))
+        tried = tuple(n for k in rows[kept[i]]["tried"] if (n := neighbour_of(k)) is not None)
         if sources:
             low = kept[min(sources, key=lambda j: cost[j])]
             if low not in tried and low != rows[kept[i]].get("parent"):  # (as continued)
@@ -478,6 +486,7 @@ __all__ = [
     "default_solutions",
     "in_mode",
     "layers",
+    "neighbour_of",
     "pool_points",
     "smoothing",
     "solve_point",

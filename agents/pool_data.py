@@ -37,19 +37,19 @@ def unit(sc: Scenario) -> np.ndarray:
     return np.array([(getattr(sc, k) - lo) / (hi - lo) for k, (lo, hi) in RANDOM_RANGES.items()])
 
 
-def optimum_key(scenario: Scenario) -> str:
+def optimum_key(scenario: Scenario, **more: Any) -> str:
     """What determines a point's optimum: the J* problem's parameters, scenario, options and
-    schedule, and the solver; not the code (an entry made by other code is found out by its
-    replay, ``check_replays``, and a cached solve by its own key)."""
+    schedule, and the solver (with ``more``: ``expert.problem_key``); not the code (an entry
+    made by other code is found out by its replay, ``check_replays``, and a cached solve by
+    its own key)."""
     options = jstar_options()
-    return problem_key(Params(), scenario, options, options.schedule())
+    return problem_key(Params(), scenario, options, options.schedule(), **more)
 
 
 def entry_key(scenario: Scenario) -> str:
     """What determines a point's entry: its optimum (``optimum_key``) and the TVLQR that gave
     its gains (``TEACHER``)."""
-    options = jstar_options()
-    return problem_key(Params(), scenario, options, options.schedule(), teacher=TEACHER)
+    return optimum_key(scenario, teacher=TEACHER)
 
 
 def closure_steps(phase: np.ndarray, x: np.ndarray, scenario: Scenario) -> np.ndarray:

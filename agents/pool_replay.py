@@ -20,15 +20,18 @@ from gearshift_env.model.scenario import Scenario
 from .pool_data import TEACHER
 
 
-def teacher_arrays(sol: Solution, scenario: Scenario) -> dict[str, Any]:
-    """The optimum's replay in its env: the nominal, the TVLQR gains and the replay's J."""
+def teacher_arrays(
+    sol: Solution, scenario: Scenario, teacher: dict[str, Any] = TEACHER
+) -> dict[str, Any]:
+    """The optimum's replay in its env: the nominal, the TVLQR gains (``teacher``:
+    ``TvlqrPolicy``'s options) and the replay's J."""
     import gymnasium as gym
 
     import gearshift_env  # noqa: F401  (registers the ids)
     from baselines.tvlqr import TvlqrPolicy
 
     env = gym.make("Gearshift-v0", scenario=dataclasses.asdict(scenario))
-    policy = TvlqrPolicy(env, sol, **TEACHER)
+    policy = TvlqrPolicy(env, sol, **teacher)
     nominal = policy.nominal
     return {
         "phase": nominal.phase.astype(np.int64),

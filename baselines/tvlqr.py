@@ -124,12 +124,13 @@ def _step_functions(inner: Any, shift_cost: bool) -> list[ca.Function]:
         np.arange(IN["u"].start, IN["u"].stop),
         np.arange(IN["action"].start, IN["action"].stop),
     ]
+    at = {int(i): j for j, i in enumerate(select)}
+    v, rest = ca.SX.sym("v", len(select)), ca.SX.sym("rest", N_IN)
+    row = ca.vertcat(*[v[at[i]] if i in at else rest[i] for i in range(N_IN)])
     out = []
     for k, spec in enumerate(PHASES):
         f = phase_function(k, sim.params, sim.dt, sim.h_max, sim.h_lash, form)
-        v, rest = ca.SX.sym("v", len(select)), ca.SX.sym("rest", N_IN)
-        at = {int(i): j for j, i in enumerate(select)}
-        y = f(ca.vertcat(*[v[at[i]] if i in at else rest[i] for i in range(N_IN)]))
+        y = f(row)
         going = ca.vertcat(y[OUT["z"]][: S.N_X], y[OUT["u"]])
         entered = ca.vertcat(y[OUT["z_next"]][: S.N_X], y[OUT["u"]])
         outs = [ca.jacobian(going, v), ca.jacobian(entered, v)]

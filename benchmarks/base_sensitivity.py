@@ -18,8 +18,8 @@ import numpy as np
 import gearshift_env  # noqa: F401
 from agents.interpolated import Interpolator, run_base
 from agents.pool_data import TEACHER, Pool, unit
+from agents.pool_replay import teacher_arrays
 from baselines.expert import jstar
-from baselines.tvlqr import TvlqrPolicy
 from gearshift_env.infra.codekey import ROOT
 from gearshift_env.infra.files import write_json
 from gearshift_env.infra.machine import cpu_model
@@ -42,12 +42,10 @@ def one_point_pool(teacher: dict[str, object]) -> Pool:
     sol = jstar(sc, ROOT / "results" / "jstar", solve=False)
     if sol is None:
         raise SystemExit("the shipped J* is missing (results/jstar)")
-    policy = TvlqrPolicy(gym.make("Gearshift-v0"), sol, **teacher)  # type: ignore[arg-type]
-    nominal = policy.nominal
+    t = teacher_arrays(sol, sc, teacher)
     return Pool(
         ("default",), (sc,), unit(sc)[None], np.array([sol.objective]),
-        np.array([nominal.J]), nominal.phase, nominal.x[None], nominal.action[None],
-        policy.gains[None].astype(np.float32),
+        np.array([t["replay_J"]]), t["phase"], t["x"][None], t["action"][None], t["gains"][None],
     )  # fmt: skip
 
 

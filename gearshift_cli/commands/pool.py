@@ -181,11 +181,15 @@ def _spread(name: str, values: list[float]) -> dict[str, float]:
 
 def _kind(kind: str) -> str:
     """A kept or tried solve's kind, the continuations from neighbours as one."""
-    return "from a neighbour" if kind.startswith("from ") else kind
+    from agents.pool import neighbour_of
+
+    return kind if neighbour_of(kind) is None else "from a neighbour"
 
 
 def _flat(row: dict[str, Any]) -> dict[str, Any]:
     """A point's summary as one CSV row (its solves' columns prefixed by their kind)."""
+    from agents.pool import neighbour_of
+
     out = {k: v for k, v in row.items() if k not in ("tried", "scenario")}
     for field, value in row.get("scenario", {}).items():
         if isinstance(value, float):
@@ -193,8 +197,8 @@ def _flat(row: dict[str, Any]) -> dict[str, Any]:
     neighbours = [k for k in row.get("tried", {}) if _kind(k) != k]
     for kind, tried in row.get("tried", {}).items():
         if kind in neighbours:  # one column set per continuation from a neighbour
-            out[f"{_kind(kind)} {neighbours.index(kind) + 1}_name"] = kind.split(" ", 1)[1]
-            kind = f"{_kind(kind)} {neighbours.index(kind) + 1}"
+            column = f"{_kind(kind)} {neighbours.index(kind) + 1}"
+            out[f"{column}_name"], kind = neighbour_of(kind), column
         out.update({f"{kind}_{k}": v for k, v in tried.items()})
     return {
         k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in out.items()
