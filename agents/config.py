@@ -19,7 +19,7 @@ ZOO_ENV = "GearshiftRandom-v0"  # the entry gearshift train reads (the training 
 ZOO_KEYS = ("n_envs", "n_timesteps", "policy", "normalize", "env_wrapper", "env_kwargs", "callback")
 REWARD_TRANSFORMS = (None, "symlog", "scaled")  # what a learner sees (agents.vec_env)
 AUTO = "auto"  # reward_transform: the file's for the whole action, "scaled" for a residual
-BASES = ("heuristic",)  # what a residual learner corrects (agents.residual)
+BASES = ("heuristic", "pool")  # what a residual learner corrects (agents.residual)
 SCALE = 0.4  # default reach of the residual, in action-range units (the best agents; README)
 EVERY = 10  # default env steps per residual decision
 
@@ -149,8 +149,12 @@ class TrainConfig:
     bc_log_std: float = -1.6  # PPO's exploration after BC: std 0.2 of the action range
     residual: str | None = None  # learn a correction of this base (heuristic; agents.residual)
     residual_gains: dict[str, Any] | None = None  # the heuristic base's gains (default: its own)
+    residual_pool: str | None = None  # the pool base's folder (residual "pool"; agents.pool)
     residual_scale: float = SCALE  # the residual's reach, in action-range units
     residual_every: int = EVERY  # env steps per residual decision (ramped between)
+    # PPO: the first timesteps learned with the actor frozen, so the critic learns the
+    # starting policy's values before the policy moves (a fine-tuning's warm-up)
+    critic_warmup: int = 0
     progress_bar: bool = True  # a progress bar
 
     def __post_init__(self) -> None:
@@ -167,11 +171,20 @@ class TrainConfig:
         for name in ("timesteps", "checkpoint_every", "keep_checkpoints"):
             if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
                 raise ValueError(f"invalid {name} = {getattr(self, name)!r}: an int >= 1")
+        warmup = self.critic_warmup
+        if isinstance(warmup, bool) or not isinstance(warmup, int) or warmup < 0:
+            raise ValueError(f"invalid critic_warmup = {warmup!r}: an int >= 0")
+        if warmup and self.algo != "ppo":
+            raise ValueError("critic_warmup is PPO's (its actor and critic are apart)")
         if self.residual is not None:
             if self.residual not in BASES:
                 raise ValueError(f"invalid residual = {self.residual!r}: one of {BASES}")
             if self.residual_gains is not None:
+                if self.residual != "heuristic":
+                    raise ValueError("residual_gains are the heuristic base's (residual heuristic)")
                 Gains.from_dict(self.residual_gains)  # checks the names and values
+            if (self.residual == "pool") != (self.residual_pool is not None):
+                raise ValueError("residual pool and residual_pool (its folder) go together")
             check_scale(self.residual_scale)
             check_every(self.residual_every)
         unknown = set(self.hyperparameters) - set(DEFAULTS[self.algo])

@@ -50,7 +50,7 @@ from gearshift_env.model.scenario import Scenario
 from gearshift_env.observation import control_box
 from gearshift_env.ops import FLOAT
 
-from .pool_data import is_pool, load_pool
+from .pool_data import is_pool, load_pool, pool_folder
 from .protocol import below_jstar, scenarios
 from .report import summarise, table, write_csv
 from .saving import Normalization, load_model, load_normalization
@@ -126,6 +126,8 @@ def _sb3_policy(path: Path, trust_pickle: bool = False) -> PolicySpec:
 
     gains = config.get("residual_gains")
     base_gains = Gains.from_dict(gains) if gains else None  # a residual agent's base
+    pool_name = config.get("residual_pool")
+    base_pool = load_pool(pool_folder(pool_name)) if pool_name else None
     algo = config.get("algo")
     cls: Any = {"ppo": PPO, "sac": SAC}.get(algo or "", PPO)
     if norm_file.exists():  # before the model: an untrusted pickle is refused first
@@ -150,7 +152,9 @@ def _sb3_policy(path: Path, trust_pickle: bool = False) -> PolicySpec:
             from .residual import ResidualPolicy
 
             scale, every = config["residual_scale"], config["residual_every"]
-            return ResidualPolicy(env, lambda obs: act(obs, {}), scale, every, base_gains)
+            return ResidualPolicy(
+                env, lambda obs: act(obs, {}), scale, every, base_gains, base_pool
+            )
         every = int(config.get("env_kwargs", {}).get("decision_every", 1))
         if every > 1:
             return EveryK(lambda obs: act(obs, {}), every, env)

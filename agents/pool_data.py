@@ -119,6 +119,19 @@ def is_pool(folder: str | Path) -> bool:
     return Path(folder).is_dir() and any(Path(folder).glob(f"{ENTRY}-*.npz"))
 
 
+def pool_folder(name: str | Path) -> Path:
+    """A pool's folder by the name a run card keeps: as it is if it holds a pool (absolute,
+    or relative to the working directory), else relative to the repository's root."""
+    from gearshift_env.infra.codekey import ROOT
+
+    path = Path(name)
+    if is_pool(path) or path.is_absolute():
+        return path
+    if is_pool(ROOT / path):
+        return ROOT / path
+    raise FileNotFoundError(f"no pool entries in {name} (nor in {ROOT / path})")
+
+
 def load_pool(folder: str | Path) -> Pool:
     """Every intact entry of a pool folder that kept an optimum; a damaged entry, or one made
     for other parameters, options or solver, is an error naming it."""
@@ -189,6 +202,7 @@ __all__ = [
     "is_pool",
     "load_pool",
     "optimum_key",
+    "pool_folder",
     "read_summary",
     "replay_cost",
     "unit",

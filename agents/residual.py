@@ -1,7 +1,8 @@
-"""Residual policies: a learned correction on top of the heuristic controller.
+"""Residual policies: a learned correction on top of a base controller.
 
 The agent acts through ``action = clip(base + scale * r, -1, 1)``, where ``base`` is the
-heuristic controller's action (``baselines.heuristic``) for the env's state at every step and
+heuristic controller's action (``baselines.heuristic``) or the pool's base policy
+(``agents.interpolated``: the nearest optimum's TVLQR) for the env's state at every step and
 ``r`` is the learner's residual (residual policy learning: Silver et al. 2018, Johannink et al.
 2019). A residual of zero is the heuristic shift, which completes in every scenario of the
 protocol; the learner starts from there instead of from random shifts that fail.
@@ -14,7 +15,8 @@ between decisions explores without paying for that, and a shift is 400 / ``every
 The learner observes the env's observation and the residual now (3 more entries).
 
 The base may be the heuristic with other gains (``gains``, for example the tuned ones of
-``baselines.tune``); the run card keeps their values.
+``baselines.tune``; the run card keeps their values) or, given a ``pool``, the pool's base
+policy (the run card keeps the pool's folder).
 
 ``ResidualVecEnv`` wraps the SB3 adapter for training (all envs decide together; an env whose
 shift ends between two decisions starts the next one on the heuristic alone until the next
@@ -34,6 +36,8 @@ from baselines.heuristic import Gains, HeuristicController, HeuristicPolicy, act
 from gearshift_env.model.scenario import scenario_of
 
 from .config import EVERY, SCALE, check_every, check_scale
+from .interpolated import BatchedPoolPolicy, PoolPolicy
+from .pool_data import Pool
 from .vec_env import GearshiftSb3VecEnv
 
 N_EXTRA = 3  # the observation's extra entries: the residual now
@@ -100,7 +104,8 @@ class BatchedHeuristic:
 
 
 class ResidualVecEnv(VecEnvWrapper):
-    """``GearshiftSb3VecEnv`` whose actions are residual targets on the heuristic controller.
+    """``GearshiftSb3VecEnv`` whose actions are residual targets on the base (the heuristic
+    controller, or the ``pool``'s base policy).
 
     One step of this env is ``every`` steps of the shifts; its reward is their sum.
     """
@@ -111,6 +116,7 @@ class ResidualVecEnv(VecEnvWrapper):
         scale: float = SCALE,
         every: int = EVERY,
         gains: Gains | None = None,
+        pool: Pool | None = None,
     ) -> None:
         space = venv.observation_space
         assert isinstance(space, gym.spaces.Box)
@@ -121,7 +127,10 @@ class ResidualVecEnv(VecEnvWrapper):
         super().__init__(venv, observation_space=obs_space)
         self.scale = check_scale(scale)
         self.inner = venv
-        self.base = BatchedHeuristic(venv.venv, gains)
+        batched = venv.venv
+        self.base: Any = (
+            BatchedHeuristic(batched, gains) if pool is None else BatchedPoolPolicy(batched, pool)
+        )
         self.ramp = Ramp(venv.num_envs, every)
         self._targets: np.ndarray | None = None
 
@@ -158,7 +167,8 @@ class ResidualVecEnv(VecEnvWrapper):
 
 class ResidualPolicy:
     """The residual agent in one ``GearshiftEnv``: ``residual(learner_obs) -> [-1, 1]^3`` every
-    ``every`` steps, ramped onto the heuristic's action (``action = policy(obs, info)``)."""
+    ``every`` steps, ramped onto the base's action (the heuristic's, or the ``pool``'s base
+    policy's; ``action = policy(obs, info)``)."""
 
     def __init__(
         self,
@@ -167,8 +177,9 @@ class ResidualPolicy:
         scale: float = SCALE,
         every: int = EVERY,
         gains: Gains | None = None,
+        pool: Pool | None = None,
     ) -> None:
-        self.base = HeuristicPolicy(env, gains)
+        self.base: Any = HeuristicPolicy(env, gains) if pool is None else PoolPolicy(env, pool)
         self.residual, self.scale = residual, check_scale(scale)
         self.ramp = Ramp(1, every)
 

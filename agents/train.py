@@ -144,10 +144,12 @@ def make_env(config: TrainConfig, seed: int) -> Any:
         config.env_id, config.envs, reward_transform=config.transform, **kwargs
     )
     if config.residual is not None:
+        from .pool_data import load_pool, pool_folder
         from .residual import ResidualVecEnv
 
         gains = Gains.from_dict(config.residual_gains) if config.residual_gains else None
-        inner = ResidualVecEnv(inner, config.residual_scale, config.residual_every, gains)
+        pool = load_pool(pool_folder(config.residual_pool)) if config.residual_pool else None
+        inner = ResidualVecEnv(inner, config.residual_scale, config.residual_every, gains, pool)
     venv = VecMonitor(inner)
     venv.seed(seed)
     return VecNormalize(venv, norm_obs=True, norm_reward=False, gamma=gamma)
@@ -329,7 +331,7 @@ class _Run:
             if remaining > 0:
                 model.learn(
                     remaining,
-                    callback=[every, ShiftCurve(self.card_path.parent)],
+                    callback=[every, ShiftCurve(self.card_path.parent), _warmup(self)],
                     reset_num_timesteps=False,
                     progress_bar=self.config.progress_bar,
                     tb_log_name=self.config.algo,
@@ -389,6 +391,27 @@ def _every(run: _Run) -> Any:
     return Every()
 
 
+def _warmup(run: _Run) -> Any:
+    """The callback that keeps PPO's actor (its network, action head and log std) frozen for
+    the rollouts that start before ``critic_warmup`` timesteps: only the critic learns."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class Warmup(BaseCallback):
+        def _on_rollout_start(self) -> None:
+            if run.sac:
+                return
+            frozen = self.num_timesteps < run.config.critic_warmup
+            policy: Any = self.model.policy
+            actor = [policy.action_net, policy.mlp_extractor.policy_net]
+            for p in [policy.log_std, *(q for m in actor for q in m.parameters())]:
+                p.requires_grad_(not frozen)
+
+        def _on_step(self) -> bool:
+            return True
+
+    return Warmup()
+
+
 def _warm_start(model: Any, env: Any, config: TrainConfig) -> dict[str, Any]:
     """Behaviour cloning from the expert dataset before RL; the observation normalisation
     starts from the demonstrations' statistics."""
@@ -433,4 +456,8 @@ def _config_dict(config: TrainConfig) -> dict[str, Any]:
         del d["residual"], d["residual_scale"], d["residual_every"]
     if d.get("residual_gains") is None:
         d.pop("residual_gains", None)  # as in the run cards written before tuned bases
+    if d.get("residual_pool") is None:
+        d.pop("residual_pool", None)  # as in the run cards written before the pool's base
+    if not d.get("critic_warmup"):
+        d.pop("critic_warmup", None)  # as in the run cards written before the warm-up
     return json.loads(json.dumps(d, default=str))

@@ -8,7 +8,10 @@
 # `--reach R` trains another reach instead (0.1: runs/ppo-residual-tuned-s*; other reaches:
 # runs/ppo-residual-tuned-reachR-s*). `--hand` trains the earlier agents on the hand-set
 # heuristic (runs/ppo-residual-s*: three seeds one after the other, about 33 minutes each).
-# Other arguments go to every `gearshift train`.
+# `--pool` fine-tunes a residual of reach 0.1 on the pool's base policy (results/pool, the
+# nearest optimum's TVLQR), the critic first (200 k decisions with the actor frozen):
+# runs/ppo-residual-pool-s0 and -s1 side by side, 5 M decisions each (the shipped
+# results/agents/ppo-residual-pool-s*). Other arguments go to every `gearshift train`.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export OMP_NUM_THREADS=1
@@ -18,6 +21,18 @@ if [[ "${1:-}" == "--hand" ]]; then
     .venv/bin/gearshift train --algo ppo --residual heuristic --timesteps 2500000 --seed "$seed" \
       --out "runs/ppo-residual-s$seed" --no-progress "$@"
   done
+  exit 0
+fi
+if [[ "${1:-}" == "--pool" ]]; then
+  shift
+  pids=()
+  for seed in 0 1; do
+    .venv/bin/gearshift train --algo ppo --residual pool --residual-pool results/pool \
+      --residual-scale 0.1 --critic-warmup 200000 --timesteps 5000000 --seed "$seed" \
+      --out "runs/ppo-residual-pool-s$seed" --no-progress "$@" &
+    pids+=($!)
+  done
+  for pid in "${pids[@]}"; do wait "$pid"; done
   exit 0
 fi
 reach=$(.venv/bin/python -c "from agents.residual import SCALE; print(SCALE)")  # the default reach

@@ -43,8 +43,10 @@ TRAIN = (
         parse=gains_file,
         help="gains file of the heuristic base (gearshift tune; default: its own gains)",
     ),
+    Opt("residual_pool", help="the pool base's folder (--residual pool; gearshift pool)"),
     Opt("residual_scale"),
     Opt("residual_every"),
+    Opt("critic_warmup", help="PPO: timesteps with the actor frozen (the critic learns first)"),
     Opt("progress_bar", flag="--no-progress", help="no progress bar"),
 )
 TUNE = (

@@ -268,6 +268,39 @@ def test_a_residual_run_trains_and_is_evaluated_on_the_heuristic(tmp_path, jstar
         TrainConfig(residual="heuristic", residual_gains={"kp_synch": 1.0})
 
 
+def test_a_residual_run_on_the_pool_base_learns_its_critic_first(tmp_path):
+    """On the pool's base: the run card names the pool, the evaluated policy acts on that
+    base, and during the critic's warm-up the actor (here its log std) does not move."""
+    import gymnasium as gym
+    from stable_baselines3 import PPO
+
+    from agents.interpolated import PoolPolicy
+    from agents.saving import load_model
+
+    config = dataclasses.replace(
+        _config("ppo", 128), residual="pool", residual_pool="results/pool", residual_scale=0.1
+    )
+    log_std = {}
+    for warmup in (0, 10**6):
+        folder = tmp_path / f"warmup-{warmup}"
+        train(dataclasses.replace(config, critic_warmup=warmup), folder)
+        log_std[warmup] = load_model(PPO, folder / "model.zip").policy.log_std.detach().numpy()
+    card = json.loads((folder / "run_card.json").read_text())
+    assert card["config"]["residual_pool"] == "results/pool"
+    assert card["config"]["critic_warmup"] == 10**6
+    init = config.merged()["policy_kwargs"]["log_std_init"]
+    np.testing.assert_array_equal(log_std[10**6], init)  # frozen
+    assert not np.allclose(log_std[0], init)  # learned
+    policy = load_policy(str(folder)).make(gym.make("Gearshift-v0"), None)
+    assert isinstance(policy.base, PoolPolicy)  # type: ignore[attr-defined]
+    with pytest.raises(ValueError, match="residual_pool"):
+        TrainConfig(residual="pool")
+    with pytest.raises(ValueError, match="heuristic"):
+        TrainConfig(residual="pool", residual_pool="results/pool", residual_gains={})
+    with pytest.raises(ValueError, match="critic_warmup"):
+        TrainConfig(algo="sac", critic_warmup=10)
+
+
 def test_overview_gives_the_spread_of_an_agent_over_its_seeds(tmp_path):
     from agents.report import overview, summarise, write_csv
 

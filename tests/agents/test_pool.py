@@ -94,8 +94,8 @@ def test_the_states_interpolate_relative_to_their_scenario(pool):
     x = pool.x[i]
     rel = relative_states(x, ratio, half, half0)
     np.testing.assert_allclose(rel[:, S.W_W], x[:, S.W_W] / ratio)
-    twist = x[:, S.TH_TW] - x[:, S.TH_BL]  # the shaft's torque is kept, in contact and in the gap
-    np.testing.assert_allclose(rel[:, S.TH_TW] - rel[:, S.TH_BL], twist, atol=1e-15)
+    twist = x[:, S.TH_TW] - x[:, S.TH_BL]  # the shaft's torque goes with the speeds
+    np.testing.assert_allclose(rel[:, S.TH_TW] - rel[:, S.TH_BL], twist / ratio, atol=1e-15)
     contact = np.abs(x[:, S.TH_BL]) > half
     assert contact.any() and (~contact).any()
     np.testing.assert_allclose(  # the contact at the default's half gap, the gap scaled to it
@@ -117,9 +117,21 @@ def test_the_states_interpolate_relative_to_their_scenario(pool):
     open_loop = Interpolator(pool, feedback=0.0).nominal(sc)
     off = pool.x[i][7] * 1.01
     np.testing.assert_allclose(open_loop.label(7, off), pool.action[i][7], atol=1e-7)
-    for bad in ({"k": 0}, {"feedback": -1.0}):
+    bad_options = ({"k": 0}, {"feedback": -1.0}, {"metric": (1, 1, 1)}, {"metric": (1, 1, 0, 1)})
+    for bad in bad_options:
         with pytest.raises(ValueError):
             Interpolator(pool, **bad)
+
+
+def test_the_metric_picks_the_neighbour_nearest_along_its_heavy_coordinate(pool):
+    from agents.interpolated import Interpolator
+
+    q = np.array([0.5, 0.5, 0.5, 0.37])  # no two points share this start speed
+    along = np.argmin(np.abs(pool.coords[:, 3] - q[3]))  # nearest in the start speed alone
+    plain = np.argmin(np.linalg.norm(pool.coords - q, axis=1))
+    assert along != plain  # the shipped pool has these two apart
+    assert Interpolator(pool, metric=(1.0, 1.0, 1.0, 1.0)).weights(q)[0][0] == plain
+    assert Interpolator(pool, metric=(1e-3, 1e-3, 1e-3, 1.0)).weights(q)[0][0] == along
 
 
 def test_the_array_base_gives_the_per_env_actions_on_a_batch(pool):
@@ -140,6 +152,43 @@ def test_the_array_base_gives_the_per_env_actions_on_a_batch(pool):
         noisy = np.clip(actions + 0.02 * rng.normal(size=actions.shape), -1, 1)
         _, _, _, _, info = venv.step(noisy.astype(np.float32))
         assert step < 119 or np.any(info["time"] > 0)
+
+
+def test_a_zero_residual_on_the_pool_base_is_the_base(pool):
+    from agents.residual import ResidualVecEnv
+    from agents.vec_env import GearshiftSb3VecEnv
+
+    i = len(pool) // 3
+    scenario = dataclasses.asdict(pool.scenarios[i])
+    venv = ResidualVecEnv(GearshiftSb3VecEnv("Gearshift-v0", 1, scenario=scenario), pool=pool)
+    venv.seed(0)
+    venv.reset()
+    while True:
+        _, _, dones, infos = venv.step(np.zeros((1, 3)))
+        if dones[0]:
+            break
+    assert infos[0]["shift"]["J"] == pytest.approx(pool.replay_J[i], rel=1e-9)
+
+
+def test_moving_the_end_to_the_scenarios_target_lowers_the_cost_where_the_load_differs(pool):
+    """train-110 from the other points (its nearest on another grade and mass): the nominal
+    moved to its own target steady state over the acceleration phase meets the final
+    conditions that the neighbour's end misses."""
+    from agents.interpolated import Interpolator, run_base, target_of
+
+    i = pool.names.index("train-110")
+    sc = pool.scenarios[i]
+    others = pool.without([j for j in range(len(pool)) if j != i])
+    env = gym.make("Gearshift-v0", scenario=dataclasses.asdict(sc))
+    moved, kept = Interpolator(others), Interpolator(others, target=False)
+    np.testing.assert_allclose(
+        moved.nominal(sc).x[-1],
+        kept.nominal(sc).x[-1] + moved.offset(sc, *moved.weights(pool.coords[i]))[:12],
+    )
+    assert moved.nominal(sc).x[0] == pytest.approx(kept.nominal(sc).x[0])  # the start is kept
+    assert not target_of(sc).flags.writeable  # a cached target cannot be changed by a caller
+    j_moved, j_kept = run_base(env, moved)["J"], run_base(env, kept)["J"]
+    assert j_moved < 0.5 * j_kept
 
 
 def test_bad_pools_are_refused(tmp_path, pool):
