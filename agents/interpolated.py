@@ -42,10 +42,10 @@ from .pool_data import FIELDS, Pool, unit
 # quantity, the pool's leave-one-out completed 98 and 91 % against 100 %; docs/teacher.md)
 NEIGHBOURS = 1
 FEEDBACK = 1.0  # the share of TVLQR's gains applied
-# the distance's weight per ``FIELDS`` coordinate (m_veh, grade, backlash_deg, w_e0): equal
-# (with the shaft's twist kept as it was, weighing the start speed twice halved the pool's
-# leave-one-out median gap; with the twist scaled, no weighing tried lowers the mean gap;
-# benchmarks/base_variants.py, docs/teacher.md)
+# the distance's weight per ``FIELDS`` coordinate (m_veh, grade, backlash_deg, w_e0): equal,
+# as the shipped residual agents learned on it (1 : 1.5 : 1 : 1.5 did a little better on the
+# pool's leave-one-out, median gap +34 % against +46 %; benchmarks/base_variants.py,
+# docs/teacher.md)
 METRIC = (1.0, 1.0, 1.0, 1.0)
 RIDGE = 1e-3  # on the slopes, relative to their normal matrix's mean diagonal
 _AT_POINT = 1e-9  # a query this close (unit coordinates) to a point is that point
@@ -155,7 +155,7 @@ class Interpolator:
 
     With ``target``, a scenario's nominal is moved over the acceleration phase, linearly from
     nothing at its start to all at the shift's end, by the difference between the scenario's
-    own target steady state (eqs. 26-27: the wheel back at its start speed in the new gear,
+    own target steady state ([P] eq. 28: the wheel back at its start speed in the new gear,
     every rate zero) and the neighbours': states, applied controls and actions. A neighbour
     ends at its own target; without the move, TVLQR holds the scenario at that one, whose road
     load is not this scenario's, and misses the final conditions."""

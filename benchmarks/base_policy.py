@@ -50,7 +50,7 @@ def main() -> None:
         "GearshiftRandom-v0", args.envs, vectorization_mode="vector_entry_point"
     ).unwrapped
     zero = np.zeros((args.envs, 3), np.float32)
-    bases = {
+    bases: dict[str, Callable[[dict[str, Any]], np.ndarray]] = {
         "env alone (zero actions)": lambda info: zero,
         "pool base, in arrays": BatchedPoolPolicy(venv, load_pool(args.pool)),
         "heuristic, per env in Python": BatchedHeuristic(venv, load_gains(args.gains)),

@@ -27,7 +27,9 @@ from gearshift_env.model.scenario import Scenario
 
 MOVES = (  # (field, relative change; the grade's in rad)
     ("m_veh", 0.05),
+    ("m_veh", 0.2),
     ("grade", 0.001),
+    ("grade", 0.005),
     ("backlash_deg", 0.05),
     ("backlash_deg", 0.2),
     ("w_e0", 0.005),

@@ -10,8 +10,9 @@
 # heuristic (runs/ppo-residual-s*: three seeds one after the other, about 33 minutes each).
 # `--pool` fine-tunes a residual of reach 0.1 on the pool's base policy (results/pool, the
 # nearest optimum's TVLQR), the critic first (200 k decisions with the actor frozen):
-# runs/ppo-residual-pool-s0 and -s1 side by side, 5 M decisions each (the shipped
-# results/agents/ppo-residual-pool-s*). Other arguments go to every `gearshift train`.
+# runs/ppo-residual-pool-s0 and -s1 side by side, 5 M decisions each (about 75 min; the
+# shipped results/agents/ppo-residual-pool-s* were stopped after 54 min, at 3.49 M and 3.47 M
+# decisions). Other arguments go to every `gearshift train`.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export OMP_NUM_THREADS=1
