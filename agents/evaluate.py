@@ -50,7 +50,7 @@ from gearshift_env.model.scenario import Scenario
 from gearshift_env.observation import control_box
 from gearshift_env.ops import FLOAT
 
-from .pool_data import is_pool, load_pool, pool_folder
+from .pool_data import Pool, is_pool, load_pool, pool_folder
 from .protocol import below_jstar, scenarios
 from .report import summarise, table, write_csv
 from .saving import Normalization, load_model, load_normalization
@@ -127,7 +127,7 @@ def _sb3_policy(path: Path, trust_pickle: bool = False) -> PolicySpec:
     gains = config.get("residual_gains")
     base_gains = Gains.from_dict(gains) if gains else None  # a residual agent's base
     pool_name = config.get("residual_pool")
-    base_pool = load_pool(pool_folder(pool_name)) if pool_name else None
+    base_pool = _interpolator(load_pool(pool_folder(pool_name))) if pool_name else None
     algo = config.get("algo")
     cls: Any = {"ppo": PPO, "sac": SAC}.get(algo or "", PPO)
     if norm_file.exists():  # before the model: an untrusted pickle is refused first
@@ -163,6 +163,14 @@ def _sb3_policy(path: Path, trust_pickle: bool = False) -> PolicySpec:
     return PolicySpec(name=folder.name if path.is_dir() else path.stem, make=make)
 
 
+def _interpolator(pool: Pool) -> Any:
+    """The pool's base (``Interpolator``), built once for all the scenarios a policy is made
+    for rather than once per scenario."""
+    from .interpolated import Interpolator
+
+    return Interpolator(pool)
+
+
 def load_policy(spec: str, seed: int = 0, trust_pickle: bool = False) -> PolicySpec:
     """A policy of the protocol by its name or model path (see the module docstring);
     ``trust_pickle`` lets a model folder's pickles be loaded (they run code)."""
@@ -194,17 +202,18 @@ def load_policy(spec: str, seed: int = 0, trust_pickle: bool = False) -> PolicyS
         from .pool_dagger import PoolResidualPolicy, filter_share, load_run
 
         learner, pool, cfg = load_run(path)
+        base = _interpolator(pool)
 
         def make_residual(env: gym.Env, jstar: Any) -> Policy:
             alpha = filter_share(env.unwrapped.dt, cfg.residual_tau)  # type: ignore[attr-defined]
-            return PoolResidualPolicy(env, pool, learner, cfg.reach, alpha)
+            return PoolResidualPolicy(env, base, learner, cfg.reach, alpha)
 
         return PolicySpec(path.name, make_residual)
     if is_pool(path):
         from .interpolated import PoolPolicy
 
-        pool = load_pool(path)
-        return PolicySpec(f"{path.name}-base", lambda env, j: _info_policy(PoolPolicy(env, pool)))
+        base = _interpolator(load_pool(path))
+        return PolicySpec(f"{path.name}-base", lambda env, j: _info_policy(PoolPolicy(env, base)))
     if path.is_dir() and (path / "dagger.json").is_file():
         from .dagger import load_learner
 

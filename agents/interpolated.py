@@ -182,7 +182,6 @@ class Interpolator:
             inverse = np.linalg.inv(relative_jacobian(x[:-1], *s))
             gains.append(feedback * np.einsum("kab,kbc->kac", g.astype(np.float64), inverse))
         self.x, self.gains = np.array(xs), np.array(gains)
-        self.target = target
         steps = len(pool.phase)
         first = int(np.argmax(np.asarray(pool.phase) == int(Phase.ACCEL)))
         self.ramp = np.clip((np.arange(steps + 1) - first) / (steps - first), 0.0, 1.0)

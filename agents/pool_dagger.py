@@ -42,7 +42,7 @@ from gearshift_env.infra.manifest import check
 
 from .config import PoolDaggerConfig
 from .dagger import Learner, load_learner, save_learner
-from .interpolated import Interpolated, interpolate
+from .interpolated import Interpolated, Interpolator, interpolate
 from .pool_data import Pool, is_pool, load_pool
 
 RUN_FILE = "pool_dagger.json"  # the configuration, the split, the rounds, the pool's folder
@@ -258,7 +258,9 @@ class PoolResidualPolicy:
     """The pool's base plus the learner's residual in one ``GearshiftEnv`` (``policy(obs,
     info)``, once per step)."""
 
-    def __init__(self, env: Any, pool: Pool, learner: Learner, reach: float, alpha: float) -> None:
+    def __init__(
+        self, env: Any, pool: Pool | Interpolator, learner: Learner, reach: float, alpha: float
+    ) -> None:
         from .interpolated import PoolPolicy
 
         self.base = PoolPolicy(env, pool)

@@ -36,7 +36,7 @@ from baselines.heuristic import Gains, HeuristicController, HeuristicPolicy, act
 from gearshift_env.model.scenario import scenario_of
 
 from .config import EVERY, SCALE, check_every, check_scale
-from .interpolated import BatchedPoolPolicy, PoolPolicy
+from .interpolated import BatchedPoolPolicy, Interpolator, PoolPolicy
 from .pool_data import Pool
 from .vec_env import GearshiftSb3VecEnv
 
@@ -177,7 +177,7 @@ class ResidualPolicy:
         scale: float = SCALE,
         every: int = EVERY,
         gains: Gains | None = None,
-        pool: Pool | None = None,
+        pool: Pool | Interpolator | None = None,
     ) -> None:
         self.base: Any = HeuristicPolicy(env, gains) if pool is None else PoolPolicy(env, pool)
         self.residual, self.scale = residual, check_scale(scale)
