@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import math
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -48,6 +49,9 @@ class Results:
     fuel: dict[float, Solution]  # delta -> min-jerk-fuel solution
     trade_off: list[tuple[float, Solution]]  # (s, min-jerk solution at interpolated durations)
     first_min_jerk: Solution  # the jerk-only solve from the heuristic guess
+    penalised: Solution  # Table 3's jerk + fuel optimum at TABLE3_DELTA (``table3``)
+    matched: tuple[float, Solution] | None  # (delta, optimum) at the paper's jerk change
+    near: dict[str, Solution] = dataclasses.field(default_factory=dict)  # jerk-only, ~ best
 
 
 # -- output helpers --------------------------------------------------------------------------
@@ -145,7 +149,8 @@ def fig6_trade_off(out: Path, r: Results) -> None:
 def fig7_fuel_penalty(out: Path, r: Results) -> None:
     """Fig. 7: fuel and jerk as the fuel penalty delta grows."""
     plt = pyplot()
-    pts = [(0.0, r.min_jerk), *sorted(r.fuel.items())]
+    sweep = dict(r.fuel) | (dict([r.matched]) if r.matched else {})
+    pts = [(0.0, r.min_jerk), *sorted(sweep.items())]
     ok = [(d, s) for d, s in pts if s.stats.success]
     fuel0, jerk0 = r.min_jerk.fuel, r.min_jerk.jerk
     fig, ax = plt.subplots(figsize=(6, 3.8))
@@ -186,46 +191,84 @@ def fig7_fuel_penalty(out: Path, r: Results) -> None:
     )
 
 
-def table3(out: Path, r: Results) -> list[list[Any]]:
-    """Table 3: fuel and jerk change [%] per phase, jerk-only -> jerk + fuel (delta = 1/g)."""
-    a, b = r.min_jerk, r.fuel[TABLE3_DELTA]
-    rows = []
-    for pa, pb in zip(a.phases, b.phases, strict=True):
-        label = PHASES[pa.phase].label
-        rows.append(
-            [
-                label,
-                100 * (pb.fuel / pa.fuel - 1),
-                100 * (pb.jerk / pa.jerk - 1),
-                *PAPER_TABLE3[label],
-            ]
-        )
-    rows.append(
-        ["total", 100 * (b.fuel / a.fuel - 1), 100 * (b.jerk / a.jerk - 1), *PAPER_TABLE3["total"]]
-    )
-    _write_csv(
-        out / "table3.csv",
-        ["phase", "d_fuel_pct", "d_jerk_pct", "paper_d_fuel_pct", "paper_d_jerk_pct"],
-        rows,
-    )
+def table3_cells(a: Solution, b: Solution) -> list[tuple[str, float, float]]:
+    """(phase, fuel change %, jerk change %) from ``a`` (jerk-only) to ``b`` (jerk + fuel),
+    per phase and in total."""
+    rows = [
+        (PHASES[pa.phase].label, 100 * (pb.fuel / pa.fuel - 1), 100 * (pb.jerk / pa.jerk - 1))
+        for pa, pb in zip(a.phases, b.phases, strict=True)
+    ]
+    return [*rows, ("total", 100 * (b.fuel / a.fuel - 1), 100 * (b.jerk / a.jerk - 1))]
+
+
+TABLE3_COLUMNS = (
+    "phase",
+    "d_fuel_pct",
+    "d_jerk_pct",
+    "matched_d_fuel_pct",
+    "matched_d_jerk_pct",
+    "paper_d_fuel_pct",
+    "paper_d_jerk_pct",
+)
+
+
+def write_table3(out: Path, r: Results) -> list[list[Any]]:
+    """Table 3: fuel and jerk change [%] per phase from the jerk-only optimum to the jerk +
+    fuel one, at delta = TABLE3_DELTA and at the delta of the paper's jerk change (NaN where
+    it was not found), beside the paper's."""
+    at_env = table3_cells(r.min_jerk, r.penalised)
+    nan = [(label, math.nan, math.nan) for label, _, _ in at_env]
+    at_match = table3_cells(r.min_jerk, r.matched[1]) if r.matched else nan
+    rows = [
+        [label, f, j, fm, jm, *PAPER_TABLE3[label]]
+        for (label, f, j), (_, fm, jm) in zip(at_env, at_match, strict=True)
+    ]
+    _write_csv(out / "table3.csv", TABLE3_COLUMNS, rows)
     plt = pyplot()
-    fig, ax = plt.subplots(figsize=(6.5, 2.2))
+    fig, ax = plt.subplots(figsize=(8.5, 2.4))
     ax.axis("off")
-    cells = [[r[0], *[f"{v:+.2f}" for v in r[1:]]] for r in rows]
+    cells = [[row[0], *[f"{v:+.2f}" for v in row[1:]]] for row in rows]
+    matched = f"{r.matched[0]:.3g}/g" if r.matched else "not found"
     ax.table(
         cells,
-        colLabels=["phase", "d fuel %", "d jerk %", "paper d fuel %", "paper d jerk %"],
+        colLabels=[
+            "phase",
+            f"d fuel % ({TABLE3_DELTA:g}/g)",
+            "d jerk %",
+            f"d fuel % ({matched})",
+            "d jerk %",
+            "paper d fuel %",
+            "paper d jerk %",
+        ],
         loc="center",
     )
-    ax.set_title(f"Table 3: adding the fuel penalty (delta = {TABLE3_DELTA:g}/g)")
+    ax.set_title("Table 3: adding the fuel penalty to the best jerk-only optimum")
     save_figure(fig, out / "table3.png")
+    return rows
+
+
+def write_table3_phases(out: Path, r: Results) -> list[dict[str, Any]]:
+    """Where the fuel goes, per phase (``table3.phase_balance``), in Table 3's optima and in
+    the jerk-only optima near the best (``Results.near``): ``table3_phases.csv``."""
+    from .table3 import phase_balance
+
+    named = {f"jerk-only {k}": s for k, s in r.near.items()} or {"jerk-only best": r.min_jerk}
+    named[f"jerk + fuel (delta = {TABLE3_DELTA:g}/g)"] = r.penalised
+    if r.matched:
+        named[f"jerk + fuel (delta = {r.matched[0]:.4g}/g)"] = r.matched[1]
+    rows = [
+        {"optimum": name, "objective": sol.objective, **row}
+        for name, sol in named.items()
+        for row in phase_balance(sol)
+    ]
+    _write_csv(out / "table3_phases.csv", list(rows[0]), [list(row.values()) for row in rows])
     return rows
 
 
 def fig8_energy(out: Path, r: Results) -> None:
     """Fig. 8: fuel used and electrical energy over time, with and without the fuel penalty."""
     plt = pyplot()
-    named = {"min-jerk": r.min_jerk, "min-jerk-fuel": r.fuel[TABLE3_DELTA]}
+    named = {"min-jerk": r.min_jerk, "min-jerk-fuel": r.penalised}
     fig, axes = plt.subplots(2, 1, figsize=(6.5, 5), sharex=True)
     for label, sol in named.items():
         s = solution_series(sol)
@@ -243,7 +286,7 @@ def fig8_energy(out: Path, r: Results) -> None:
 def fig9_transients(out: Path, r: Results) -> None:
     """Fig. 9: states and controls, with and without the fuel penalty."""
     plt = pyplot()
-    named = {"min-jerk": r.min_jerk, "min-jerk-fuel": r.fuel[TABLE3_DELTA]}
+    named = {"min-jerk": r.min_jerk, "min-jerk-fuel": r.penalised}
     panels = ["w_e", "w_tr", "p_im", "theta_tw", "theta_bl", "w_w", "u_mf", "u_wg", "P_gen"]
     fig, axes = plt.subplots(3, 3, figsize=(11, 7.5), sharex=True)
     for label, sol in named.items():

@@ -52,7 +52,7 @@ from .expert import (
     store_best,
 )
 from .heuristic import Gains
-from .ocp import ShiftOcp, Solution, load_solution, simulate_heuristic
+from .ocp import OcpOptions, ShiftOcp, Solution, load_solution, simulate_heuristic
 
 CERTIFY_MIN = 3  # starts within CERTIFY_TOL of the best that make J* certified
 CERTIFY_TOL = 1e-3
@@ -147,9 +147,11 @@ def solve_start(
     params: Params | None = None,
     folder: str | Path | None = None,
     x0: np.ndarray | None = None,
+    options: OcpOptions | None = None,
 ) -> Solution:
-    """The J* procedure from one start, cached in ``folder`` under the start's name."""
-    ocp = ShiftOcp(params, scenario, jstar_options())
+    """The J* procedure (of the problem ``options``, default J*'s) from one start, cached in
+    ``folder`` under the start's name."""
+    ocp = ShiftOcp(params, scenario, options or jstar_options())
     first = guess(ocp, start) if x0 is None else x0
     return cached_solve(ocp, folder, guess=first, name=_start_name(start))
 
@@ -159,9 +161,10 @@ def cached_start(
     scenario: Scenario | None,
     params: Params | None,
     folder: str | Path | None,
+    options: OcpOptions | None = None,
 ) -> Solution | None:
     """A start's solve if it is cached (nothing is built or solved)."""
-    return cached_solution(params, scenario, jstar_options(), folder, _start_name(start))
+    return cached_solution(params, scenario, options or jstar_options(), folder, _start_name(start))
 
 
 def stored_starts(folder: str | Path) -> dict[str, Solution]:
@@ -174,9 +177,11 @@ def stored_starts(folder: str | Path) -> dict[str, Solution]:
     }
 
 
-def _worker(args: tuple[Start, Scenario, Params, str]) -> tuple[str, Solution]:
-    start, scenario, params, folder = args
-    return start.name, solve_start(start, scenario, params, folder)
+def _worker(
+    args: tuple[Start, Scenario, Params, str, OcpOptions | None],
+) -> tuple[str, Solution]:
+    start, scenario, params, folder, options = args
+    return start.name, solve_start(start, scenario, params, folder, options=options)
 
 
 # -- the certificate ------------------------------------------------------------------------
@@ -239,16 +244,20 @@ def multistart(
     progress: Callable[[Tally, Certificate], None] | None = None,
     starts_folder: str | Path | None = None,
     address: str | None = None,
+    options: OcpOptions | None = None,
 ) -> tuple[Certificate, Solution | None]:
     """Solve the J* procedure from ``k`` starts of ``start_plan`` (and the ``extra`` starts
     with their own guesses); keep every solve in ``starts_folder`` (default: ``STARTS`` in the
     solution cache); store the best success as the scenario's J* in ``folder`` with its
-    certificate. The starts are Ray tasks (``gearshift_env.infra.sweep``): on an embedded Ray with
-    ``jobs`` CPUs (default: all), or on the cluster at ``address``; ``jobs=1`` without an
-    address solves them in this process. ``progress(tally, certificate so far)`` after each
+    certificate. With ``options`` (another problem than J*'s, e.g. the jerk-only one of
+    Table 3) the best is returned with its certificate in ``meta`` and stored nowhere. The
+    starts are Ray tasks (``gearshift_env.infra.sweep``): on an embedded Ray with ``jobs``
+    CPUs (default: all), or on the cluster at ``address``; ``jobs=1`` without an address
+    solves them in this process. ``progress(tally, certificate so far)`` after each
     start."""
     params, scenario = validate(params or Params()), validate_scenario(scenario or Scenario())
     starts = str(starts_folder or default_cache() / STARTS)
+    is_jstar = options is None or options == jstar_options()
     plan = start_plan(k, seed)
     solved: dict[str, Solution] = {}  # by start (a worker returns its own solution)
     tally = Tally(len(plan) + len(extra))
@@ -263,13 +272,13 @@ def multistart(
 
     todo = []
     for start in plan:  # finished starts are read, not solved again
-        sol = cached_start(start, scenario, params, starts)
+        sol = cached_start(start, scenario, params, starts, options)
         if sol is None:
             todo.append(start)
         else:
             done(start.name, sol)
     report()
-    tasks = [(s, scenario, params, starts) for s in todo]
+    tasks = [(s, scenario, params, starts, options) for s in todo]
     serial = address is None and (jobs == 1 or len(tasks) <= 1)
     if not serial and address is None and not sweep.available():
         warnings.warn(
@@ -288,9 +297,9 @@ def multistart(
                 warnings.warn(f"start {outcome.item[0].name} failed: {outcome.error}", stacklevel=2)
             report()
     for start, x0 in extra:
-        done(start.name, solve_start(start, scenario, params, starts, x0=x0))
+        done(start.name, solve_start(start, scenario, params, starts, x0=x0, options=options))
         report()
-    single = single_path_jstar(scenario, params, folder, solve=False)
+    single = single_path_jstar(scenario, params, folder, solve=False) if is_jstar else None
     if single is not None and single.stats.success:  # the J* known before: one more start
         solved["single-path"] = single
     cert = _certificate(solved)
@@ -298,7 +307,8 @@ def multistart(
     if cert.best_start:
         best = solved[cert.best_start]
         best.meta["certificate"] = cert.as_dict()
-        store_best(best, params, scenario, folder)
+        if is_jstar:
+            store_best(best, params, scenario, folder)
     return cert, best
 
 

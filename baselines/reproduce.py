@@ -1,8 +1,10 @@
 """``gearshift reproduce``: the paper's Figs. 4, 6-10 and Table 3, each as a PNG and a CSV.
 
-All solves share the default grid's compiled NLP and are cached as solution files under
-``<out>/solutions`` (``expert.cached_solve``), so an interrupted run resumes where it stopped.
-Sweeps are warm-started from their neighbouring point.
+All solves share the default grid's compiled NLP and are cached as solution files in a
+solution folder (``expert.cached_solve``; default ``reproduce`` in the solution cache, the
+multistart's starts in its ``starts``), so an interrupted run resumes where it stopped.
+Sweeps are warm-started from their neighbouring point. Table 3's optima are written into
+``<out>/optima`` (``baselines.table3``).
 """
 
 from __future__ import annotations
@@ -20,9 +22,11 @@ from gearshift_env.infra.files import write_json
 from gearshift_env.model.scenario import Scenario, family_default
 from gearshift_env.model.schedule import Schedule
 
-from .expert import cached_solve
+from . import table3
+from .expert import cached_solve, default_cache, jstar
 from .figures import (
     FUEL_WEIGHTS,
+    TABLE3_COLUMNS,
     TABLE3_DELTA,
     TRADE_OFF,
     Results,
@@ -33,8 +37,9 @@ from .figures import (
     fig9_transients,
     fig10_torques,
     mark_phases,
-    table3,
     trajectory_csv,
+    write_table3,
+    write_table3_phases,
 )
 from .ocp import OcpOptions, ShiftOcp, Solution
 from .ocp.solution import solution_series
@@ -61,28 +66,43 @@ def _solver(
     return solve
 
 
-def solve_all(out: Path, log: Callable[[str], None] = print) -> Results:
-    """Solve (or load) every problem the figures need."""
-    solve = _solver(out / "solutions", log)
+def solve_all(
+    log: Callable[[str], None] = print,
+    jstar_folder: str | Path | None = None,
+    starts: int = table3.JERK_STARTS,
+    jobs: int | None = None,
+    cache: str | Path | None = None,
+) -> Results:
+    """Solve (or load) every problem the figures need. Table 3's optima (``baselines.table3``):
+    the jerk-only best of a multistart of ``starts`` starts (on ``jobs`` CPUs), the J* kept in
+    ``jstar_folder`` (that of the default shift), the continuation from the one to the other
+    and to the paper's trade. Every solve is cached in ``cache`` (default: ``reproduce`` in
+    the solution cache)."""
+    folder = Path(cache) if cache is not None else default_cache() / "reproduce"
+    solve = _solver(folder, log)
 
     min_time = solve("min-time", OcpOptions(problem="min-time"))
-    min_jerk = first_min_jerk = solve("min-jerk", OcpOptions(problem="min-jerk"))
-    fuel: dict[float, Solution] = {}
-    prev = min_jerk
-    for delta in sorted({*FUEL_WEIGHTS, TABLE3_DELTA}):
-        sol = solve(f"fuel-{delta:g}", OcpOptions(problem="min-jerk-fuel", delta=delta), prev)
-        fuel[delta] = sol
-        prev = sol if sol.stats.success else prev
-    # back to delta = 0 from the penalised optimum of least jerk: the sweep can reach a lower
-    # jerk-only local optimum than the solve from the heuristic guess; the lower one is the
-    # reference
-    solved = [d for d in fuel if fuel[d].stats.success]
-    if solved:
-        d = min(solved, key=lambda k: fuel[k].jerk)
-        again = solve(f"min-jerk-from-fuel-{d:g}", OcpOptions(problem="min-jerk"), fuel[d])
-        if again.stats.success and again.objective < min_jerk.objective:
-            log(f"{'':>22}  the jerk-only reference is the solve back from delta = {d:g}")
-            min_jerk = again
+    first_min_jerk = solve("min-jerk", OcpOptions(problem="min-jerk"))
+    best_jf = jstar(None, jstar_folder, solve=False)
+    ship = table3.shipped(table3.SHIPPED, table3.JERK_ONLY)  # (optimum, of the current code)
+    starts_from = {"jstar": best_jf, "shipped": ship[0] if ship and not ship[1] else None}
+    warm = {k: s for k, s in starts_from.items() if s is not None and s.stats.success}
+    kept = ship[0] if ship and ship[1] else None
+    best, candidates = table3.jerk_only_best(
+        solve, folder / "starts", warm, starts, jobs, log, kept
+    )
+    deltas = sorted({*FUEL_WEIGHTS, TABLE3_DELTA})
+    min_jerk, fuel = table3.continuation(solve, best, deltas, log)
+    near = table3.near_optima(candidates, min_jerk)
+    penalised = fuel[TABLE3_DELTA]
+    if best_jf is not None and best_jf.stats.success and best_jf.objective < penalised.objective:
+        log(f"{'':>22}  Table 3's jerk + fuel optimum is J* ({best_jf.objective:.6g})")
+        penalised = best_jf
+    ship = table3.shipped(table3.SHIPPED, table3.MATCHED)
+    matched = table3.rematched(solve, min_jerk, *ship) if ship else None
+    matched = matched or table3.matched(solve, min_jerk, fuel)
+    if matched is None:
+        log(f"{'':>22}  the fuel sweep does not bracket the paper's jerk change")
     trade: list[tuple[float, Solution]] = []
     t_min, t_def = np.array(min_time.durations), np.array(Schedule().durations)
     prev = min_jerk
@@ -92,32 +112,48 @@ def solve_all(out: Path, log: Callable[[str], None] = print) -> Results:
         trade.append((s, sol))
         prev = sol if sol.stats.success else prev
     trade.sort(key=lambda item: item[0])
-    return Results(min_time, min_jerk, fuel, trade, first_min_jerk)
+    return Results(min_time, min_jerk, fuel, trade, first_min_jerk, penalised, matched, near)
 
 
 def reproduce(
-    out: str | Path = "out/reproduce", log: Callable[[str], None] = print
+    out: str | Path = "out/reproduce",
+    log: Callable[[str], None] = print,
+    jstar_folder: str | Path | None = None,
+    starts: int = table3.JERK_STARTS,
+    jobs: int | None = None,
+    cache: str | Path | None = None,
 ) -> dict[str, Any]:
-    """Solve everything and write every figure, table and a JSON summary into ``out``."""
+    """Solve everything and write every figure, table and a JSON summary into ``out``, and
+    Table 3's optima into ``out/optima`` (where ``results/reproduce`` ships them)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    r = solve_all(out, log)
+    r = solve_all(log, jstar_folder, starts, jobs, cache)
     t_solve = time.perf_counter() - t0
     fig4_kappa(out, r.min_jerk.params)
     fig6_trade_off(out, r)
     fig7_fuel_penalty(out, r)
-    rows = table3(out, r)
+    rows = write_table3(out, r)
+    write_table3_phases(out, r)
     fig8_energy(out, r)
     fig9_transients(out, r)
     fig10_torques(out, r)
-    log("Table 3 (ours vs [P]):  phase, d fuel %, d jerk % | paper d fuel %, d jerk %")
+    table3.keep(out / "optima", table3.JERK_ONLY, r.min_jerk)
+    if r.matched:
+        table3.keep(out / "optima", table3.MATCHED, r.matched[1])
+    matched = f"delta = {r.matched[0]:.4g}/g" if r.matched else "not found"
+    log(f"Table 3 (d fuel %, d jerk %): delta = {TABLE3_DELTA:g}/g | {matched} | paper")
     for row in rows:
-        log(f"  {row[0]:>20}: {row[1]:+7.2f} {row[2]:+7.2f} | {row[3]:+7.2f} {row[4]:+7.2f}")
+        cells = " | ".join(f"{row[i]:+7.2f} {row[i + 1]:+7.2f}" for i in (1, 3, 5))
+        log(f"  {row[0]:>20}: {cells}")
     every = [("min-time", r.min_time), ("min-jerk", r.min_jerk)]
     if r.first_min_jerk is not r.min_jerk:
         every.append(("min-jerk (from the heuristic guess)", r.first_min_jerk))
     every += [(f"fuel-{d:g}", s) for d, s in r.fuel.items()]
+    if r.penalised is not r.fuel[TABLE3_DELTA]:
+        every.append((f"fuel-{TABLE3_DELTA:g} (J*)", r.penalised))
+    if r.matched:
+        every.append(("fuel-matched", r.matched[1]))
     every += [(f"trade-off-{s:g}", sol) for s, sol in r.trade_off]
     summary = {
         "solves": {
@@ -134,16 +170,8 @@ def reproduce(
             }
             for name, s in every
         },
-        "table3": [
-            dict(
-                zip(
-                    ["phase", "d_fuel_pct", "d_jerk_pct", "paper_d_fuel_pct", "paper_d_jerk_pct"],
-                    row,
-                    strict=True,
-                )
-            )
-            for row in rows
-        ],
+        "table3": [dict(zip(TABLE3_COLUMNS, row, strict=True)) for row in rows],
+        "table3_optima": table3.describe(r.min_jerk, r.penalised, r.matched),
         "solve_wall_time": t_solve,
         "wall_time": time.perf_counter() - t0,
     }

@@ -7,7 +7,7 @@ import time
 from typing import Any
 
 from baselines.ocp.config import HESSIANS, PROBLEMS, TRANSCRIPTIONS, OcpOptions
-from gearshift_cli.common import scenario_arg, writable
+from gearshift_cli.common import SHIPPED_JSTAR, scenario_arg, writable
 from gearshift_cli.options import Opt, add, values
 from gearshift_env.model.scenario import FAMILIES
 
@@ -40,6 +40,24 @@ def register(command: Any) -> None:
         default=None,
         help="instead of the paper's figures: this family's min-time, min-jerk and "
         "min-jerk-fuel shifts, one figure (about 6 min)",
+    )
+    p.add_argument(
+        "--starts",
+        type=int,
+        default=None,
+        help="starts of Table 3's jerk-only multistart, besides the shipped optimum and J* "
+        "(default baselines.table3.JERK_STARTS, 16)",
+    )
+    p.add_argument("--jobs", type=int, default=None, help="CPUs for the multistart (default all)")
+    p.add_argument(
+        "--jstar-cache",
+        default=None,
+        help="J*'s folder: Table 3's jerk + fuel side (default the shipped results/jstar)",
+    )
+    p.add_argument(
+        "--cache",
+        default=None,
+        help="solution folder of every solve (default: reproduce in the solution cache)",
     )
     p.set_defaults(func=reproduce)
     p = command("refresh", "bring a solution folder's stale optima onto the current code")
@@ -103,10 +121,16 @@ def reproduce(args: argparse.Namespace) -> int:
 
     if args.out:
         writable(args.out, folder=True)
+    for name in ("starts", "jobs"):
+        if getattr(args, name) is not None and getattr(args, name) < 1:
+            raise ValueError(f"invalid --{name} {getattr(args, name)}: must be >= 1")
     if args.family is not None:
         summary = reproduce_family(args.family, args.out)
     else:
-        summary = reproduce(args.out or "out/reproduce")
+        jstar = args.jstar_cache or (SHIPPED_JSTAR if SHIPPED_JSTAR.is_dir() else None)
+        starts = {} if args.starts is None else {"starts": args.starts}
+        out = args.out or "out/reproduce"
+        summary = reproduce(out, print, jstar, jobs=args.jobs, cache=args.cache, **starts)
     return 0 if all(s["success"] for s in summary["solves"].values()) else 1
 
 

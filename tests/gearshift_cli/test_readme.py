@@ -39,7 +39,8 @@ def test_the_agents_table_is_the_overview_of_the_shipped_evaluations():
 def test_table_3_is_the_shipped_reproduction():
     with (ROOT / "results" / "reproduce" / "table3.csv").open() as f:
         for r in csv.DictReader(f):
-            values = [float(r[k]) for k in ("d_fuel_pct", "d_jerk_pct")]
+            columns = ("d_fuel_pct", "d_jerk_pct", "matched_d_fuel_pct", "matched_d_jerk_pct")
+            values = [float(r[k]) for k in columns]
             paper = [float(r[k]) for k in ("paper_d_fuel_pct", "paper_d_jerk_pct")]
             cells = " | ".join(f"{v:+.2f}" for v in [*values, *paper])
             assert f"| {r['phase']} | {cells} |" in README, r["phase"]
