@@ -102,9 +102,12 @@ class EveryK:
         return np.asarray(self.queue.pop(0), np.float64)  # the k-env's commands exactly
 
 
-def _sb3_policy(path: Path, trust_pickle: bool = False) -> PolicySpec:
+def _sb3_policy(
+    path: Path, trust_pickle: bool = False, pool_base: Callable[[gym.Env], Any] | None = None
+) -> PolicySpec:
     """A saved SB3 model with its observation normalisation (from ``gearshift train``, or a
-    zoo run); pickles in the folder are loaded only with ``trust_pickle``."""
+    zoo run); pickles in the folder are loaded only with ``trust_pickle``. ``pool_base(env)``
+    replaces a residual run's pool base by another per env (``agents.selection``)."""
     from stable_baselines3 import PPO, SAC
 
     from baselines.heuristic import Gains
@@ -152,9 +155,8 @@ def _sb3_policy(path: Path, trust_pickle: bool = False) -> PolicySpec:
             from .residual import ResidualPolicy
 
             scale, every = config["residual_scale"], config["residual_every"]
-            return ResidualPolicy(
-                env, lambda obs: act(obs, {}), scale, every, base_gains, base_pool
-            )
+            pool = base_pool if pool_base is None else pool_base(env)
+            return ResidualPolicy(env, lambda obs: act(obs, {}), scale, every, base_gains, pool)
         every = int(config.get("env_kwargs", {}).get("decision_every", 1))
         if every > 1:
             return EveryK(lambda obs: act(obs, {}), every, env)

@@ -10,9 +10,10 @@
 # heuristic (runs/ppo-residual-s*: three seeds one after the other, about 33 minutes each).
 # `--pool` fine-tunes a residual of reach 0.1 on the pool's base policy (results/pool, the
 # nearest optimum's TVLQR), the critic first (200 k decisions with the actor frozen):
-# runs/ppo-residual-pool-s0 and -s1 side by side, 5 M decisions each (about 75 min; the
-# shipped results/agents/ppo-residual-pool-s* were stopped after 54 min, at 3.49 M and 3.47 M
-# decisions). Other arguments go to every `gearshift train`.
+# runs/ppo-residual-pool-s0 and -s1 side by side, 7.5 M decisions each (about 2 h), keeping
+# every checkpoint of the last 6 M, then `gearshift select` makes the checkpoint of least
+# gap on 16 of the pool's points (each driven by the base from the other points) each run's
+# model. Other arguments go to every `gearshift train`.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export OMP_NUM_THREADS=1
@@ -29,11 +30,12 @@ if [[ "${1:-}" == "--pool" ]]; then
   pids=()
   for seed in 0 1; do
     .venv/bin/gearshift train --algo ppo --residual pool --residual-pool results/pool \
-      --residual-scale 0.1 --critic-warmup 200000 --timesteps 5000000 --seed "$seed" \
-      --out "runs/ppo-residual-pool-s$seed" --no-progress "$@" &
+      --residual-scale 0.1 --critic-warmup 200000 --timesteps 7500000 --seed "$seed" \
+      --keep-checkpoints 60 --out "runs/ppo-residual-pool-s$seed" --no-progress "$@" &
     pids+=($!)
   done
   for pid in "${pids[@]}"; do wait "$pid"; done
+  for seed in 0 1; do .venv/bin/gearshift select "runs/ppo-residual-pool-s$seed"; done
   exit 0
 fi
 reach=$(.venv/bin/python -c "from agents.residual import SCALE; print(SCALE)")  # the default reach

@@ -28,6 +28,7 @@ TRAIN = (
     ),
     Opt("num_envs"),
     Opt("checkpoint_every"),
+    Opt("keep_checkpoints"),
     Opt(
         "reward_transform",
         choices=("auto", "symlog", "scaled", None),
@@ -75,6 +76,11 @@ def register(command: Any) -> None:
     p.add_argument("--address", default=None, help="Ray cluster for --seeds: auto or HOST:PORT")
     p.add_argument("--out", default=None, help="run folder (default runs/ALGO-seedS)")
     p.set_defaults(func=train)
+    p = command("select", "make the best checkpoint on the pool's points a residual run's model")
+    p.add_argument("run", help="a run folder of gearshift train --residual pool")
+    p.add_argument("--points", type=int, default=16, help="validation points of the pool")
+    p.add_argument("--seed", type=int, default=0, help="seed of the points' sample")
+    p.set_defaults(func=select)
     p = command("tune", "tune the heuristic's gains by CMA-ES (resumable)")
     p.add_argument("--out", default="out/tune/heuristic-tuned.json", help="gains file")
     add(p, tune_gains, TUNE)
@@ -98,6 +104,15 @@ def train(args: argparse.Namespace) -> int:
         path = train(config, out, command=command)
         return _report_run(Path(out), path)
     return _train_seeds(args, config, command)
+
+
+def select(args: argparse.Namespace) -> int:
+    """Score a residual run's kept checkpoints on the pool's points; the best becomes its model."""
+    from agents.selection import select_checkpoint
+
+    writable(args.run, folder=True)
+    select_checkpoint(args.run, args.points, args.seed, progress=stderr)
+    return 0
 
 
 def _report_run(out: Path, path: Any) -> int:

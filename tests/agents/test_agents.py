@@ -301,6 +301,45 @@ def test_a_residual_run_on_the_pool_base_learns_its_critic_first(tmp_path):
         TrainConfig(algo="sac", critic_warmup=10)
 
 
+def test_the_checkpoint_of_least_gap_on_the_pools_points_becomes_the_model(tmp_path):
+    """``gearshift select``: every kept checkpoint of a residual run on the pool's base drives
+    the sampled pool points (each with the base from the other points); the best one's model
+    and normalisation become the run's, and the card records every score. A run on another
+    base is refused."""
+    from agents.pool_data import load_pool
+    from agents.selection import select_checkpoint, validation_points
+    from agents.train import _checkpoints
+
+    config = dataclasses.replace(
+        _config("ppo", 384),
+        residual="pool",
+        residual_pool="results/pool",
+        residual_scale=0.1,
+        keep_checkpoints=5,
+    )
+    folder = tmp_path / "run"
+    train(config, folder)
+    steps = sorted(_checkpoints(folder))
+    assert len(steps) >= 2
+    record = select_checkpoint(folder, points=2, progress=lambda line: None)
+    assert [r["timesteps"] for r in record["checkpoints"]] == steps
+    best = min(record["checkpoints"], key=lambda r: (-r["success"], r["mean_gap"]))
+    assert record["selected"] == best["timesteps"]
+    chosen = folder / "checkpoints" / f"model_{best['timesteps']}.zip"
+    assert (folder / "model.zip").read_bytes() == chosen.read_bytes()
+    card = json.loads((folder / "run_card.json").read_text())
+    assert card["selection"]["selected"] == best["timesteps"]
+    assert len(card["selection"]["points"]) == 2
+    pool = load_pool("results/pool")
+    assert validation_points(pool, 2) == validation_points(pool, 2) != validation_points(pool, 2, 1)
+    with pytest.raises(ValueError, match="validation points"):
+        validation_points(pool, 0)
+    other = tmp_path / "heuristic"
+    train(dataclasses.replace(config, residual="heuristic", residual_pool=None), other)
+    with pytest.raises(ValueError, match="not a residual run on the pool"):
+        select_checkpoint(other)
+
+
 def test_overview_gives_the_spread_of_an_agent_over_its_seeds(tmp_path):
     from agents.report import overview, summarise, write_csv
 

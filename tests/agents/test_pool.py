@@ -250,9 +250,9 @@ def test_a_one_point_build_continues_from_the_default_and_resumes(tmp_path, monk
 
 
 def test_dagger_rounds_on_a_tiny_pool_fit_the_states_the_learner_visits(tmp_path, pool):
-    """Each round's refit lowers the loss on the states that round added (in the rounds after
-    the first, the learner's own states: what DAgger adds to behaviour cloning), and every
-    round is scored on the validation points."""
+    """Each round's refit lowers the loss on the states that round added (in the second round,
+    the learner's own states: what DAgger adds to behaviour cloning), the second round lowers
+    the validation points' loss the first left, and every round is scored on them."""
     from agents.config import PoolDaggerConfig
     from agents.evaluate import load_policy, run_episode
     from agents.pool_dagger import pool_dagger, save_run
@@ -261,15 +261,17 @@ def test_dagger_rounds_on_a_tiny_pool_fit_the_states_the_learner_visits(tmp_path
         pool.coords - pool.coords[pool.names.index("face-backlash_deg-lo")], axis=1
     )
     tiny = pool.without(np.argsort(near)[:8])
-    config = PoolDaggerConfig(rounds=3, updates=200, batch=512, validation=0.25, hidden=(32, 32))
+    config = PoolDaggerConfig(rounds=2, updates=200, batch=512, validation=0.25, hidden=(32, 32))
     learner, history, names = pool_dagger(tiny, config)
-    assert [h["round"] for h in history] == [-1, 0, 1, 2]
+    assert [h["round"] for h in history] == [-1, 0, 1]
+    # measured: 0.45 after the first round (the expert's states), 0.27 after the second
+    assert history[2]["val_loss"] < 0.8 * history[1]["val_loss"]
     assert len(names["validation"]) == 2 and not set(names["train"]) & set(names["validation"])
     for h in history[1:]:
         assert h["loss_new_after"] < h["loss_new_before"]
         assert np.isfinite(h["val_loss"]) and 0.0 <= h["val_success"] <= 1.0
     # one rollout per training point and round (a noisy shift that fails ends early)
-    assert 0 < history[1]["samples"] < history[-1]["samples"] <= 3 * 6 * len(tiny.phase)
+    assert 0 < history[1]["samples"] < history[-1]["samples"] <= 2 * 6 * len(tiny.phase)
     # the run folder is a policy of the protocol: the pool's base and the learned residual
     save_run(tmp_path / "run", learner, config, SHIPPED, history, names)
     spec = load_policy(str(tmp_path / "run"))

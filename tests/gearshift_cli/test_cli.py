@@ -14,6 +14,8 @@ from gearshift_cli.main import main
         (["solve", "--out", "/proc/gearshift/sol.npz"], "cannot write /proc/gearshift/sol.npz"),
         (["bench", "--out", "/proc/gearshift/x.json"], "cannot write /proc/gearshift/x.json"),
         (["reproduce", "--out", "/proc/gearshift"], "cannot write /proc/gearshift"),
+        (["reproduce", "--starts", "0"], "invalid --starts 0: must be >= 1"),
+        (["select", "/nonexistent/run"], "/nonexistent/run"),
         (["refresh", "/nonexistent/solutions"], "no solution folder /nonexistent/solutions"),
     ],
 )
