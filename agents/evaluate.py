@@ -130,7 +130,9 @@ def _sb3_policy(
     gains = config.get("residual_gains")
     base_gains = Gains.from_dict(gains) if gains else None  # a residual agent's base
     pool_name = config.get("residual_pool")
-    base_pool = _interpolator(load_pool(pool_folder(pool_name))) if pool_name else None
+    base_pool = None  # built only where no other base replaces it
+    if pool_name and pool_base is None:
+        base_pool = _interpolator(load_pool(pool_folder(pool_name)))
     algo = config.get("algo")
     cls: Any = {"ppo": PPO, "sac": SAC}.get(algo or "", PPO)
     if norm_file.exists():  # before the model: an untrusted pickle is refused first

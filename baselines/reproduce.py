@@ -82,7 +82,6 @@ def solve_all(
     solve = _solver(folder, log)
 
     min_time = solve("min-time", OcpOptions(problem="min-time"))
-    first_min_jerk = solve("min-jerk", OcpOptions(problem="min-jerk"))
     best_jf = jstar(None, jstar_folder, solve=False)
     ship = table3.shipped(table3.SHIPPED, table3.JERK_ONLY)  # (optimum, of the current code)
     starts_from = {"jstar": best_jf, "shipped": ship[0] if ship and not ship[1] else None}
@@ -91,6 +90,7 @@ def solve_all(
     best, candidates = table3.jerk_only_best(
         solve, folder / "starts", warm, starts, jobs, log, kept
     )
+    first_min_jerk = candidates["heuristic"]  # the plan's first start: from the heuristic guess
     deltas = sorted({*FUEL_WEIGHTS, TABLE3_DELTA})
     min_jerk, fuel = table3.continuation(solve, best, deltas, log)
     near = table3.near_optima(candidates, min_jerk)

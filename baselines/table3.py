@@ -38,14 +38,14 @@ from gearshift_env.infra.files import Store
 from gearshift_env.infra.sweep import Tally
 
 from .expert import solution_key
-from .multistart import Certificate, certify, multistart
+from .multistart import Certificate, cached_start, certify, multistart, start_plan
 from .ocp import OcpOptions, Solution, load_solution, save_solution
 from .ocp.closure import closure_node
 
 PAPER_DJERK = 0.29  # [%] [P] Table 3: the total jerk change with the fuel penalty
 MATCH_TOL = 0.01  # [percentage points] of the total jerk change at the matched delta
 MAX_BISECTIONS = 12
-MAX_ROUNDS = 4  # of the fuel sweep from a jerk-only reference solved back from it
+MAX_ROUNDS = 4  # jerk-only references solved back from the fuel sweep, at most
 JERK_STARTS = 16  # the jerk-only multistart's starts
 SHIPPED = Path(__file__).resolve().parent.parent / "results/reproduce/optima"
 JERK_ONLY, MATCHED = "min-jerk-best", "fuel-matched"  # the entries in an optima folder
@@ -56,11 +56,6 @@ Solve = Callable[[str, OcpOptions, Solution | None], Solution]
 def d_jerk(sol: Solution, ref: Solution) -> float:
     """The total jerk change [%] of ``sol`` against ``ref``."""
     return 100.0 * (sol.jerk / ref.jerk - 1.0)
-
-
-def d_fuel(sol: Solution, ref: Solution) -> float:
-    """The total fuel change [%] of ``sol`` against ``ref``."""
-    return 100.0 * (sol.fuel / ref.fuel - 1.0)
 
 
 def fuel_options(delta: float) -> OcpOptions:
@@ -110,8 +105,6 @@ def jerk_only_best(
     warm solve (with its multipliers) from each solution of ``warm`` (by label: J*, a shipped
     optimum of older code) and of ``kept`` (a shipped optimum of the current code, as it is),
     the certificate over all of them in its ``meta``; and every start's optimum, by start."""
-    from .multistart import stored_starts
-
     options = OcpOptions(problem="min-jerk")
 
     def progress(tally: Tally, cert: Certificate) -> None:
@@ -120,8 +113,9 @@ def jerk_only_best(
     cert, _ = multistart(
         k=k, jobs=jobs, starts_folder=starts_folder, options=options, progress=progress
     )
-    stored = stored_starts(starts_folder)
-    found = {n: stored[n] for n, _, _ in cert.objectives if n in stored}
+    # each start's own entry (by its key), not any file of its name
+    plan = [(s.name, cached_start(s, None, None, starts_folder, options)) for s in start_plan(k)]
+    found = {name: sol for name, sol in plan if sol is not None}
     outcomes = list(cert.objectives)
     for label, sol in warm.items():
         again = solve(f"min-jerk-from-{label}", options, sol)
@@ -161,15 +155,16 @@ def continuation(
     """The fuel sweep from the jerk-only best ``ref`` over ``deltas`` (ascending), each point
     warm-started from the one below. Where a point has less jerk than ``ref``, the jerk-only
     problem is solved back from the least-jerk one; a lower jerk-only optimum found so is the
-    new reference (its certificate counting the solve) and the sweep runs again from it, up to
-    ``rounds`` times. Returns the reference and its sweep (delta -> optimum)."""
-    for _ in range(rounds):
+    new reference (its certificate counting the solve) and the sweep runs again from it; at
+    most ``rounds`` references are solved back. Returns the reference and the sweep from it
+    (delta -> optimum)."""
+    for round_ in range(rounds + 1):
         name, sweep, prev = tag(ref), {}, ref
         for d in deltas:
             sweep[d] = solve(f"fuel-{d:g}-from-{name}", fuel_options(d), prev)
             prev = sweep[d] if sweep[d].stats.success else prev
         below = [(d, s) for d, s in sweep.items() if s.stats.success and s.jerk < ref.jerk]
-        if not below:
+        if not below or round_ == rounds:
             break
         d, s = min(below, key=lambda p: p[1].jerk)
         back = solve(f"min-jerk-from-fuel-{d:g}-{name}", OcpOptions(problem="min-jerk"), s)

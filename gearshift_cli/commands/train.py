@@ -78,7 +78,9 @@ def register(command: Any) -> None:
     p.set_defaults(func=train)
     p = command("select", "make the best checkpoint on the pool's points a residual run's model")
     p.add_argument("run", help="a run folder of gearshift train --residual pool")
-    p.add_argument("--points", type=int, default=16, help="validation points of the pool")
+    p.add_argument(
+        "--points", type=int, default=None, help="validation points of the pool (default 16)"
+    )
     p.add_argument("--seed", type=int, default=0, help="seed of the points' sample")
     p.set_defaults(func=select)
     p = command("tune", "tune the heuristic's gains by CMA-ES (resumable)")
@@ -111,7 +113,8 @@ def select(args: argparse.Namespace) -> int:
     from agents.selection import select_checkpoint
 
     writable(args.run, folder=True)
-    select_checkpoint(args.run, args.points, args.seed, progress=stderr)
+    points = {} if args.points is None else {"points": args.points}
+    select_checkpoint(args.run, seed=args.seed, progress=stderr, **points)
     return 0
 
 

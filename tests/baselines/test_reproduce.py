@@ -135,7 +135,7 @@ def test_table3_compares_the_best_known_optima(monkeypatch, tmp_path):
     def fake_best(solve, folder, warm, k, jobs, log, kept):
         given.append(sorted(warm))
         best = named("multistart-best", 1.0)
-        return best, {"multistart-best": best, "far": named("far", 1.5)}
+        return best, {"multistart-best": best, "heuristic": named("heuristic", 1.5)}
 
     jstar = named("jstar", 0.1, OcpOptions(problem="min-jerk-fuel", delta=F.TABLE3_DELTA))
     monkeypatch.setattr(R, "ShiftOcp", FakeOcp)
@@ -150,7 +150,7 @@ def test_table3_compares_the_best_known_optima(monkeypatch, tmp_path):
     assert sweeps == ["multistart-best", "back"]  # the sweep again from the lower reference
     assert res.min_jerk.meta["name"] == "back"
     assert res.min_jerk.meta["certificate"]["best_start"] == "back-from-fuel-0.3"
-    assert res.first_min_jerk.meta["name"] == "min-jerk"
+    assert res.first_min_jerk.meta["name"] == "heuristic"  # the plan's start from its guess
     assert all(s.meta["name"].endswith(R.table3.tag(res.min_jerk)) for s in res.fuel.values())
     assert res.penalised is jstar
     assert list(res.near) == ["best"]  # the others lie more than 2 % above the reference
@@ -254,3 +254,36 @@ def test_the_shipped_table3_optima_meet_the_papers_trade_and_replay_within_1_per
         )
         if at_env:
             assert (row["d_fuel_pct"], row["d_jerk_pct"]) == pytest.approx(at_env[k][1:], abs=1e-6)
+
+
+def test_the_continuation_returns_the_sweep_of_the_reference_it_returns():
+    """Where every sweep has a point of less jerk and every solve back improves, the last
+    reference solved back (``rounds`` of them) still gets its own sweep."""
+    from baselines import table3 as T
+
+    def point(jerk: float) -> _Point:
+        p = _Point(jerk)
+        p.objective = jerk
+        return p
+
+    def solve(name, options, start):
+        if options.problem == "min-jerk":
+            return point(start.jerk * 0.9)  # solved back: lower than the reference
+        return point(start.jerk * 0.99 if start.meta.get("ref") else start.jerk)
+
+    def mark(p):
+        p.meta["ref"] = True
+        return p
+
+    ref = mark(point(1.0))
+    calls = []
+
+    def solve_marked(name, options, start):
+        calls.append(name)
+        out = solve(name, options, start)
+        return mark(out) if options.problem == "min-jerk" else out
+
+    final, sweep = T.continuation(solve_marked, ref, [1.0, 3.0], lambda s: None, rounds=2)
+    assert final.jerk == pytest.approx(0.99 * 0.9 * 0.99 * 0.9)  # two references solved back
+    assert all(name.endswith(T.tag(final)) for name in calls[-2:])  # the last sweep is its own
+    assert sweep[1.0].jerk == pytest.approx(0.99 * final.jerk)
