@@ -333,7 +333,7 @@ def evaluate(
     A damaged best-known J* stops the evaluation (``baselines.expert.DamagedYardstick``); with
     ``jstar_fallback`` its scenario is scored against the single-path J*, and its row and the
     summary say so. ``progress`` is told each scenario's outcome as it is scored."""
-    from baselines.expert import jstar as optimum
+    from baselines.jstar import jstar as optimum
 
     rows: list[dict[str, Any]] = []
     episodes: dict[str, tuple[Episode, Any]] = {}

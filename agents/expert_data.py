@@ -54,7 +54,7 @@ def demonstration_scenarios(n: int = 24, pool_seed: int = 0) -> list[Scenario]:
 
 def _solve_jstar(item: tuple[Scenario, str | Path | None]) -> str:
     """A scenario's J* solved into its cache, as a sweep task; returns its status."""
-    from baselines.expert import jstar
+    from baselines.jstar import jstar
 
     sol = jstar(item[0], item[1], True)
     return "not solved" if sol is None else sol.stats.status
@@ -73,7 +73,8 @@ def record_demonstrations(
     solved first as Ray tasks (``gearshift_env.infra.sweep``: an embedded Ray with ``jobs`` CPUs, or
     the cluster at ``address``), where Ray is installed and ``jobs`` is not 1. ``progress`` is
     told each solve and each recorded scenario."""
-    from baselines.expert import OcpReplayPolicy, jstar
+    from baselines.expert import OcpReplayPolicy
+    from baselines.jstar import jstar
     from gearshift_env.infra import sweep
 
     if solve and (address is not None or (jobs != 1 and sweep.available())):

@@ -36,9 +36,10 @@ from typing import Any
 
 import numpy as np
 
-from baselines.expert import cached_solve, jstar, jstar_options, single_path_jstar
+from baselines.jstar import jstar, jstar_options, single_path_jstar
 from baselines.ocp import ShiftOcp, Solution, load_solution, save_solution
 from baselines.ocp.closure import closure_node
+from baselines.solves import cached_solve
 from gearshift_env.env import RANDOM_RANGES
 from gearshift_env.infra import sweep
 from gearshift_env.infra.codekey import ROOT as CHECKOUT
@@ -59,7 +60,7 @@ SHIPPED_JSTAR = CHECKOUT / "results" / "jstar"
 
 def default_solutions() -> Path:
     """Where a build caches its solves unless told (beside the other cached optima)."""
-    from baselines.expert import default_cache
+    from baselines.solves import default_cache
 
     return default_cache() / "pool"
 
@@ -239,7 +240,7 @@ def neighbour_of(kind: str) -> str | None:
 def _continued(task: Task, ocp: ShiftOcp, before: dict[str, Any] | None) -> tuple[Solution, str]:
     """The continuation's optimum (cached, else solved from the parent) and its start: the
     problem with the pool's mode imposed (``in_mode_ocp``), so the continuation stays in it."""
-    from baselines.expert import cached_solution
+    from baselines.solves import cached_solution
 
     solutions = Path(task.solutions)
     for name in (f"continued-in-mode-{task.name}", f"continued-{task.name}"):  # (an earlier
@@ -254,7 +255,7 @@ def _continue_from(
 ) -> tuple[Solution, str]:
     """Solve the point in the mode from a solved point ``source`` (cached): its TVLQR's replay
     in this scenario as the start (``parent_replay_guess``), its kept optimum as the warm start."""
-    from baselines.expert import cached_solution
+    from baselines.solves import cached_solution
 
     solutions, name = Path(task.solutions), f"{prefix}-{task.name}"
     found = cached_solution(None, task.scenario, ocp.options, solutions, name)

@@ -19,7 +19,8 @@ from typing import Any
 
 import numpy as np
 
-from baselines.expert import jstar_options, problem_key
+from baselines.jstar import jstar_options
+from baselines.solves import problem_key
 from gearshift_env.env import RANDOM_RANGES
 from gearshift_env.infra.files import Store
 from gearshift_env.model.params import Params

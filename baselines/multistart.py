@@ -27,9 +27,8 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import math
 import warnings
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -43,20 +42,12 @@ from gearshift_env.model.params import Params, validate
 from gearshift_env.model.scenario import Scenario, validate_scenario
 from gearshift_env.model.schedule import DT
 
-from .expert import (
-    cached_solution,
-    cached_solve,
-    default_cache,
-    jstar_options,
-    single_path_jstar,
-    store_best,
-)
+from .certificate import CERTIFY_MIN, Certificate, certify
 from .heuristic import Gains
+from .jstar import jstar_options, single_path_jstar, store_best
 from .ocp import OcpOptions, ShiftOcp, Solution, load_solution, simulate_heuristic
+from .solves import cached_solution, cached_solve, default_cache
 
-CERTIFY_MIN = 3  # starts within CERTIFY_TOL of the best that make J* certified
-CERTIFY_TOL = 1e-3
-NEAR_TOL = 1e-2
 TUNED_GAINS = Path(__file__).resolve().parent.parent / "results/heuristic/heuristic-tuned.json"
 _GAIN_SPREAD = 0.25
 _NOISE = (1e-2, 1e-4)
@@ -182,54 +173,6 @@ def _worker(
 ) -> tuple[str, Solution]:
     start, scenario, params, folder, options = args
     return start.name, solve_start(start, scenario, params, folder, options=options)
-
-
-# -- the certificate ------------------------------------------------------------------------
-@dataclass(frozen=True)
-class Certificate:
-    """What a multistart found: J* (the best success) and how far the starts agree on it."""
-
-    best: float
-    best_start: str
-    starts: int
-    succeeded: int
-    within_0p1: int  # successes within CERTIFY_TOL of the best (the best included)
-    within_1: int  # successes within NEAR_TOL of the best
-    spread: float  # (worst - best) / best over the successes
-    certified: bool
-    objectives: tuple[tuple[str, float, bool], ...]  # (start, objective, success)
-    verified: bool = False  # the best optimum passed the local-minimum test (ocp.ladder)
-    # every start's outcome: name, objective, status, verified, the lash's closure node, work
-    records: tuple[dict[str, Any], ...] = ()
-
-    def as_dict(self) -> dict[str, Any]:
-        d = dataclasses.asdict(self)
-        d["objectives"] = [list(o) for o in self.objectives]
-        d["records"] = [dict(r) for r in self.records]
-        return d
-
-
-def certify(outcomes: Iterable[tuple[str, float, bool]]) -> Certificate:
-    """The certificate of a set of (start, objective, success) outcomes."""
-    rows = tuple((str(n), float(j), bool(ok)) for n, j, ok in outcomes)
-    good = [(j, n) for n, j, ok in rows if ok and math.isfinite(j)]
-    if not good:
-        return Certificate(math.nan, "", len(rows), 0, 0, 0, math.nan, False, rows)
-    best, best_start = min(good)
-    scale = max(abs(best), 1e-12)
-    gaps = [(j - best) / scale for j, _ in good]
-    within = sum(g <= CERTIFY_TOL for g in gaps)
-    return Certificate(
-        best=best,
-        best_start=best_start,
-        starts=len(rows),
-        succeeded=len(good),
-        within_0p1=within,
-        within_1=sum(g <= NEAR_TOL for g in gaps),
-        spread=max(gaps),
-        certified=within >= CERTIFY_MIN,
-        objectives=rows,
-    )
 
 
 # -- the multistart -------------------------------------------------------------------------

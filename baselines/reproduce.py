@@ -23,7 +23,7 @@ from gearshift_env.model.scenario import Scenario, family_default
 from gearshift_env.model.schedule import Schedule
 
 from . import table3
-from .expert import cached_solve, default_cache, jstar
+from .expert import replay_cost
 from .figures import (
     FUEL_WEIGHTS,
     TABLE3_COLUMNS,
@@ -41,14 +41,20 @@ from .figures import (
     write_table3,
     write_table3_phases,
 )
+from .jstar import is_jstar_problem, jstar, offer_jstar
 from .ocp import OcpOptions, ShiftOcp, Solution
 from .ocp.solution import solution_series
+from .solves import cached_solve, default_cache
 
 
 def _solver(
-    folder: Path, log: Callable[[str], None], scenario: Scenario | None = None
+    folder: Path,
+    log: Callable[[str], None],
+    scenario: Scenario | None = None,
+    jstar_folder: str | Path | None = None,
 ) -> Callable[..., Solution]:
-    """``solve(name, options, warm=None)``: a cached, logged solve of ``scenario``."""
+    """``solve(name, options, warm=None)``: a cached, logged solve of ``scenario``; an optimum
+    of J*'s problem is offered to the J* store of ``jstar_folder`` (``expert.offer_jstar``)."""
 
     def solve(name: str, options: OcpOptions, warm: Solution | None = None) -> Solution:
         ocp = ShiftOcp(scenario=scenario, options=options)
@@ -61,6 +67,10 @@ def _solver(
             f"{where}, objective {sol.objective:.6g}, jerk {sol.jerk:.5g}, "
             f"fuel {sol.fuel * 1e3:.4f} g, T = {sum(sol.durations):.3f} s"
         )
+        if is_jstar_problem(options):
+            offer = offer_jstar(sol, jstar_folder, f"gearshift reproduce: {name}")
+            if offer.moved:
+                log(f"{'':>22}  a lower optimum of J*'s problem: {offer}")
         return sol
 
     return solve
@@ -79,7 +89,7 @@ def solve_all(
     and to the paper's trade. Every solve is cached in ``cache`` (default: ``reproduce`` in
     the solution cache)."""
     folder = Path(cache) if cache is not None else default_cache() / "reproduce"
-    solve = _solver(folder, log)
+    solve = _solver(folder, log, jstar_folder=jstar_folder)
 
     min_time = solve("min-time", OcpOptions(problem="min-time"))
     best_jf = jstar(None, jstar_folder, solve=False)
@@ -95,9 +105,10 @@ def solve_all(
     min_jerk, fuel = table3.continuation(solve, best, deltas, log)
     near = table3.near_optima(candidates, min_jerk)
     penalised = fuel[TABLE3_DELTA]
-    if best_jf is not None and best_jf.stats.success and best_jf.objective < penalised.objective:
-        log(f"{'':>22}  Table 3's jerk + fuel optimum is J* ({best_jf.objective:.6g})")
-        penalised = best_jf
+    served = jstar(None, jstar_folder, solve=False)  # the sweep offered its point at 1/g
+    if served is not None and served.stats.success and served.objective < penalised.objective:
+        log(f"{'':>22}  Table 3's jerk + fuel optimum is J* ({served.objective:.6g})")
+        penalised = served
     ship = table3.shipped(table3.SHIPPED, table3.MATCHED)
     matched = table3.rematched(solve, min_jerk, *ship) if ship else None
     matched = matched or table3.matched(solve, min_jerk, fuel)
@@ -195,47 +206,21 @@ def _family_series(sol: Solution) -> dict[str, np.ndarray]:
     return s
 
 
-def replay_cost(sol: Solution) -> dict[str, Any]:
-    """The solution's controls replayed in its family's env: the env's J against the OCP's.
-
-    For a solution on the env's fixed schedule (the jerk problems); the minimum-time optimum's
-    phases end off the env's 4 ms grid, and its bang-bang controls do not replay open loop.
-    """
-    import gymnasium as gym
-
-    import gearshift_env  # noqa: F401
-
-    from .expert import OcpReplayPolicy
-
-    if sol.options.problem == "min-time":
-        raise ValueError("a minimum-time optimum does not replay on the env's step grid")
-    env = gym.make("Gearshift-v0", scenario=sol.scenario, weights=sol.options.weights())
-    policy = OcpReplayPolicy(sol)
-    _, info = env.reset(seed=0)
-    while True:
-        _, _, terminated, truncated, info = env.step(policy(info))
-        if terminated or truncated:
-            break
-    shift = info["shift"]
-    return {
-        "J_env": float(shift["J"]),
-        "relative": float(shift["J"]) / sol.objective - 1.0,
-        "success": bool(shift["success"]),
-        "within_tolerance": bool(shift["within_tolerance"]),
-    }
-
-
 def reproduce_family(
-    family: str, out: str | Path | None = None, log: Callable[[str], None] = print
+    family: str,
+    out: str | Path | None = None,
+    log: Callable[[str], None] = print,
+    jstar_folder: str | Path | None = None,
 ) -> dict[str, Any]:
     """A shift family's three optimal shifts (min time, min jerk, min jerk + fuel) of its default
     scenario: one figure of their trajectories (min time against min jerk), a CSV, each replayed
-    in the env, and a JSON summary into ``out`` (resumable, as ``reproduce``)."""
+    in the env, and a JSON summary into ``out`` (resumable, as ``reproduce``); the jerk + fuel
+    optimum is offered to the J* store of ``jstar_folder``."""
     out = Path(out or f"out/reproduce/{family}")
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     scenario = family_default(family)
-    solve = _solver(out / "solutions", log, scenario)
+    solve = _solver(out / "solutions", log, scenario, jstar_folder)
     min_time = solve("min-time", OcpOptions(problem="min-time"))
     min_jerk = solve("min-jerk", OcpOptions(problem="min-jerk"))
     fuel = solve("min-jerk-fuel", OcpOptions(problem="min-jerk-fuel"), min_jerk)

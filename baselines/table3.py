@@ -37,10 +37,11 @@ import numpy as np
 from gearshift_env.infra.files import Store
 from gearshift_env.infra.sweep import Tally
 
-from .expert import solution_key
-from .multistart import Certificate, cached_start, certify, multistart, start_plan
+from .certificate import Certificate, certify
+from .multistart import cached_start, multistart, start_plan
 from .ocp import OcpOptions, Solution, load_solution, save_solution
 from .ocp.closure import closure_node
+from .solves import solution_key
 
 PAPER_DJERK = 0.29  # [%] [P] Table 3: the total jerk change with the fuel penalty
 MATCH_TOL = 0.01  # [percentage points] of the total jerk change at the matched delta

@@ -19,7 +19,7 @@ import gearshift_env  # noqa: F401
 from agents.interpolated import Interpolator, run_base
 from agents.pool_data import TEACHER, Pool, unit
 from agents.pool_replay import teacher_arrays
-from baselines.expert import jstar
+from baselines.jstar import jstar
 from gearshift_env.infra.codekey import ROOT
 from gearshift_env.infra.files import write_json
 from gearshift_env.infra.machine import cpu_model

@@ -52,7 +52,7 @@ def _shipped_copy(work: Path, *folders: str) -> Path:
 
 
 def _default_best(folder: Path) -> Path:
-    from baselines.expert import jstar
+    from baselines.jstar import jstar
 
     sol = jstar(None, folder, solve=False)
     assert sol is not None
@@ -77,7 +77,7 @@ def _shipped_gap(policy: str) -> float:
 def _single_path_stand_in(best: Path) -> None:
     """A single-path J* beside the best-known one (the shipped folder holds only the best):
     a copy of it under the single-path entry's name, the same key."""
-    from baselines.expert import BEST
+    from baselines.jstar import BEST
 
     for p in (best, best.with_name(best.name + ".sha256.json")):
         shutil.copy(p, p.with_name(p.name.replace(f"{BEST}-", "jstar-", 1)))
@@ -346,17 +346,18 @@ def _env_inputs() -> dict[str, bool]:
 
 def another_solver(work: Path) -> Row:
     """The default's J* asked for under another CasADi release (its version patched)."""
-    import baselines.expert as expert
+    import baselines.solves as solves
+    from baselines.jstar import jstar
 
     folder = work / "jstar"
     shutil.copytree(SHIPPED / "jstar", folder)
-    real = expert.solver_version
-    served_now = expert.jstar(None, folder, solve=False) is not None
-    expert.solver_version = lambda: "casadi 9.9.9"  # type: ignore[assignment]
+    real = solves.solver_version
+    served_now = jstar(None, folder, solve=False) is not None
+    solves.solver_version = lambda: "casadi 9.9.9"  # type: ignore[assignment]
     try:
-        served_other = expert.jstar(None, folder, solve=False) is not None
+        served_other = jstar(None, folder, solve=False) is not None
     finally:
-        expert.solver_version = real  # type: ignore[assignment]
+        solves.solver_version = real  # type: ignore[assignment]
     ok = served_now and not served_other
     return Row(
         "optimum of another solver release",

@@ -19,7 +19,7 @@ from typing import Any
 import gymnasium as gym
 
 from agents.evaluate import load_policy, run_episode
-from baselines.expert import jstar
+from baselines.jstar import jstar
 from gearshift_env.infra.files import write_json
 from gearshift_env.model.integrate import H_LASH, H_MAX
 from gearshift_env.model.phases import PHASES

@@ -36,7 +36,7 @@ def run(args: argparse.Namespace) -> int:
 
     from agents.config import DaggerConfig
     from agents.dagger import RUN_FILE, dagger, save_learner
-    from baselines.expert import jstar
+    from baselines.jstar import jstar
     from baselines.tvlqr import TvlqrPolicy
     from gearshift_env.infra.files import write_json
     from gearshift_env.model.scenario import scenario_from

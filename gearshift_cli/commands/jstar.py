@@ -43,7 +43,7 @@ def run(args: argparse.Namespace) -> int:
     """Multistart J* of protocol scenarios: every start solved and kept, a certificate each."""
     from agents.evaluate import load_policy, run_episode
     from agents.protocol import scenarios
-    from baselines.expert import jstar, jstar_options
+    from baselines.jstar import jstar, jstar_options
     from baselines.multistart import solution_start, trajectory_start
     from baselines.ocp import ShiftOcp, load_solution
     from gearshift_env.infra import sweep

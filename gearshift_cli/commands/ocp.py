@@ -26,6 +26,12 @@ def register(command: Any) -> None:
     add(p, OcpOptions, SOLVE)
     p.add_argument("--scenario", type=scenario_arg, default=None, help="as for simulate")
     p.add_argument("--out", default=None, help="write the solution (.npz)")
+    p.add_argument(
+        "--jstar-cache",
+        default=None,
+        help="J*'s folder: an optimum of J*'s problem below the J* served there becomes the "
+        "scenario's J* (default the shipped results/jstar, else ~/.cache/gearshift/solutions)",
+    )
     p.add_argument("-q", "--quiet", action="store_true", help="no per-iteration progress")
     p.set_defaults(func=solve)
     p = command("reproduce", "the paper's Figs. 4, 6-10 and Table 3 (PNG + CSV; resumable)")
@@ -52,7 +58,8 @@ def register(command: Any) -> None:
     p.add_argument(
         "--jstar-cache",
         default=None,
-        help="J*'s folder: Table 3's jerk + fuel side (default the shipped results/jstar)",
+        help="J*'s folder: Table 3's jerk + fuel side, and where a lower optimum of J*'s "
+        "problem found on the way goes (default the shipped results/jstar)",
     )
     p.add_argument(
         "--cache",
@@ -67,6 +74,7 @@ def register(command: Any) -> None:
 
 def solve(args: argparse.Namespace) -> int:
     """Solve one of the paper's OCPs for a scenario and print a summary."""
+    from baselines.jstar import is_jstar_problem, offer_jstar
     from baselines.ocp import ShiftOcp, save_solution
     from baselines.ocp.closure import closure_node, solve_searched
     from gearshift_env.model.scenario import scenario_from
@@ -112,6 +120,9 @@ def solve(args: argparse.Namespace) -> int:
     if args.out:
         save_solution(sol, args.out)
         print(f"wrote {args.out}")
+    if is_jstar_problem(options) and st.success:
+        jstar = args.jstar_cache or (SHIPPED_JSTAR if SHIPPED_JSTAR.is_dir() else None)
+        print(offer_jstar(sol, jstar, "gearshift solve"))
     return 0 if st.success else 1
 
 
@@ -124,10 +135,10 @@ def reproduce(args: argparse.Namespace) -> int:
     for name in ("starts", "jobs"):
         if getattr(args, name) is not None and getattr(args, name) < 1:
             raise ValueError(f"invalid --{name} {getattr(args, name)}: must be >= 1")
+    jstar = args.jstar_cache or (SHIPPED_JSTAR if SHIPPED_JSTAR.is_dir() else None)
     if args.family is not None:
-        summary = reproduce_family(args.family, args.out)
+        summary = reproduce_family(args.family, args.out, jstar_folder=jstar)
     else:
-        jstar = args.jstar_cache or (SHIPPED_JSTAR if SHIPPED_JSTAR.is_dir() else None)
         starts = {} if args.starts is None else {"starts": args.starts}
         out = args.out or "out/reproduce"
         summary = reproduce(out, print, jstar, jobs=args.jobs, cache=args.cache, **starts)
@@ -136,7 +147,7 @@ def reproduce(args: argparse.Namespace) -> int:
 
 def refresh(args: argparse.Namespace) -> int:
     """Bring the stale optima of a solution folder onto the current code (re-key or re-solve)."""
-    from baselines.expert import refresh
+    from baselines.solves import refresh
 
     rows = refresh(args.folder)
     for r in rows:

@@ -380,7 +380,7 @@ def test_a_policy_below_jstar_is_named_and_a_best_known_jstar_is_marked(jstar_fo
     say so; a J* without a multistart certificate is shown as best known."""
     import dataclasses
 
-    import baselines.expert as expert
+    import baselines.jstar as expert
 
     real = expert.jstar
 

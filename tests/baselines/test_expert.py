@@ -9,8 +9,9 @@ import gymnasium as gym
 import pytest
 
 import gearshift_env  # noqa: F401
-from baselines.expert import OcpReplayPolicy, ShrinkingHorizonPolicy, cached_solve
+from baselines.expert import OcpReplayPolicy, ShrinkingHorizonPolicy
 from baselines.ocp import OcpOptions, ShiftOcp
+from baselines.solves import cached_solve
 
 
 def _episode(env: gym.Env, policy) -> dict:
@@ -50,7 +51,7 @@ def test_a_damaged_best_jstar_stops_the_evaluation_and_names_its_repair(
     named), never a quiet fallback to another optimum; the damaged file stays where it is."""
     import shutil
 
-    from baselines.expert import BEST, DamagedYardstick, jstar
+    from baselines.jstar import BEST, DamagedYardstick, jstar
     from gearshift_cli.main import main
 
     folder = tmp_path / "jstar"
@@ -89,7 +90,7 @@ def test_a_damaged_best_jstar_stops_the_evaluation_and_names_its_repair(
 def test_the_solver_version_is_in_the_key_of_an_optimum(monkeypatch):
     """An optimum of another CasADi (another IPOPT and MUMPS) has another key: it is never
     served as this one's (``gearshift refresh`` checks it onto the current solver)."""
-    import baselines.expert as expert
+    import baselines.solves as expert
     from gearshift_env.model.params import Params
     from gearshift_env.model.scenario import Scenario
 

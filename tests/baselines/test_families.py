@@ -119,9 +119,9 @@ def test_shipped_family_optima_are_current_and_replay_in_their_env_within_1_perc
     """Each optimum of results/families (``gearshift reproduce --family``) is the current code's
     (its key found), and its replay in the family's env lands on the OCP's cost within 1 %,
     the shift completed within tolerance."""
-    from baselines.expert import cached_solution
+    from baselines.expert import replay_cost
     from baselines.ocp import load_solution
-    from baselines.reproduce import replay_cost
+    from baselines.solves import cached_solution
 
     paths = sorted(FAMILY_OPTIMA.glob("*/solutions/*.npz"))
     assert {load_solution(p).scenario.family for p in paths} >= {"downshift"}
@@ -142,8 +142,8 @@ def test_shipped_family_optima_are_current_and_replay_in_their_env_within_1_perc
 def test_each_family_has_a_shipped_multistart_jstar_that_replays_within_1_percent(family):
     """The J* of each family's default (a multistart's best, results/jstar) is the current
     code's, carries its certificate, and its replay in the family's env lands within 1 %."""
-    from baselines.expert import jstar
-    from baselines.reproduce import replay_cost
+    from baselines.expert import replay_cost
+    from baselines.jstar import jstar
 
     sol = jstar(family_default(family), FAMILY_OPTIMA.parent / "jstar", solve=False)
     assert sol is not None, f"no J*: gearshift jstar --scenarios {family}-default"

@@ -79,7 +79,8 @@ def test_perturbed_starts_find_both_basins_of_a_two_basin_problem():
 def test_a_multistart_keeps_every_start_resumes_and_stores_its_best(tmp_path, monkeypatch):
     """Four starts with a solve that lands where its guess points: each solved once, a rerun
     solves nothing, the best is stored as the scenario's J* with its certificate."""
-    import baselines.expert as expert
+    import baselines.jstar as expert
+    import baselines.solves as solves
     from baselines.multistart import multistart
     from baselines.ocp import OcpOptions
 
@@ -97,7 +98,7 @@ def test_a_multistart_keeps_every_start_resumes_and_stores_its_best(tmp_path, mo
         sol.stats.success = True
         return dataclasses.replace(sol, objective=value)
 
-    monkeypatch.setattr(expert, "_solve_robust", fake_solve)
+    monkeypatch.setattr(solves, "_solve_robust", fake_solve)
     seen = []
     kw = {"k": 4, "jobs": 1, "folder": tmp_path / "jstar", "starts_folder": tmp_path / "starts"}
     cert, best = multistart(**kw, progress=lambda tally, c: seen.append(tally.done))
@@ -111,7 +112,7 @@ def test_a_multistart_keeps_every_start_resumes_and_stores_its_best(tmp_path, mo
     assert found is not None and found.objective == cert.best
     assert found.meta["certificate"]["starts"] == 4
     # a lower single-path optimum: served only once a multistart has counted it as a start
-    low = expert.cached_solve(expert._jstar_ocp(None, None), tmp_path / "jstar", name="jstar")
+    low = solves.cached_solve(expert._jstar_ocp(None, None), tmp_path / "jstar", name="jstar")
     low = dataclasses.replace(low, objective=1.0)
     calls.clear()
     monkeypatch.setattr(expert, "cached_solution", _serving(expert.cached_solution, low))

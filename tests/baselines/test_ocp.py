@@ -294,7 +294,7 @@ def test_nlp_optimisation_level_comes_from_the_environment(monkeypatch):
 @pytest.fixture(scope="module")
 def min_jerk_solution(tmp_path_factory):
     """The default min-jerk problem solved with the compiled NLP, in a solution folder."""
-    from baselines.expert import cached_solve
+    from baselines.solves import cached_solve
 
     folder = tmp_path_factory.mktemp("solutions")
     ocp = ShiftOcp(options=OcpOptions(problem="min-jerk"))
@@ -309,7 +309,8 @@ def test_min_jerk_solve_and_replay_in_env(min_jerk_solution):
     import gymnasium as gym
 
     import gearshift_env  # noqa: F401
-    from baselines.expert import OcpReplayPolicy, cached_solve
+    from baselines.expert import OcpReplayPolicy
+    from baselines.solves import cached_solve
 
     sol, folder = min_jerk_solution
     print(sol.stats, sol.meta)
@@ -351,7 +352,7 @@ def test_refresh_rekeys_an_unchanged_optimum_and_resolves_a_changed_one(
     same basin (within 0.1 %: the warm polish may slide along the flat directions of the
     reduced Hessian, by 0.03 % on one CI machine). Either way the file under the current key
     replaces it; a second refresh finds nothing stale."""
-    from baselines.expert import refresh, solution_path
+    from baselines.solves import refresh, solution_path
 
     sol, _ = min_jerk_solution
     current = solution_path(ShiftOcp(options=OcpOptions(problem="min-jerk")), tmp_path, "old")
@@ -391,7 +392,7 @@ def test_the_key_of_an_optimum_ignores_comments_and_docstrings():
 
 def test_cached_solve_resumes_without_solving_again(min_jerk_ocp, tmp_path, monkeypatch):
     """A finished solve is loaded from its file, failed ones included; other options miss."""
-    import baselines.expert as expert
+    import baselines.solves as solves
 
     calls = []
 
@@ -402,26 +403,26 @@ def test_cached_solve_resumes_without_solving_again(min_jerk_ocp, tmp_path, monk
         res = _result_at(ocp, x, "Maximum_Iterations_Exceeded", iterations=400)
         return ocp._solution(res)
 
-    monkeypatch.setattr(expert, "_solve_robust", fake_solve)
-    first = expert.cached_solve(min_jerk_ocp, tmp_path, name="x")
-    second = expert.cached_solve(min_jerk_ocp, tmp_path, name="x")
+    monkeypatch.setattr(solves, "_solve_robust", fake_solve)
+    first = solves.cached_solve(min_jerk_ocp, tmp_path, name="x")
+    second = solves.cached_solve(min_jerk_ocp, tmp_path, name="x")
     assert len(calls) == 1 and "cached" in second.meta
     assert second.stats.status == "Maximum_Iterations_Exceeded" and not second.stats.success
     np.testing.assert_array_equal(first.raw["x"], second.raw["x"])
     other = ShiftOcp(options=OcpOptions(problem="min-jerk", compiled=False, tol=1e-7))
-    expert.cached_solve(other, tmp_path, name="x")
+    solves.cached_solve(other, tmp_path, name="x")
     assert len(calls) == 2
-    path = expert.solution_path(min_jerk_ocp, tmp_path, "x")  # damaged: named, solved again
+    path = solves.solution_path(min_jerk_ocp, tmp_path, "x")  # damaged: named, solved again
     path.write_bytes(path.read_bytes()[:1000])
     with pytest.warns(UserWarning, match=str(path)):
         assert (
-            expert.cached_solution(
+            solves.cached_solution(
                 min_jerk_ocp.params, min_jerk_ocp.scenario, min_jerk_ocp.options, tmp_path, "x"
             )
             is None
         )
     assert not path.exists() and len(calls) == 2  # moved aside, nothing solved
-    again = expert.cached_solve(min_jerk_ocp, tmp_path, name="x")
+    again = solves.cached_solve(min_jerk_ocp, tmp_path, name="x")
     assert len(calls) == 3 and "cached" not in again.meta
     np.testing.assert_array_equal(first.raw["x"], again.raw["x"])
 
@@ -448,7 +449,8 @@ def test_invalid_grids_and_durations_raise():
 
 def test_optimal_cost_poses_the_env_default_cost(tmp_path, monkeypatch):
     """J* is the jerk + fuel problem with the env's default weights, cached under 'jstar'."""
-    import baselines.expert as expert
+    import baselines.jstar as expert
+    import baselines.solves as solves
     from gearshift_env.model.cost import Weights
 
     seen = []
@@ -463,7 +465,7 @@ def test_optimal_cost_poses_the_env_default_cost(tmp_path, monkeypatch):
         res = _result_at(ocp, x, "Solve_Succeeded", success=True, iterations=1)
         return ocp._solution(res)
 
-    monkeypatch.setattr(expert, "_solve_robust", fake_solve)
+    monkeypatch.setattr(solves, "_solve_robust", fake_solve)
     monkeypatch.setattr(
         expert,
         "OcpOptions",
@@ -482,7 +484,8 @@ def test_optimal_cost_poses_the_env_default_cost(tmp_path, monkeypatch):
 def test_a_failed_optimal_cost_is_rescued_at_a_larger_budget(tmp_path, monkeypatch):
     """Where J* fails at the default budget, the ladder runs once more at RESCUE_MAX_ITER; the
     cache then serves the rescue, and before the rescue ran, the flagged failure."""
-    import baselines.expert as expert
+    import baselines.jstar as expert
+    import baselines.solves as solves
 
     budgets = []
 
@@ -496,10 +499,10 @@ def test_a_failed_optimal_cost_is_rescued_at_a_larger_budget(tmp_path, monkeypat
         sol.stats.success = rescued  # as if the heuristic point were the optimum
         return sol
 
-    monkeypatch.setattr(expert, "_solve_robust", fake_solve)
+    monkeypatch.setattr(solves, "_solve_robust", fake_solve)
     monkeypatch.setattr(expert, "OcpOptions", lambda **kw: OcpOptions(**kw, compiled=False))
     assert expert.cached_optimal_cost(folder=tmp_path) is None
-    expert.cached_solve(expert._jstar_ocp(None, None), tmp_path, name="jstar")
+    solves.cached_solve(expert._jstar_ocp(None, None), tmp_path, name="jstar")
     flagged = expert.cached_optimal_cost(folder=tmp_path)
     assert flagged is not None and not flagged.stats.success
     sol = expert.optimal_cost(folder=tmp_path)
@@ -566,7 +569,7 @@ def test_gauss_newton_and_exact_hessian_descents_reach_the_same_min_time_optimum
     Not to 1e-6 at the default tolerance: the two stop 1.3e-5 apart (7.844449 after 830
     Gauss-Newton iterations, 7.844550 after 108 exact ones); at tol 1e-10 the exact path
     reaches the tight optimum 7.843280 to 1e-13 and Gauss-Newton does not converge in 1200."""
-    from baselines.expert import cached_solve
+    from baselines.solves import cached_solve
 
     base = ShiftOcp(options=OcpOptions(problem="min-time"))
     optimum = cached_solve(base, tmp_path, name="min-time")

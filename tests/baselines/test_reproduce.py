@@ -12,6 +12,7 @@ import pytest
 
 from baselines import figures as F
 from baselines import reproduce as R
+from baselines.jstar import Offer
 from baselines.ocp import DT, OcpOptions, ShiftOcp, Solution, simulate_heuristic
 from baselines.ocp.nlp import NlpResult
 from tests.root import ROOT
@@ -141,6 +142,13 @@ def test_table3_compares_the_best_known_optima(monkeypatch, tmp_path):
     monkeypatch.setattr(R, "ShiftOcp", FakeOcp)
     monkeypatch.setattr(R, "cached_solve", fake_solve)
     monkeypatch.setattr(R, "jstar", lambda scenario, folder, solve: jstar)
+    offered: list[str] = []
+
+    def offer(sol, folder, found_by):
+        offered.append(found_by)
+        return Offer(False, sol.objective, jstar.objective, "not lower")
+
+    monkeypatch.setattr(R, "offer_jstar", offer)
     monkeypatch.setattr(R.table3, "jerk_only_best", fake_best)
     monkeypatch.setattr(R.table3, "SHIPPED", tmp_path / "no-optima")
     res = R.solve_all(log=lambda s: None, cache=tmp_path)
@@ -148,11 +156,14 @@ def test_table3_compares_the_best_known_optima(monkeypatch, tmp_path):
     first = min(F.FUEL_WEIGHTS)
     sweeps = [warm for name, warm in calls if name.startswith(f"fuel-{first:g}-from-")]
     assert sweeps == ["multistart-best", "back"]  # the sweep again from the lower reference
+    refs = [named("multistart-best", 1.0), named("back", 0.5, OcpOptions(problem="min-jerk"))]
     assert res.min_jerk.meta["name"] == "back"
     assert res.min_jerk.meta["certificate"]["best_start"] == "back-from-fuel-0.3"
     assert res.first_min_jerk.meta["name"] == "heuristic"  # the plan's start from its guess
     assert all(s.meta["name"].endswith(R.table3.tag(res.min_jerk)) for s in res.fuel.values())
     assert res.penalised is jstar
+    # every solve of J*'s problem (the sweep's points at 1/g, one a reference) is offered
+    assert offered == [f"gearshift reproduce: fuel-1-from-{R.table3.tag(s)}" for s in refs]
     assert list(res.near) == ["best"]  # the others lie more than 2 % above the reference
     assert res.matched is None  # every sweep point has twice the reference's jerk
 
@@ -222,9 +233,9 @@ def test_the_shipped_table3_optima_meet_the_papers_trade_and_replay_within_1_per
     +0.29 % total jerk change over the jerk-only best; both close the lash at the same node as
     J*; each replays in its env within 1 % of its cost; the committed table is theirs."""
     from baselines import table3 as T
-    from baselines.expert import jstar
+    from baselines.expert import replay_cost
+    from baselines.jstar import jstar
     from baselines.ocp.closure import closure_node
-    from baselines.reproduce import replay_cost
 
     kept, kept_match = T.shipped(OPTIMA, T.JERK_ONLY), T.shipped(OPTIMA, T.MATCHED)
     assert kept is not None and kept_match is not None, "gearshift reproduce --out results/..."

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 import gearshift_env  # noqa: F401
-from baselines.expert import OcpReplayPolicy, jstar
+from baselines.expert import OcpReplayPolicy
+from baselines.jstar import jstar
 from baselines.tvlqr import TvlqrPolicy, state_of
 from tests.root import ROOT
 

@@ -190,7 +190,8 @@ def test_step_refinement_keeps_the_optimum_jerk():
     quarter of the RK4 substeps keeps its jerk to 1 %: the OCP does not exploit a quadrature
     error at the lash contact (the env's h_lash resolves it)."""
 
-    from baselines.expert import OcpReplayPolicy, cached_optimal_cost
+    from baselines.expert import OcpReplayPolicy
+    from baselines.jstar import cached_optimal_cost
 
     optimum = cached_optimal_cost(folder=ROOT / "results" / "jstar")
     assert optimum is not None, "results/jstar is stale: gearshift refresh results/jstar"

@@ -1,0 +1,251 @@
+"""J*(scenario), the yardstick: the optimal episode cost of ``Gearshift-v0``'s problem.
+
+* ``jstar``: the J* served for a scenario: a multistart's best (``BEST`` entries, stored by
+  ``store_best``) where one ran, else the single-path optimum (``single_path_jstar``); a damaged
+  best is a ``DamagedYardstick``, never a quiet fallback.
+* ``offer_jstar``: J* only moves down: every optimum of J*'s problem a command computes is
+  offered here, and a lower one that replays in the env becomes the J* served.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from pathlib import Path
+from typing import Any
+
+from gearshift_env.infra.files import Store
+from gearshift_env.model.cost import Weights
+from gearshift_env.model.params import Params
+from gearshift_env.model.scenario import Scenario
+
+from .certificate import certify
+from .expert import replay_cost
+from .ocp import OcpOptions, ShiftOcp, Solution, load_solution, save_solution
+from .solves import _entry, cached_solution, cached_solve
+
+RESCUE_MAX_ITER = 2000  # IPOPT iterations per rung of the J* rescue
+
+
+def optimal_cost(
+    scenario: Scenario | None = None,
+    params: Params | None = None,
+    folder: str | Path | None = None,
+) -> Solution:
+    """J*(scenario): the jerk + fuel optimum under the env's default cost (``Weights()``), on
+    the env's fixed schedule. Its ``objective`` is the best episode cost ``J`` an agent can
+    reach in ``Gearshift-v0`` for the scenario; check ``stats.success`` before scoring with it.
+
+    The procedure: ``solve_robust`` at the default iteration budget per rung; where that fails,
+    the ladder once more at ``RESCUE_MAX_ITER`` per rung (near its optimum IPOPT creeps along a
+    flat valley of the jerk + fuel problem, and a rung stopped at the default budget restarts
+    the creep). Both solves are cached; the rescue's is returned where it ran.
+    """
+    sol = _jstar_stages(scenario, params, folder, solve=True)
+    assert sol is not None
+    return sol
+
+
+def cached_optimal_cost(
+    scenario: Scenario | None = None,
+    params: Params | None = None,
+    folder: str | Path | None = None,
+) -> Solution | None:
+    """``optimal_cost`` as far as it has been solved before, else None (nothing is solved)."""
+    return _jstar_stages(scenario, params, folder, solve=False)
+
+
+def jstar(
+    scenario: Scenario | None = None,
+    folder: str | Path | None = None,
+    solve: bool = True,
+    fallback: bool = False,
+) -> Solution | None:
+    """``optimal_cost``; without ``solve`` only a cached one (None if it is not cached). A
+    damaged best-known J* is a ``DamagedYardstick``; with ``fallback`` the single-path J* is
+    served instead, its ``meta["jstar_fallback"]`` saying why."""
+    try:
+        return _jstar_stages(scenario, None, folder, solve)
+    except DamagedYardstick as exc:
+        if not fallback:
+            raise
+        found = single_path_jstar(scenario, None, folder, solve)
+        if found is not None:
+            found.meta["jstar_fallback"] = str(exc)
+        return found
+
+
+BEST = "jstar-best"  # the entry of a multistart's best optimum (``baselines.multistart``)
+
+
+def store_best(
+    sol: Solution, params: Params | None, scenario: Scenario | None, folder: str | Path | None
+) -> Solution:
+    """Keep ``sol`` (a multistart's best, its certificate in ``meta``) as the scenario's J*
+    unless a lower optimum is kept already: J* only moves down. A solve that did not succeed is
+    refused (``ValueError``): it never replaces a J*, however low its objective. Returns the
+    one kept."""
+    if not sol.stats.success:
+        raise ValueError(
+            f"not a J*: the solve ended {sol.stats.status!r} (objective {sol.objective:.6g})"
+        )
+    store, entry, key = _entry(params, scenario, jstar_options(), folder, BEST)
+    with store.lock(entry):
+        kept = store.load(entry, load_solution, key=key)
+        if kept is not None and kept.stats.success and kept.objective < sol.objective * (1 - 1e-12):
+            return kept
+        store.put(entry, functools.partial(save_solution, sol), key=key)
+    return sol
+
+
+def _jstar_stages(
+    scenario: Scenario | None, params: Params | None, folder: str | Path | None, solve: bool
+) -> Solution | None:
+    """J*: a multistart's best (``store_best``, its certificate describing it: the multistart
+    counts the single-path optimum known before it as one of its starts) where a multistart
+    ran, else the single-path optimum."""
+    best = _best_entry(params, scenario, folder)
+    if best is not None and best.stats.success:
+        return best
+    return single_path_jstar(scenario, params, folder, solve)
+
+
+class DamagedYardstick(RuntimeError):
+    """A multistart's best J* exists but cannot be used: scoring against another optimum
+    would change every gap silently."""
+
+
+def _best_entry(
+    params: Params | None, scenario: Scenario | None, folder: str | Path | None
+) -> Solution | None:
+    """The multistart's best entry, checked; None where there is none. A damaged one is an
+    error naming the file and its repair, and is left where it is (a read moves nothing)."""
+    store, entry, key = _entry(params, scenario, jstar_options(), folder, BEST)
+    path = store.path(entry)
+    if not path.exists():
+        return None
+    try:
+        return _read_checked(store, entry, key)
+    except Exception:
+        try:  # a read racing with the writer: checked again under the entry's lock
+            with store.lock(entry):
+                return _read_checked(store, entry, key)
+        except Exception as exc:
+            raise DamagedYardstick(
+                f"the J* {path} is damaged ({_first_line(exc)}): restore it "
+                f"(`git checkout -- {path}` for a shipped one) or solve it again "
+                f"(`gearshift jstar --jstar-cache {path.parent}`)"
+            ) from exc
+
+
+def _read_checked(store: Store, entry: str, key: str) -> Solution:
+    sol = load_solution(store.check(entry, key))
+    sol.meta["cached"] = str(store.path(entry))
+    return sol
+
+
+def _first_line(exc: BaseException) -> str:
+    return (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+
+
+def single_path_jstar(
+    scenario: Scenario | None, params: Params | None, folder: str | Path | None, solve: bool
+) -> Solution | None:
+    """The J* procedure from the heuristic guess alone (no multistart): the ladder at the
+    default budget, then at ``RESCUE_MAX_ITER``; the first success, else the last stage
+    reached (without ``solve``: the last one cached, nothing built or compiled)."""
+    found = None
+    for max_iter in (None, RESCUE_MAX_ITER):
+        options = jstar_options(max_iter)
+        cached = cached_solution(params, scenario, options, folder, "jstar")
+        if cached is None and not solve:
+            break
+        found = cached or cached_solve(ShiftOcp(params, scenario, options), folder, name="jstar")
+        if found.stats.success:
+            break
+    return found
+
+
+def jstar_options(max_iter: int | None = None) -> OcpOptions:
+    """The options of the J* problem: jerk + fuel at the env's fuel weight."""
+    options = OcpOptions(problem="min-jerk-fuel", delta=Weights().fuel)
+    return options if max_iter is None else dataclasses.replace(options, max_iter=max_iter)
+
+
+# -- J* only moves down ---------------------------------------------------------------------
+MOVE_TOL = 1e-9  # relative: an offer this close to the served J* is the same optimum
+REPLAY_TOL = 1e-6  # relative: an offered optimum's replay in Gearshift-v0 against its objective
+
+
+def is_jstar_problem(options: OcpOptions) -> bool:
+    """Whether ``options`` pose J*'s problem (eq. 30 with the env's weights, on the env's
+    fixed schedule and grid), whatever solver settings they solve it with."""
+
+    def posed(o: OcpOptions) -> tuple[Any, ...]:
+        return (o.problem, o.weights(), o.schedule(), o.grid)
+
+    return posed(options) == posed(jstar_options())
+
+
+@dataclasses.dataclass(frozen=True)
+class Offer:
+    """What became of an optimum offered to the J* store (``offer_jstar``)."""
+
+    moved: bool  # the offered optimum is now the scenario's J*
+    objective: float  # the offered one's
+    served: float | None  # the J* served afterwards (None: none)
+    reason: str  # why it moved or not, in a few words
+
+    def __str__(self) -> str:
+        served = "none" if self.served is None else f"{self.served:.6g}"
+        return f"J* {'moved to' if self.moved else 'stays at'} {served}: {self.reason}"
+
+
+def offer_jstar(sol: Solution, folder: str | Path | None, found_by: str) -> Offer:
+    """Offer ``sol`` to the J* store of ``folder`` (store-if-lower): where it is an optimum of
+    J*'s problem (``is_jstar_problem``), succeeded, lies below the J* served for its scenario
+    (by more than ``MOVE_TOL``; or none is served) and replays in ``Gearshift-v0`` to its
+    objective within ``REPLAY_TOL``, it becomes the scenario's J* (``store_best``), posed under
+    ``jstar_options()``. Its ``meta["found_by"]`` records what found it (``found_by``, its own
+    options, the J* it replaced) and its certificate counts it beside the previous J*'s starts.
+    Every command that solves J*'s problem offers its optimum here, so no optimum of J*'s
+    problem the project computes stays below the served J*. A damaged J* entry is a
+    ``DamagedYardstick`` (it is not written over)."""
+    objective = float(sol.objective)
+    served = _jstar_stages(sol.scenario, sol.params, folder, solve=False)
+    ok = served is not None and served.stats.success
+    best = float(served.objective) if ok and served is not None else None
+
+    def stays(reason: str) -> Offer:
+        return Offer(False, objective, best, reason)
+
+    if not is_jstar_problem(sol.options):
+        return stays("not J*'s problem")
+    if not sol.stats.success:
+        return stays(f"the solve ended {sol.stats.status}")
+    if best is not None and not objective < best * (1 - MOVE_TOL):
+        return stays(f"the offered optimum {objective:.6g} is not lower")
+    replay = replay_cost(sol)
+    if not (replay["success"] and abs(replay["relative"]) <= REPLAY_TOL):
+        return stays(f"its replay in the env does not land on it ({replay})")
+    moved = dataclasses.replace(sol, options=jstar_options(), meta=dict(sol.meta))
+    moved.meta["found_by"] = {
+        "by": found_by,
+        "options": dataclasses.asdict(sol.options),
+        "replaced": best,
+        "replay": replay,
+    }
+    cert = (served.meta.get("certificate") if ok and served is not None else None) or {}
+    outcomes = [tuple(o) for o in cert.get("objectives", [])]
+    if not outcomes and best is not None:
+        outcomes.append(("previous", best, True))
+    outcomes.append((found_by, objective, True))
+    moved.meta["certificate"] = certify(outcomes).as_dict()
+    kept = store_best(moved, sol.params, sol.scenario, folder)
+    return Offer(kept is moved, objective, float(kept.objective), f"found by {found_by}")
+
+
+def _jstar_ocp(
+    scenario: Scenario | None, params: Params | None, max_iter: int | None = None
+) -> ShiftOcp:
+    return ShiftOcp(params, scenario, jstar_options(max_iter))
