@@ -50,6 +50,8 @@ from gearshift_env.model.scenario import Scenario
 from gearshift_env.observation import control_box
 from gearshift_env.ops import FLOAT
 
+from .policy_file import is_policy_folder
+from .policy_file import load as load_array_policy
 from .pool_data import Pool, is_pool, load_pool, pool_folder
 from .protocol import below_jstar, scenarios
 from .report import summarise, table, write_csv
@@ -167,6 +169,23 @@ def _sb3_policy(
     return PolicySpec(name=folder.name if path.is_dir() else path.stem, make=make)
 
 
+def _array_policy(folder: Path) -> PolicySpec:
+    """A policy saved as plain arrays (``agents.policy_file``: the JAX learners'), acting at
+    the decision rate it trained at (its ``env`` record's ``decision_every``)."""
+    actor = load_array_policy(folder)
+    every = check_every(int(actor.env.get("decision_every", 1)))
+
+    def make(env: gym.Env, jstar: Any) -> Policy:
+        def decide(obs: np.ndarray) -> np.ndarray:
+            return actor(obs)
+
+        if every > 1:
+            return EveryK(decide, every, env)
+        return lambda obs, info: decide(obs)
+
+    return PolicySpec(folder.name, make)
+
+
 def _interpolator(pool: Pool) -> Any:
     """The pool's base (``Interpolator``), built once for all the scenarios a policy is made
     for rather than once per scenario."""
@@ -223,6 +242,8 @@ def load_policy(spec: str, seed: int = 0, trust_pickle: bool = False) -> PolicyS
 
         learner = load_learner(path)
         return PolicySpec(path.name, lambda env, j: lambda obs, info: learner.act(obs))
+    if is_policy_folder(path):
+        return _array_policy(path)
     if path.exists():
         return _sb3_policy(path, trust_pickle)
     raise ValueError(

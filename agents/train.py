@@ -42,7 +42,6 @@ from baselines.heuristic import Gains
 from gearshift_env.infra.files import CorruptEntry, Store, write_json, write_with
 
 from .config import TrainConfig
-from .curves import ShiftCurve
 from .saving import (
     NORMALIZATION_FILE,
     load_model,
@@ -51,6 +50,7 @@ from .saving import (
     save_normalization,
     save_replay_buffer,
 )
+from .shift_curve import ShiftCurve
 
 
 def _versions() -> dict[str, str]:

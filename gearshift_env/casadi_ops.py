@@ -7,7 +7,7 @@ from typing import Any
 
 import casadi as ca
 
-from .ops import Ops
+from .ops import Ops, python_loop
 
 
 def _stack(items: Sequence[Any]) -> Any:
@@ -25,4 +25,5 @@ CASADI = Ops(
     fmin=ca.fmin,
     if_else=ca.if_else,
     stack=_stack,
+    loop=python_loop,
 )

@@ -9,7 +9,13 @@ import numpy as np
 
 from .observation import action_of
 
-__all__ = ["check_every", "decision_commands", "start_action"]
+__all__ = [
+    "check_every",
+    "decision_command",
+    "decision_commands",
+    "decision_target",
+    "start_action",
+]
 
 
 def check_every(every: Any) -> int:
@@ -19,13 +25,24 @@ def check_every(every: Any) -> int:
     return int(every)
 
 
+def decision_target(action: Any, xp: Any = np) -> Any:
+    """The command a decision ramps to: the action clipped to [-1, 1] (``xp``: the arrays')."""
+    return xp.clip(xp.asarray(action, xp.float64), -1.0, 1.0)
+
+
+def decision_command(previous: Any, target: Any, every: int, i: Any) -> Any:
+    """The command of step i (0-based, an int or a traced loop index) of a decision of
+    ``every`` steps: ramped linearly from the previous decision's to the target."""
+    return previous + (target - previous) * ((i + 1) / every)
+
+
 def decision_commands(previous: Any, action: Any, every: int) -> list[Any]:
     """The ``every`` per-step commands of one decision: the action clipped to [-1, 1], ramped
     linearly from the previous decision's (numbers or arrays over envs; the last is the
     action), so that with the first-order hold inside each step the applied control ramps
     over the decision's ``every`` steps."""
-    target = np.clip(np.asarray(action, np.float64), -1.0, 1.0)
-    return [previous + (target - previous) * (i / every) for i in range(1, every + 1)]
+    target = decision_target(action)
+    return [decision_command(previous, target, every, i) for i in range(every)]
 
 
 def start_action(u: Any, box: tuple[tuple[float, ...], tuple[float, ...]]) -> np.ndarray:

@@ -101,31 +101,36 @@ class PhaseEnd:
 
 
 def score_phase_end(
-    spec: PhaseSpec, residuals: Sequence[Any] | np.ndarray, w: Weights, form: Form
+    spec: PhaseSpec, residuals: Sequence[Any] | np.ndarray, w: Weights, form: Form, a: Any = None
 ) -> PhaseEnd:
     """Score the end conditions of ``spec`` from their residuals (one array of n per
     condition): each violation over its tolerance enters the quadratic boundary penalty; a
-    violation beyond the condition's ``fail`` is a gross miss, which fails the shift."""
-    scaled, within = [], np.ones(np.shape(residuals[0]), bool)
-    failure = np.zeros(np.shape(residuals[0]), np.int64)
+    violation beyond the condition's ``fail`` is a gross miss, which fails the shift. Over the
+    arrays of ``a`` (an ``Arith``; default NumPy's)."""
+    xp, ops = (a or ARRAYS).xp, (a or ARRAYS).ops
+    scaled, within = [], xp.ones(xp.shape(residuals[0]), bool)
+    failure = xp.zeros(xp.shape(residuals[0]), xp.int64)
     for j, (cond, value) in enumerate(zip(spec.end_conditions, residuals, strict=True)):
-        v = cond.violation(np.asarray(value, float), form, NUMPY)
+        v = cond.violation(xp.asarray(value, float), form, ops)
         scaled.append(v / cond.tol)
         within &= v <= cond.tol
-        failure = np.where((failure == 0) & cond.gross(v), _GROSS0[spec.phase] + j, failure)
-    return PhaseEnd(np.asarray(boundary_cost(scaled, w)), within, failure)
+        failure = xp.where((failure == 0) & cond.gross(v), _GROSS0[spec.phase] + j, failure)
+    return PhaseEnd(xp.asarray(boundary_cost(scaled, w)), within, failure)
 
 
-def pending_penalty(residuals: np.ndarray, phase: np.ndarray, w: Weights, form: Form) -> Any:
+def pending_penalty(
+    residuals: np.ndarray, phase: np.ndarray, w: Weights, form: Form, a: Any = None
+) -> Any:
     """The boundary penalty each env's current phase would cost if it ended now
     (``score_phase_end``): ``residuals`` (MAX_CONDITIONS, n), padded as ``kernel.OUT``'s, of
     the phase ``phase`` (n,) each env is in."""
-    penalty = np.zeros(np.shape(phase))
+    a = a or ARRAYS
+    penalty = a.xp.zeros(a.xp.shape(phase))
     for k, spec in enumerate(PHASES):
         at = phase == k
-        if at.any():
-            end = score_phase_end(spec, residuals[: len(spec.end_conditions)], w, form)
-            penalty = np.where(at, end.penalty, penalty)
+        if a.any(at):
+            end = score_phase_end(spec, residuals[: len(spec.end_conditions)], w, form, a)
+            penalty = a.where(at, end.penalty, penalty)
     return penalty
 
 
@@ -146,13 +151,17 @@ def completion(success: bool, within: bool) -> str:
 # -- the rules of a compiled step, once for one env (floats) and for n envs (arrays) --------
 @dataclass(frozen=True)
 class Arith:
-    """The few operations the step's rules need, on floats (one env) or on NumPy arrays (n)."""
+    """The few operations the step's rules need, on floats (one env), NumPy arrays (n envs) or
+    JAX arrays (the twin, ``gearshift_env.twin.ops``): ``xp`` the array module, ``ops`` the
+    model's backend of the same arrays."""
 
     where: Any  # where(cond, a, b)
     isfinite: Any
     not_: Any
-    any: Any  # whether any entry is true
+    any: Any  # whether any entry is (or, traced, may be) true: skips work nobody needs
     first_check: Any  # the failure code of the first failed state check (0: none)
+    xp: Any = np
+    ops: Any = NUMPY
 
 
 def _first_check(margins: Sequence[float]) -> int:
@@ -261,7 +270,7 @@ def compiled_step(
         at = ended & (phase == k)
         if not a.any(at):
             continue
-        end = score_phase_end(spec, out[first : first + len(spec.end_conditions)], w, form)
+        end = score_phase_end(spec, out[first : first + len(spec.end_conditions)], w, form, a)
         penalty = a.where(at, end.penalty, penalty)
         within = a.where(at, end.within, within)
         gross = a.where(at, end.failure, gross)

@@ -1,16 +1,8 @@
 """The env step as compiled C, generated from the shared model (the fast path).
 
-For each phase one CasADi Function composes what ``Simulator.step`` does in a step that stays
-inside that phase, from the same model functions: the action map (``observation.command``), the
-limiters (``actuators.limit_controls``),
-the RK4 substeps with first-order-hold controls (``integrate.rk4_interval``, substep count of
-``integrate.substeps``), the running cost (``cost.running_cost``), the path constraints at the
-step end (``constraints.path_constraints``), which controls a limiter changed
-(``actuators.limited_flags``), the phase's end-condition residuals at the step end, the state
-map into the next phase (``phases.enter``) and the next phase's residuals there (the shaped
-reward's potential, ``reward.potential``), the state checks (``constraints.STATE_CHECKS``) and
-the observation (``observation.observation``) for both outcomes of the step.
-Whether the phase ends, what the residuals cost and the bookkeeping stay in ``Simulator``.
+For each phase one CasADi Function traces ``step.step_outputs`` (what a step that stays inside
+that phase computes, from the same model functions) with CasADi symbols. Whether the phase
+ends, what the residuals cost and the bookkeeping stay in ``episode``'s rules.
 
 The four Functions are written as C loops over envs in structure-of-arrays layout
 (``codegen.soa_loop``; the compiler vectorises them with glibc's vector maths) plus a
@@ -18,8 +10,8 @@ dispatcher that groups the envs by phase; the library is compiled once per model
 ``$GEARSHIFT_CACHE/kernels/`` and called through ctypes on pre-bound buffers: one call per env
 step (a batch of one), or one per vector-env step.
 
-Layouts (float64): the slices ``IN`` and ``OUT`` below, one column per env. No fast-math: a NaN
-from leaving the model's domain propagates into ``OUT["finite"]``, which the caller checks; the
+Layouts (float64): ``step.IN`` and ``step.OUT``, one column per env. No fast-math: a NaN from
+leaving the model's domain propagates into ``OUT["finite"]``, which the caller checks; the
 vector maths is within a few ulp of the scalar maths of the Python reference.
 """
 
@@ -30,7 +22,6 @@ import os
 import re
 import subprocess
 from pathlib import Path
-from types import SimpleNamespace
 from typing import Any
 
 import casadi as ca
@@ -39,57 +30,26 @@ import numpy as np
 from .casadi_ops import CASADI
 from .infra.codegen import cache_root, compile_cached, compiler, native_cflags, soa_header, soa_loop
 from .infra.files import build_folder
-from .model import state as S
-from .model.actuators import limit_controls, limited_flags
-from .model.constraints import STATE_CHECKS, path_constraints
-from .model.cost import running_cost
-from .model.integrate import rk4_interval, substeps
+from .model.integrate import substeps
 from .model.params import Params
-from .model.phases import PHASES, PhaseSpec, enter, rhs
-from .model.scenario import NUMERIC_FIELDS, Form, Scenario, scenario_of
-from .observation import N_OBS, command, control_box, observation
+from .model.phases import PHASES
+from .model.scenario import Form
+from .observation import N_OBS
+from .step import IN, N_DYNAMIC, N_IN, N_OUT, OBS_ROWS, OUT, WEIGHT_FIELDS, step_outputs
 
-WEIGHT_FIELDS = ("jerk", "fuel", "time")
-MAX_CONDITIONS = max(len(spec.end_conditions) for spec in PHASES)
-
-
-def _layout(*sizes: tuple[str, int]) -> tuple[dict[str, slice], int]:
-    out, k = {}, 0
-    for name, n in sizes:
-        out[name] = slice(k, k + n)
-        k += n
-    return out, k
-
-
-IN, N_IN = _layout(
-    ("z", S.N_Z),
-    ("u", S.N_U),  # applied controls at the step start
-    ("action", S.N_U),  # the env's action: the command for the step end in [-1, 1]^3
-    ("t", 1),  # time of the shift at the step start [s]
-    ("t_phase", 1),  # time in the phase at the step start [s]
-    ("scenario", len(NUMERIC_FIELDS)),
-    ("w", 3),  # weights jerk, fuel, time
-    ("t_end", 1),  # end of the schedule [s] (the observation's time left)
-)
-N_DYNAMIC = IN["t_phase"].stop  # z, u, action, t, t_phase: what changes from step to step
-
-OUT, N_OUT = _layout(
-    ("z", S.N_Z),  # state at the step end (before any phase change)
-    ("z_next", S.N_Z),  # the same state mapped into the next phase (phases.enter)
-    ("u", S.N_U),  # applied controls at the step end
-    ("jerk", 1),
-    ("fuel", 1),  # kg
-    ("cost", 1),  # running cost of the step
-    ("violation", 1),  # sum of the positive parts of the scaled path constraints
-    ("limited", S.N_U),  # 1.0 where a limiter changed the command
-    ("residuals", MAX_CONDITIONS),  # end conditions of the phase at the step end (padded)
-    ("residuals_next", MAX_CONDITIONS),  # the next phase's at z_next (the shaped reward's)
-    ("margins", len(STATE_CHECKS)),  # > 0: the state check failed
-    ("finite", 1),  # sum of the state and the jerk: NaN or inf when anything left the domain
-    ("obs", N_OBS),  # observation after the step if the phase goes on
-    ("obs_next", N_OBS),  # observation after the step if the next phase starts
-)
-OBS_ROWS = OUT["obs"].start  # the batch stores OUT[OBS_ROWS:] env by env (observation_rows)
+__all__ = [
+    "IN",
+    "N_DYNAMIC",
+    "N_IN",
+    "N_OUT",
+    "OBS_ROWS",
+    "OUT",
+    "WEIGHT_FIELDS",
+    "StepKernel",
+    "observation_rows",
+    "phase_function",
+    "step_kernel",
+]
 
 _DRIVER = """
 /* n envs in structure-of-arrays layout (element k of env i at in[k n + i]); env i is in phase
@@ -128,56 +88,13 @@ int gearshift_step_one(long phase, const double* in, double* out) {
 """
 
 
-def _padded(spec: PhaseSpec, z: Any, u: Any, zdot: Any, params: Params, sc: Scenario) -> list[Any]:
-    """The end-condition residuals of ``spec`` at (z, u), padded to ``MAX_CONDITIONS``."""
-    residuals = [c.residual(z, u, zdot, params, sc, CASADI) for c in spec.end_conditions]
-    return residuals + [0.0] * (MAX_CONDITIONS - len(residuals))
-
-
 def phase_function(
     k: int, params: Params, dt: float, h_max: float, h_lash: float, form: Form
 ) -> ca.Function:
-    """The CasADi Function of one env step inside phase ``k`` (row ``IN`` -> row ``OUT``)."""
-    spec = PHASES[k]
+    """The CasADi Function of one env step inside phase ``k`` (row ``IN`` -> row ``OUT``):
+    ``step.step_outputs`` traced with CasADi symbols."""
     row = ca.SX.sym("in", N_IN)
-    z, u0 = row[IN["z"]], row[IN["u"]]
-    cmd = command(ca.vertsplit(row[IN["action"]]), control_box(params), CASADI)
-    sc = scenario_of(row[IN["scenario"]], form)
-    t, t_phase, t_end = row[IN["t"].start], row[IN["t_phase"].start], row[IN["t_end"].start]
-    t_left = t_end - (t + dt)
-    w = SimpleNamespace(**dict(zip(WEIGHT_FIELDS, ca.vertsplit(row[IN["w"]]), strict=True)))
-
-    u1 = limit_controls(cmd, u0, z, dt, params, CASADI)
-    z_end, jerk = rk4_interval(
-        spec, z, u0, u1, dt, substeps(spec, dt, h_max, h_lash), params, sc, CASADI
-    )
-    fuel = z_end[S.M_FUEL] - z[S.M_FUEL]
-    g = path_constraints(z_end, u1, params, sc, CASADI)
-    zdot = rhs(spec, z_end, u1, params, sc, CASADI)
-    residuals = _padded(spec, z_end, u1, zdot, params, sc)
-    if k + 1 < len(PHASES):
-        after = PHASES[k + 1]
-        z_next = enter(after, z_end, params, sc, CASADI)
-        zdot_next = rhs(after, z_next, u1, params, sc, CASADI)
-        residuals_next = _padded(after, z_next, u1, zdot_next, params, sc)
-    else:
-        z_next, residuals_next = z_end, [0.0] * MAX_CONDITIONS
-    out = ca.vertcat(
-        z_end,
-        z_next,
-        u1,
-        jerk,
-        fuel,
-        running_cost(jerk, fuel, dt, w),
-        sum(ca.fmax(gi, 0.0) for gi in g),
-        *limited_flags(cmd, u1, params, CASADI),
-        *residuals,
-        *residuals_next,
-        *[margin(z_end, CASADI) for _, margin in STATE_CHECKS],
-        ca.sum1(z_end) + jerk,
-        *observation(z_end, u1, k, t_phase + dt, t_left, sc, params, CASADI),
-        *observation(z_next, u1, k + 1, 0.0, t_left, sc, params, CASADI),
-    )
+    out = ca.vertcat(*step_outputs(k, row, params, dt, h_max, h_lash, form, CASADI))
     assert out.shape[0] == N_OUT
     return ca.Function(f"phase_{k}", [row], [out], {"cse": True})
 

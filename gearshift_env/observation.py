@@ -59,7 +59,7 @@ def physical_to_action(u: Any, p: Params) -> np.ndarray:
 def observation(
     z: Any,
     u: Any,
-    phase: int,
+    phase: Any,
     t_phase: Any,
     t_left: Any,
     sc: Scenario,
@@ -68,13 +68,16 @@ def observation(
 ) -> list[Any]:
     """The 26 observation entries, clipped to +-OBS_LIMIT (see ``GearshiftEnv``).
 
-    ``phase``: the phase index; ``t_phase``: time in the phase; ``t_left``: time to the end of
-    the schedule (or to the time limit).
+    ``phase``: the phase index (an int, or a traced one in the JAX twin); ``t_phase``: time in
+    the phase; ``t_left``: time to the end of the schedule (or to the time limit).
     """
     x = [(z[i] - CENTER[i]) / SCALE[i] for i in range(S.N_X)]
     x[S.TH_BL] = z[S.TH_BL] / (sc.beta(p) / 2.0)
     m_gs = genset_out(z, u, p, ops)[1] / M_GS_SCALE  # the torque the torque phase must zero
-    onehot = [1.0 if phase == k else 0.0 for k in range(len(PHASES))]
+    if isinstance(phase, int):
+        onehot = [1.0 if phase == k else 0.0 for k in range(len(PHASES))]
+    else:  # a traced phase (the JAX twin)
+        onehot = [ops.if_else(phase == k, 1.0, 0.0) for k in range(len(PHASES))]
     lo, hi = control_box(p)
     u_scaled = [2.0 * (u[i] - lo[i]) / (hi[i] - lo[i]) - 1.0 for i in range(S.N_U)]
     targets = [

@@ -7,7 +7,7 @@ non-arithmetic operation goes through an :class:`Ops` instance. Two numeric inst
 * ``NUMPY``: NumPy arrays, so that every model function broadcasts over a batch axis.
 
 The CasADi instance is built in :mod:`gearshift_env.casadi_ops` so that importing the env does
-not import CasADi.
+not import CasADi; the JAX one in :mod:`gearshift_env.twin.ops` (the ``[jax]`` extra).
 """
 
 from __future__ import annotations
@@ -37,6 +37,9 @@ class Ops:
     fmin: Fn2
     if_else: Callable[[Any, Any, Any], Any]
     stack: Callable[[Sequence[Any]], Any]
+    # ``loop(n, body, carry)``: carry = body(j, carry) for j = 0 .. n-1 (a Python loop here and
+    # for CasADi, where j is an int; ``lax.fori_loop`` in the JAX twin, where j is traced)
+    loop: Callable[[int, Callable[[Any, Any], Any], Any], Any]
 
 
 def _float_if_else(cond: Any, a: Any, b: Any) -> Any:
@@ -45,6 +48,13 @@ def _float_if_else(cond: Any, a: Any, b: Any) -> Any:
 
 def _float_stack(items: Sequence[Any]) -> Any:
     return items  # model code always passes a fresh list
+
+
+def python_loop(n: int, body: Callable[[Any, Any], Any], carry: Any) -> Any:
+    """``carry = body(j, carry)`` for j in range(n), unrolled in Python (j an int)."""
+    for j in range(n):
+        carry = body(j, carry)
+    return carry
 
 
 FLOAT = Ops(
@@ -58,6 +68,7 @@ FLOAT = Ops(
     fmin=min,
     if_else=_float_if_else,
     stack=_float_stack,
+    loop=python_loop,
 )
 
 NUMPY = Ops(
@@ -71,4 +82,5 @@ NUMPY = Ops(
     fmin=np.minimum,
     if_else=np.where,
     stack=np.stack,
+    loop=python_loop,
 )

@@ -61,34 +61,35 @@ def _scale(failure_weight: float) -> float:
     return failure_weight if failure_weight > 0 else 1.0
 
 
-def squash(cost: Any, scale: float) -> Any:
+def squash(cost: Any, scale: float, xp: Any = np) -> Any:
     """``L / (1 + L)`` with ``L = ln(1 + J / scale)``: increasing, 0 at J = 0, below 1 for every
     finite J, and as sensitive to a doubling of J at J = 1e7 as a few per cent of it at the
-    optimum (J / (J + scale) would flatten beyond a few times the scale)."""
-    lg = np.log1p(np.asarray(cost, np.float64) / scale)
+    optimum (J / (J + scale) would flatten beyond a few times the scale). ``xp``: the array
+    module (NumPy, or ``jax.numpy`` in the twin)."""
+    lg = xp.log1p(xp.asarray(cost, xp.float64) / scale)
     return lg / (1.0 + lg)
 
 
 def ranked_reward(
-    cost_before: Any, step_cost: Any, failed: Any, left: Any, failure_weight: float
+    cost_before: Any, step_cost: Any, failed: Any, left: Any, failure_weight: float, xp: Any = np
 ) -> Any:
     """The ``"ranked"`` reward of a step (floats, or arrays of n envs): ``cost_before`` is J
     before the step, ``step_cost`` its increment, ``failed`` whether the step fails the shift
     (or truncates it), ``left`` the share of the schedule not run at the step's start."""
     scale = _scale(failure_weight)
-    before = squash(cost_before, scale)
-    going = before - squash(cost_before + step_cost, scale)
-    return np.where(failed, before - 1.0 - left, going)
+    before = squash(cost_before, scale, xp)
+    going = before - squash(cost_before + step_cost, scale, xp)
+    return xp.where(failed, before - 1.0 - left, going)
 
 
-def potential(cost: Any, pending: Any, ended: Any, failure_weight: float) -> Any:
+def potential(cost: Any, pending: Any, ended: Any, failure_weight: float, xp: Any = np) -> Any:
     """``Phi`` of the ``"shaped"`` reward: ``squash(J) - squash(J + pending)`` (<= 0), with
     ``pending`` the current phase's boundary penalty at the state; 0 once the shift ended."""
     scale = _scale(failure_weight)
-    value = squash(cost, scale) - squash(np.asarray(cost) + pending, scale)
-    return np.where(ended, 0.0, value)
+    value = squash(cost, scale, xp) - squash(xp.asarray(cost) + pending, scale, xp)
+    return xp.where(ended, 0.0, value)
 
 
-def shaping(phi_before: Any, phi_after: Any, gamma: float) -> Any:
+def shaping(phi_before: Any, phi_after: Any, gamma: float, xp: Any = np) -> Any:
     """``F = gamma Phi(s') - Phi(s)``, added to the ranked reward of the decision s -> s'."""
-    return gamma * np.asarray(phi_after) - phi_before
+    return gamma * xp.asarray(phi_after) - phi_before

@@ -28,16 +28,17 @@ import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from .decisions import decision_commands, start_action
+from .batch import Batch, Rules, decide
+from .decisions import start_action
 from .env import GearshiftEnv, draw_feasible, observe, pending_of
-from .episode import ARRAYS, REASONS, compiled_step, completion, pending_penalty
-from .kernel import IN, N_DYNAMIC, N_IN, N_OUT, OUT, WEIGHT_FIELDS, observation_rows, step_kernel
+from .episode import ARRAYS, REASONS, completion
+from .kernel import IN, N_IN, N_OUT, WEIGHT_FIELDS, observation_rows, step_kernel
 from .model import state as S
 from .model.phases import LABELS
-from .model.scenario import Scenario, scenario_numbers, scenario_of
+from .model.scenario import NUMERIC_FIELDS, Scenario, scenario_numbers, scenario_of
 from .observation import N_OBS, control_box, observation
 from .ops import FLOAT
-from .reward import potential, ranked_reward, shaping
+from .reward import potential
 from .simulator import Simulator, whole_step_phase_ends
 
 _LABELS = np.array(LABELS, dtype=object)
@@ -88,27 +89,30 @@ class GearshiftVectorEnv(VectorEnv):
         self.observation_space = batch_space(t.observation_space, num_envs)
         self.action_space = batch_space(t.action_space, num_envs)
         self.kernel = step_kernel(t.params, t.dt, t.h_max, t.h_lash, t.base_scenario.form)
-        self._phase_end = np.array(whole_step_phase_ends(self.schedule, t.dt))
+        self.rules = Rules(
+            phase_end=tuple(whole_step_phase_ends(self.schedule, t.dt) or ()),
+            weights=self.weights,
+            form=t.base_scenario.form,
+            dt=t.dt,
+            t_end=self.schedule.total,
+            reward=t.reward,
+            gamma=t.gamma,
+            every=t.decision_every,
+        )
         if t.randomize and not (isinstance(scenario_pool, int) and scenario_pool >= 1):
             raise ValueError(f"invalid scenario_pool = {scenario_pool!r}: an int >= 1")
         self._pool = self._build_pool(scenario_pool if t.randomize else 1, pool_seed)
         n = num_envs
-        # one column per env (the kernel's layout); the _rows views index them env by env
+        # the kernel's buffers: one column per env; weights and the schedule's end fixed
         self._cols_in, self._cols_out = np.zeros((N_IN, n)), np.zeros((N_OUT, n))
-        self._rows_in = self._cols_in.T
-        self._rows_in[:, IN["w"]] = [getattr(self.weights, k) for k in WEIGHT_FIELDS]
-        self._rows_in[:, IN["t_end"]] = self.schedule.total
-        self._phase = np.zeros(n, np.int64)
+        self._cols_in[IN["w"]] = np.array([getattr(self.weights, k) for k in WEIGHT_FIELDS])[
+            :, None
+        ]
+        self._cols_in[IN["t_end"]] = self.schedule.total
+        self._batch = empty_batch(n)
         self._member = np.zeros(n, np.int64)  # pool member of each env's episode
-        self._obs = np.zeros((n, N_OBS))
         self._needs_reset = np.zeros(n, bool)
-        self._totals = np.zeros((n, 3))  # J, jerk, fuel of the episode
-        self._within = np.ones(n, bool)
-        self._reason = np.zeros(n, np.int64)
         self._box = control_box(self.params)
-        self._command = np.zeros((n, S.N_U))  # each env's last decision (the ramps' start)
-        self._phi = np.zeros(n)  # the shaped reward's potential at each env's state
-        self._advanced = np.zeros(n, bool)  # whether the last kernel step entered a new phase
 
     @property
     def decision_every(self) -> int:
@@ -126,6 +130,14 @@ class GearshiftVectorEnv(VectorEnv):
                 sims.append(draw_feasible(rng, t.randomize, t.base_scenario, self._sim))
             else:
                 sims.append(self._sim(t.base_scenario))
+        return self._pool_of(sims)
+
+    def pool_of(self, scenarios: list[Scenario]) -> dict[str, np.ndarray]:
+        """The pool arrays of given scenarios (each checked: a steady start and target)."""
+        return self._pool_of([self._sim(sc) for sc in scenarios])
+
+    def _pool_of(self, sims: list[Simulator]) -> dict[str, np.ndarray]:
+        t = self.template
         return {
             "scenario": np.array([scenario_numbers(s.scenario) for s in sims]),
             "z": np.array([s.state.z for s in sims]),
@@ -162,7 +174,7 @@ class GearshiftVectorEnv(VectorEnv):
         if options:
             raise ValueError(f"unknown reset options {sorted(options)}; none are known")
         self._reset(np.ones(self.num_envs, bool))
-        return self._obs.astype(np.float32), self._info()
+        return self._batch.obs.astype(np.float32), self._info()
 
     def step(
         self, actions: Any
@@ -175,11 +187,16 @@ class GearshiftVectorEnv(VectorEnv):
             raise ValueError("actions must be finite")
         resetting = self._needs_reset.copy()
         active = ~resetting
-        reward, terminated, step_info = self._decide(a, active)
-        if self.template.reward == "shaped":
-            phi = self._potential(terminated)
-            reward = np.where(active, reward + shaping(self._phi, phi, self.template.gamma), reward)
-            np.copyto(self._phi, phi, where=active)
+        self._batch, done = decide(
+            self._batch, a, active, self.rules, self._kernel, ARRAYS, self._observe
+        )
+        reward, terminated = done.reward, done.done
+        step_info = {
+            "jerk": done.jerk,
+            "fuel": done.fuel,
+            "cost": done.violation,
+            "limited": done.limited.T > 0,
+        }
         truncated = np.zeros(self.num_envs, bool)  # the fixed schedule always ends the shift
         if self.autoreset_mode == AutoresetMode.NEXT_STEP:
             self._reset(resetting)
@@ -189,7 +206,7 @@ class GearshiftVectorEnv(VectorEnv):
             # reset at once; the episode's last observation and info go into final_*
             final_obs = np.full(self.num_envs, None, dtype=object)
             for i in np.flatnonzero(terminated):
-                final_obs[i] = self._obs[i].astype(np.float32)
+                final_obs[i] = self._batch.obs[i].astype(np.float32)
             self._reset(terminated)
             quiet = {k: np.where(_rows(terminated, v), 0 * v, v) for k, v in step_info.items()}
             info = {
@@ -199,103 +216,38 @@ class GearshiftVectorEnv(VectorEnv):
                 "final_info": info,
                 "_final_info": terminated,
             }
-        return self._obs.astype(np.float32), reward, terminated, truncated, info
+        return self._batch.obs.astype(np.float32), reward, terminated, truncated, info
 
-    # -- the rules of a step, over arrays ------------------------------------------------
-    def _decide(
-        self, actions: np.ndarray, active: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
-        """One decision of the active envs: ``decision_every`` kernel steps of the ramped
-        commands (``gearshift_env.decisions``); an env whose shift ends within it steps no
-        further. The rewards, jerk and fuel summed; the last step's violation and flags."""
-        every, rows = self.template.decision_every, self._rows_in
-        if every == 1:
-            rows[:, IN["action"]] = actions
-            self.kernel.step_batch(np.where(active, self._phase, -1), self._cols_in, self._cols_out)
-            return self._advance(active)
-        going, ended = active.copy(), np.zeros(self.num_envs, bool)
-        reward = np.zeros(self.num_envs)
-        sums = {"jerk": np.zeros(self.num_envs), "fuel": np.zeros(self.num_envs)}
-        for command in decision_commands(self._command, actions, every):
-            rows[:, IN["action"]] = command
-            self.kernel.step_batch(np.where(going, self._phase, -1), self._cols_in, self._cols_out)
-            r, done, step_info = self._advance(going)
-            reward += np.where(going, r, 0.0)
-            for k in sums:
-                sums[k] += np.where(going, step_info[k], 0.0)
-            ended |= done & going
-            going &= ~done
-        np.copyto(self._command, np.clip(actions, -1.0, 1.0), where=active[:, None])
-        return reward, ended, {**step_info, **sums}
+    # -- one env step of the kernel, and observations computed in Python -------------------
+    def _kernel(
+        self, b: Batch, command: np.ndarray, going: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The compiled step of the envs ``going`` (``batch.Kernel``)."""
+        cin = self._cols_in
+        cin[IN["z"]] = b.z
+        cin[IN["u"]] = b.u
+        cin[IN["action"]] = command.T
+        cin[IN["t"].start] = b.t
+        cin[IN["t_phase"].start] = b.t_phase
+        self.kernel.step_batch(np.where(going, b.phase, -1), cin, self._cols_out)
+        return self._cols_out, observation_rows(self._cols_out)
 
-    def _advance(self, active: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
-        """Book the kernel's step of the active envs by ``episode.compiled_step``'s rules (the
-        single env's), on the kernel's column layout (one contiguous row of n envs per
-        quantity). Returns the rewards, the terminations and the step's jerk, fuel, path
-        violation and limiter flags."""
-        cin, out = self._cols_in, self._cols_out
-        t_before = cin[IN["t"].start].copy()
-        o = compiled_step(
-            out,
-            cin[IN["t"].start],
-            cin[IN["t_phase"].start],
-            self._phase,
-            self._phase_end,
-            self.weights,
-            self.template.base_scenario.form,
-            self.dt,
-            ARRAYS,
-            active,
-        )
-        self._within &= o.within
-        np.copyto(self._reason, o.reason, where=o.failed)
-        np.copyto(cin[IN["z"]], o.z, where=o.finite)
-        np.copyto(cin[IN["u"]], out[OUT["u"]], where=active)
-        cin[IN["t"].start] = o.t
-        cin[IN["t_phase"].start] = o.t_phase
-        self._phase[:] = o.phase
-        both = observation_rows(out)
-        entered = o.advance.any()
-        obs = np.where(o.advance[:, None], both[:, 1], both[:, 0]) if entered else both[:, 0]
-        np.copyto(self._obs, obs, where=o.finite[:, None])
-        for i in np.flatnonzero(active & ~o.finite):  # the old state, the new controls
-            self._obs[i] = self._observe(int(i))
-        np.copyto(self._advanced, o.advance, where=active)
-        reward = -o.cost
-        if self.template.reward != "cost":  # ranked, or ranked and shaped (in step)
-            left = (self.schedule.total - t_before) / self.schedule.total
-            reward = ranked_reward(self._totals[:, 0], o.cost, o.failed, left, self.weights.failure)
-        self._totals += np.stack([o.cost, o.jerk, o.fuel], axis=1)
-        step_info = {
-            "jerk": o.jerk,
-            "fuel": o.fuel,
-            "cost": o.violation,
-            "limited": active[:, None] & (out[OUT["limited"]].T > 0),
-        }
-        return reward, o.failed | o.success, step_info
-
-    def _potential(self, ended: np.ndarray) -> np.ndarray:
-        """Phi of the shaped reward at each env's state (``reward.potential``): the residuals
-        of the kernel's last step, of the phase entered where it entered one."""
-        out = self._cols_out
-        rows = np.where(self._advanced, out[OUT["residuals_next"]], out[OUT["residuals"]])
-        t = self.template
-        pending = pending_penalty(rows, self._phase, self.weights, t.base_scenario.form)
-        return np.asarray(potential(self._totals[:, 0], pending, ended, self.weights.failure))
-
-    def _observe(self, i: int) -> list[float]:
-        """Env ``i``'s observation computed in Python (the rare states the kernel did not see)."""
-        row = self._rows_in[i]
-        return observation(
-            row[IN["z"]].tolist(),
-            row[IN["u"]].tolist(),
-            int(self._phase[i]),
-            float(row[IN["t_phase"].start]),
-            self.schedule.total - float(row[IN["t"].start]),
-            scenario_of(row[IN["scenario"]].tolist(), self.template.base_scenario.form),
-            self.params,
-            FLOAT,
-        )
+    def _observe(self, b: Batch, which: np.ndarray) -> np.ndarray:
+        """The observations of the envs ``which`` computed in Python (the rare states the
+        kernel did not see: its step was not finite); the others as they are."""
+        obs = b.obs.copy()
+        for i in np.flatnonzero(which):
+            obs[i] = observation(
+                b.z[:, i].tolist(),
+                b.u[:, i].tolist(),
+                int(b.phase[i]),
+                float(b.t_phase[i]),
+                self.schedule.total - float(b.t[i]),
+                scenario_of(b.scenario[:, i].tolist(), self.template.base_scenario.form),
+                self.params,
+                FLOAT,
+            )
+        return obs
 
     def _reset(self, mask: np.ndarray) -> None:
         """Start new episodes in the envs of ``mask`` (scenarios drawn from the pool)."""
@@ -305,38 +257,34 @@ class GearshiftVectorEnv(VectorEnv):
         size = len(self._pool["z"])
         member = self.np_random.integers(size, size=k) if size > 1 else np.zeros(k, np.int64)
         self._member[mask] = member
-        rows = self._rows_in
-        rows[mask, :N_DYNAMIC] = 0.0
-        rows[mask, IN["z"]] = self._pool["z"][member]
-        rows[mask, IN["u"]] = self._pool["u"][member]
-        rows[mask, IN["scenario"]] = self._pool["scenario"][member]
-        self._phase[mask] = 0
-        self._command[mask] = start_action(self._pool["u"][member], self._box)
-        self._obs[mask] = self._pool["obs"][member]
-        self._totals[mask] = 0.0
+        b, pool = self._batch, self._pool
+        b.z[:, mask] = pool["z"][member].T
+        b.u[:, mask] = pool["u"][member].T
+        b.scenario[:, mask] = pool["scenario"][member].T
+        self._cols_in[IN["scenario"]] = b.scenario
+        for field in (b.t, b.t_phase, b.phase, b.cost, b.jerk, b.fuel, b.reason, b.phi):
+            field[mask] = 0
+        b.within[mask], b.advanced[mask], b.done[mask] = True, False, False
+        b.obs[mask] = pool["obs"][member]
+        b.command[mask] = start_action(pool["u"][member], self._box)
         if self.template.reward == "shaped":
-            pending = self._pool["pending"][member]
-            self._phi[mask] = potential(0.0, pending, False, self.weights.failure)
-        self._within[mask] = True
-        self._reason[mask] = 0
+            b.phi[mask] = potential(0.0, pool["pending"][member], False, self.weights.failure)
         self._needs_reset[mask] = False
 
     def _info(
         self, step: dict[str, np.ndarray] | None = None, done: np.ndarray | None = None
     ) -> dict[str, Any]:
         """The single env's info keys as arrays (with ``_key`` masks); ``shift`` at an end."""
-        n, rows = self.num_envs, self._rows_in
+        n, b = self.num_envs, self._batch
         if step is None:
             step = {k: np.zeros(n) for k in ("jerk", "fuel", "cost")}
             step["limited"] = np.zeros((n, S.N_U), bool)
         info: dict[str, Any] = {
-            "phase": _LABELS[self._phase],
-            "time": rows[:, IN["t"].start].copy(),
-            "time_in_phase": rows[:, IN["t_phase"].start].copy(),
-            "state": {k: rows[:, i].copy() for i, k in enumerate(S.STATE_NAMES)},
-            "controls": {
-                k: rows[:, IN["u"].start + i].copy() for i, k in enumerate(S.CONTROL_NAMES)
-            },
+            "phase": _LABELS[b.phase],
+            "time": b.t.copy(),
+            "time_in_phase": b.t_phase.copy(),
+            "state": {k: b.z[i].copy() for i, k in enumerate(S.STATE_NAMES)},
+            "controls": {k: b.u[i].copy() for i, k in enumerate(S.CONTROL_NAMES)},
             "jerk": step["jerk"],
             "fuel": step["fuel"],
             "cost": step["cost"],
@@ -347,19 +295,19 @@ class GearshiftVectorEnv(VectorEnv):
             info[key].update({f"_{k}": every for k in list(info[key])})
         info.update({f"_{k}": every for k in list(info)})
         if done is not None and done.any():
-            success = done & (self._reason == 0)
-            reason = np.array([REASONS[r] for r in self._reason], dtype=object)
+            success = done & (b.reason == 0)
+            reason = np.array([REASONS[r] for r in b.reason], dtype=object)
             reason[success] = np.where(
-                self._within[success], completion(True, True), completion(True, False)
+                b.within[success], completion(True, True), completion(True, False)
             )
             info["shift"] = {
                 "success": success,
-                "within_tolerance": success & self._within,
+                "within_tolerance": success & b.within,
                 "reason": reason,
-                "duration": rows[:, IN["t"].start].copy(),
-                "jerk": self._totals[:, 1].copy(),
-                "fuel": self._totals[:, 2].copy(),
-                "J": self._totals[:, 0].copy(),
+                "duration": b.t.copy(),
+                "jerk": b.jerk.copy(),
+                "fuel": b.fuel.copy(),
+                "J": b.cost.copy(),
             }
             info["shift"].update({f"_{k}": done for k in list(info["shift"])})
             info["_shift"] = done
@@ -383,3 +331,25 @@ def training_pool(n: int, pool_seed: int = 0) -> list[Scenario]:
 def _rows(mask: np.ndarray, like: np.ndarray) -> np.ndarray:
     """``mask`` over envs, shaped to broadcast against ``like`` (N, ...)."""
     return mask.reshape(mask.shape + (1,) * (like.ndim - 1))
+
+
+def empty_batch(n: int) -> Batch:
+    """A ``Batch`` of n envs of NumPy arrays, every one before its first reset."""
+    return Batch(
+        z=np.zeros((S.N_Z, n)),
+        u=np.zeros((S.N_U, n)),
+        t=np.zeros(n),
+        t_phase=np.zeros(n),
+        phase=np.zeros(n, np.int64),
+        scenario=np.zeros((len(NUMERIC_FIELDS), n)),
+        cost=np.zeros(n),
+        jerk=np.zeros(n),
+        fuel=np.zeros(n),
+        within=np.ones(n, bool),
+        reason=np.zeros(n, np.int64),
+        obs=np.zeros((n, N_OBS)),
+        advanced=np.zeros(n, bool),
+        command=np.zeros((n, S.N_U)),
+        phi=np.zeros(n),
+        done=np.zeros(n, bool),
+    )

@@ -3,7 +3,7 @@
 # --conf-file agents/hyperparams/ppo.yml). The learner sees the env's own "ranked" reward
 # (failing never pays) and decides every 10 env steps, 40 decisions a shift (agents.zoo.EnvOptions,
 # docs/agents.md: the ablation of reward and decision rate). Rollouts of 16 envs x 256 decisions,
-# large batches, gamma close to 1. agents.curves.ShiftCurve writes learning_curve.csv.
+# large batches, gamma close to 1. agents.shift_curve.ShiftCurve writes learning_curve.csv.
 GearshiftRandom-v0: &gearshift
   n_envs: 16
   n_timesteps: !!float 4e6
@@ -13,7 +13,7 @@ GearshiftRandom-v0: &gearshift
     - agents.zoo.EnvOptions:
         decision_every: 10
   callback:
-    - agents.curves.ShiftCurve
+    - agents.shift_curve.ShiftCurve
   n_steps: 256
   batch_size: 512
   n_epochs: 10

@@ -2,7 +2,7 @@
 # file (python -m rl_zoo3.train --algo sac --env GearshiftRandom-v0 --gym-packages gearshift_env
 # --conf-file agents/hyperparams/sac.yml). SB3's defaults with gamma close to 1 and a larger
 # buffer warm-up; the learner sees the env's own "ranked" reward and decides every 10 env steps,
-# as PPO (agents.zoo.EnvOptions). agents.curves.ShiftCurve writes learning_curve.csv.
+# as PPO (agents.zoo.EnvOptions). agents.shift_curve.ShiftCurve writes learning_curve.csv.
 GearshiftRandom-v0: &gearshift
   n_envs: 4
   n_timesteps: !!float 1e6
@@ -12,7 +12,7 @@ GearshiftRandom-v0: &gearshift
     - agents.zoo.EnvOptions:
         decision_every: 10
   callback:
-    - agents.curves.ShiftCurve:
+    - agents.shift_curve.ShiftCurve:
         every: 20000
   buffer_size: 1000000
   batch_size: 256

@@ -161,6 +161,7 @@ _META = (
     "rekeyed_from",
     "certificate",
     "closure",
+    "found_by",  # an optimum offered to the J* store: what found it (baselines.jstar)
 )
 
 

@@ -75,6 +75,19 @@ def register(command: Any) -> None:
     )
     p.add_argument("--address", default=None, help="Ray cluster for --seeds: auto or HOST:PORT")
     p.add_argument("--out", default=None, help="run folder (default runs/ALGO-seedS)")
+    jax = p.add_argument_group("--backend jax: PPO or SAC on the JAX twin (the [jax] extra)")
+    jax.add_argument(
+        "--backend", choices=("sb3", "jax"), default="sb3", help="the learners' framework"
+    )
+    jax.add_argument("--minutes", type=float, default=None, help="training budget (default 110)")
+    jax.add_argument("--env-steps", type=float, default=None, help="env-step budget")
+    jax.add_argument(
+        "--step",
+        choices=("auto", "compiled", "twin"),
+        default="auto",
+        help="the env step the learner drives: the compiled C step inside the jitted program "
+        "or the twin's JAX step (auto: compiled on a CPU)",
+    )
     p.set_defaults(func=train)
     p = command("select", "make the best checkpoint on the pool's points a residual run's model")
     p.add_argument("run", help="a run folder of gearshift train --residual pool")
@@ -96,6 +109,11 @@ def register(command: Any) -> None:
 
 def train(args: argparse.Namespace) -> int:
     """Train PPO or SAC (resumes the run in --out if it has checkpoints)."""
+    if args.backend == "jax":
+        return _train_jax(args)
+    for flag in ("minutes", "env_steps"):
+        if getattr(args, flag) is not None:
+            raise ValueError(f"--{flag.replace('_', '-')} is --backend jax's (SB3: --timesteps)")
     from agents.train import train
 
     config = TrainConfig(**values(args, TRAIN))
@@ -106,6 +124,72 @@ def train(args: argparse.Namespace) -> int:
         path = train(config, out, command=command)
         return _report_run(Path(out), path)
     return _train_seeds(args, config, command)
+
+
+# the fixed-schedule ids the JAX twin poses, as gym.make keywords of Gearshift-v0
+_JAX_ENVS: dict[str, dict[str, Any]] = {
+    "Gearshift-v0": {},
+    "GearshiftRandom-v0": {"randomize": True},
+    "GearshiftDown-v0": {"family": "downshift"},
+    "GearshiftCoasting-v0": {"family": "coasting-upshift"},
+}
+_SB3_ONLY = (
+    "timesteps",
+    "num_envs",
+    "checkpoint_every",
+    "reward_transform",
+    "bc_dataset",
+    "residual",
+    "residual_gains",
+    "residual_pool",
+    "critic_warmup",
+)
+
+
+def _train_jax(args: argparse.Namespace) -> int:
+    """``--backend jax``: PPO or SAC on the JAX twin (``agents.jaxrl``)."""
+    try:
+        import jax  # noqa: F401
+        import optax  # noqa: F401
+    except ImportError:
+        print(
+            'gearshift: error: --backend jax needs the [jax] extra: pip install -e ".[jax]"',
+            file=sys.stderr,
+        )
+        return 2
+    from agents.jaxrl.train import JaxRun
+    from agents.jaxrl.train import train as train_jax
+
+    given = {k: v for k, v in values(args, TRAIN).items() if k in _SB3_ONLY}
+    defaults = {k: v for k, v in dataclasses.asdict(TrainConfig()).items() if k in _SB3_ONLY}
+    changed = sorted(k for k, v in given.items() if v != defaults.get(k))
+    if changed:
+        raise ValueError(f"--backend jax does not take {', '.join(changed)} (SB3's options)")
+    if args.env_id not in _JAX_ENVS:
+        raise ValueError(f"--backend jax trains on {sorted(_JAX_ENVS)} (the fixed schedule)")
+    env_kwargs = {**_JAX_ENVS[args.env_id], **(args.env_kwargs or {})}
+    minutes = args.minutes if args.minutes is not None or args.env_steps else 110.0
+    run = JaxRun(
+        algo=args.algo,
+        seed=args.seed,
+        env_kwargs=env_kwargs,
+        hyperparameters=args.hyperparameters or {},
+        env_steps=args.env_steps,
+        keep_checkpoints=args.keep_checkpoints,
+        step=args.step,
+        minutes=minutes,
+    )
+    if args.seeds is not None:
+        raise ValueError("--backend jax runs one seed a process (two side by side on two cores)")
+    out = Path(args.out or f"runs/jax-{run.algo}-seed{run.seed}")
+    writable(out, folder=True)
+    train_jax(run, out, command=["gearshift", *sys.argv[1:]], log=stderr)
+    card = json.loads((out / "run_card.json").read_text())
+    print(
+        f"{card['status']}: {card.get('env_steps_done', 0) / 1e6:.1f} M env steps, "
+        f"{card['wall_time_s'] / 60:.1f} min; {out}"
+    )
+    return 0 if card["status"] == "finished" else 130
 
 
 def select(args: argparse.Namespace) -> int:

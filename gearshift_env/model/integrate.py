@@ -100,9 +100,14 @@ def rk4_substep(
     return z1, f1, jerk_residuals(k1[S.W_TR], a_mid, f1[S.W_TR], h, ops)
 
 
-def substep_controls(ops: Any, u_a: Any, u_b: Any, n: int, j: int) -> tuple[Any, Any]:
-    """The first-order-hold controls at the midpoint and the end of substep j of n."""
-    u_end = _lerp(ops, u_a, u_b, (j + 1) / n) if j + 1 < n else u_b
+def substep_controls(ops: Any, u_a: Any, u_b: Any, n: int, j: Any) -> tuple[Any, Any]:
+    """The first-order-hold controls at the midpoint and the end of substep j of n (j an int,
+    or a traced loop index of ``ops.loop``); the last substep ends exactly at ``u_b``."""
+    if isinstance(j, int):
+        u_end = _lerp(ops, u_a, u_b, (j + 1) / n) if j + 1 < n else u_b
+    else:
+        inner, early = j + 1 < n, _lerp(ops, u_a, u_b, (j + 1) / n)
+        u_end = ops.stack([ops.if_else(inner, early[i], u_b[i]) for i in range(_size(u_a))])
     return _lerp(ops, u_a, u_b, (j + 0.5) / n), u_end
 
 
@@ -120,12 +125,14 @@ def rk4_chain(
     return (z_end, jerk). ``rk4_interval`` with the substep given as a callable (the OCP passes
     one compiled function for all substeps); ``step`` returns the substep's jerk residuals."""
     h = duration / n
-    jerk = 0.0
-    k1 = slope(z, u_a)
-    for j in range(n):
+
+    def substep(j: Any, carry: tuple[Any, Any, Any]) -> tuple[Any, Any, Any]:
+        z, k1, jerk = carry
         u_mid, u_end = substep_controls(ops, u_a, u_b, n, j)
         z, k1, residuals = step(z, k1, u_mid, u_end, h)
-        jerk = jerk + squared(residuals)
+        return z, k1, jerk + squared(residuals)
+
+    z, _, jerk = ops.loop(n, substep, (z, slope(z, u_a), 0.0))
     return z, jerk
 
 

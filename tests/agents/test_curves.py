@@ -8,7 +8,8 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
-from agents.curves import CURVE, ShiftCurve, plot_curves, read_curve
+from agents.curves import CURVE, plot_curves, read_curve
+from agents.shift_curve import ShiftCurve
 from agents.vec_env import GearshiftSb3VecEnv
 
 

@@ -5,10 +5,8 @@ from __future__ import annotations
 
 import csv
 import dataclasses
-import json
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from baselines import reproduce as R
@@ -51,8 +49,7 @@ def test_a_lower_optimum_moves_jstar_and_a_higher_one_does_not(optima, tmp_path)
     assert offer.moved and offer.served == pytest.approx(lower.objective, rel=1e-15)
     served = jstar(None, folder, solve=False)
     assert served.objective == lower.objective
-    with np.load(served.meta["cached"]) as data:  # the provenance, as the file stores it
-        found = json.loads(str(data["meta"]))["found_by"]
+    found = served.meta["found_by"]  # the provenance, kept in the file
     assert found["by"] == "a test" and found["replaced"] == previous.objective
     assert abs(found["replay"]["relative"]) <= 1e-6
     assert served.meta["certificate"]["best_start"] == "a test"

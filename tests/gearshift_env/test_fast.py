@@ -200,11 +200,12 @@ def test_vector_env_seeding_spaces_and_bad_input():
     np.testing.assert_array_equal(a, b)
     assert not np.array_equal(a, c)
     assert a.dtype == np.float32 and vec.observation_space.contains(a)
-    before = vec.unwrapped._rows_in.copy()
+    before = [x.copy() for x in vec.unwrapped._batch]
     for bad in (np.full((8, 3), np.nan), np.zeros((7, 3)), np.zeros(3)):
         with pytest.raises(ValueError):
             vec.step(bad)
-    np.testing.assert_array_equal(vec.unwrapped._rows_in, before)  # nothing was stepped
+    for x, y in zip(vec.unwrapped._batch, before, strict=True):  # nothing was stepped
+        np.testing.assert_array_equal(x, y)
     _, rewards, term, trunc, info = vec.step(np.zeros((8, 3), np.float32))
     assert rewards.shape == term.shape == trunc.shape == (8,)
     assert all(info[f"_{k}"].all() for k in ("phase", "time", "jerk", "state"))
