@@ -39,6 +39,7 @@ nav:
   - "J*: multistart": jstar.md
   - "Results: the paper reproduced": results.md
   - Agents and the protocol: agents.md
+  - The JAX twin: twin.md
   - "The OCP as teacher": teacher.md
   - Speed: benchmarks.md
   - Sweeps on Ray: sweeps.md

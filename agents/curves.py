@@ -26,6 +26,7 @@ COLUMNS = (
     "J_median",
     "J_median_completed",
     "J_median_deterministic",  # the deterministic policy's shifts (the JAX learners'; else nan)
+    "success_rate_deterministic",
 )
 
 

@@ -5,8 +5,7 @@
   compiled C step), ``n_steps`` one shift;
 * ``jax-compiled``: the project's jitted PPO (``agents.jaxrl.ppo``) stepping the compiled C
   step from inside its program (``twin.compiled``: a host callback per env step);
-* ``jax-twin``: the same PPO on the JAX twin (``twin.core``), on one device and, in a fresh
-  process, on two (``--xla_force_host_platform_device_count=2``, the envs split between them);
+* ``jax-twin``: the same PPO on the JAX twin (``twin.core``);
 * ``rejax``: rejax's PPO (a maintained jitted learner) on the twin's gymnax interface
   (``twin.gymnax``, ``vmap``ped: every phase evaluated for every env), where rejax is installed.
 
@@ -19,14 +18,9 @@ Each row: the first iteration's time (compilation) and the env steps simulated p
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import subprocess
-import sys
 import time
 from typing import Any
-
-import numpy as np
 
 from gearshift_env.infra.files import write_json
 from gearshift_env.infra.machine import cpu_model
@@ -34,7 +28,7 @@ from gearshift_env.infra.machine import cpu_model
 ENV = {"randomize": True}
 
 
-def _jax_row(name: str, args: argparse.Namespace, devices: int = 1) -> dict[str, Any]:
+def _jax_row(name: str, args: argparse.Namespace) -> dict[str, Any]:
     import jax
 
     from agents.jaxrl import ppo
@@ -48,26 +42,8 @@ def _jax_row(name: str, args: argparse.Namespace, devices: int = 1) -> dict[str,
         minibatches=args.minibatches,
     )
     step = compiled.step if name == "jax-compiled" else core.step
-    shard = None
-    if devices > 1:
-        from jax.sharding import Mesh, NamedSharding, PartitionSpec
-
-        mesh = Mesh(np.array(jax.devices()[:devices]), ("envs",))
-
-        def shard(b: Any) -> Any:
-            def spec(x: Any) -> Any:
-                if x.ndim == 2 and x.shape[1] == args.envs:
-                    axes = PartitionSpec(None, "envs")
-                elif x.ndim >= 1 and x.shape[0] == args.envs:
-                    axes = PartitionSpec("envs")
-                else:
-                    axes = PartitionSpec()
-                return jax.lax.with_sharding_constraint(x, NamedSharding(mesh, axes))
-
-            return jax.tree.map(spec, b)
-
-    state = ppo.init(cfg, jax.random.key(0), int(env.obs0.shape[1]))
-    run = jax.jit(lambda s: ppo.iteration(cfg, s, env, step, shard))
+    state = ppo.init(cfg, jax.random.key(0), env)
+    run = jax.jit(lambda s: ppo.iteration(cfg, s, env, step))
     t0 = time.perf_counter()
     state, metrics = run(state)
     jax.block_until_ready(metrics)
@@ -79,13 +55,13 @@ def _jax_row(name: str, args: argparse.Namespace, devices: int = 1) -> dict[str,
     seconds = time.perf_counter() - t0
     steps = float(state.env_steps) - before
     return {
-        "learner": name if devices == 1 else f"{name}-{devices}-devices",
+        "learner": name,
         "compile_s": compile_s,
         "env_steps": steps,
         "seconds": seconds,
         "env_steps_per_s": steps / seconds,
         "success": float(metrics["success"]),
-        "devices": devices,
+        "devices": 1,
     }
 
 
@@ -171,17 +147,6 @@ def _rejax_row(args: argparse.Namespace) -> dict[str, Any] | None:
     }
 
 
-def _in_fresh_process(args: argparse.Namespace, devices: int) -> dict[str, Any]:
-    """The twin's row on ``devices`` CPU devices (the flag must precede JAX's start)."""
-    env = {**os.environ, "XLA_FLAGS": f"--xla_force_host_platform_device_count={devices}"}
-    cmd = [sys.executable, __file__, "--row", "jax-twin", "--devices", str(devices)]
-    cmd += ["--envs", str(args.envs), "--every", str(args.every), "--epochs", str(args.epochs)]
-    cmd += ["--minibatches", str(args.minibatches), "--iterations", str(args.iterations)]
-    cmd += ["--hidden", ",".join(map(str, args.hidden))]
-    out = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True).stdout
-    return json.loads(out.strip().splitlines()[-1])
-
-
 def _widths(text: str) -> tuple[int, ...]:
     return tuple(int(x) for x in text.split(","))
 
@@ -197,18 +162,12 @@ def main() -> None:
     ap.add_argument("--minibatches", type=int, default=4)
     ap.add_argument("--iterations", type=int, default=3)
     ap.add_argument("--out", default=None)
-    ap.add_argument("--row", default=None, help=argparse.SUPPRESS)
-    ap.add_argument("--devices", type=int, default=1, help=argparse.SUPPRESS)
     args = ap.parse_args()
-    if args.row:  # one row in this process (the multi-device twin)
-        print(json.dumps(_jax_row(args.row, args, args.devices)))
-        return
     rows = []
     for make in (
         lambda: _sb3_row(args),
         lambda: _jax_row("jax-compiled", args),
         lambda: _jax_row("jax-twin", args),
-        lambda: _in_fresh_process(args, 2),
         lambda: _rejax_row(args),
     ):
         row = make()
@@ -225,7 +184,7 @@ def main() -> None:
     report = {
         "cpu": cpu_model(),
         "cores": os.cpu_count(),
-        "config": {k: v for k, v in vars(args).items() if k not in ("out", "row", "devices")},
+        "config": {k: v for k, v in vars(args).items() if k != "out"},
         "rows": rows,
     }
     print(f"on {report['cpu']} ({report['cores']} cores):")

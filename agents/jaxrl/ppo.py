@@ -30,7 +30,7 @@ import optax
 
 from gearshift_env.twin import core
 
-from .common import ObsStats, apply, deterministic_shifts, horizon, normalize, scale, stats_init
+from .common import ObsStats, apply, deterministic_shifts, normalize, scale, stats_init
 from .common import update as update_stats
 from .networks import Mlp
 
@@ -49,6 +49,7 @@ class PpoConfig:
     """PPO's settings (the searched space: ``agents.jaxrl.search``)."""
 
     num_envs: int = 1024
+    num_steps: int = 40  # decisions a rollout (a shift of 400 env steps at decision_every 10)
     hidden: tuple[int, ...] = (64, 64)
     learning_rate: float = 3e-4
     epochs: int = 4
@@ -63,7 +64,7 @@ class PpoConfig:
     eval_envs: int = 64  # shifts of the deterministic policy after each iteration
 
     def __post_init__(self) -> None:
-        for name in ("num_envs", "epochs", "minibatches", "eval_envs"):
+        for name in ("num_envs", "num_steps", "epochs", "minibatches", "eval_envs"):
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
                 raise ValueError(f"invalid {name} = {value!r}: an int >= 1")
@@ -91,14 +92,15 @@ class PpoState(NamedTuple):
     params: Any  # {"actor": ..., "critic": ..., "log_std": (3,)}
     opt_state: Any
     obs: ObsStats
+    envs: Any  # the envs' batch (twin.core.Batch), shifts running across iterations
     key: jax.Array
     iteration: jax.Array  # iterations done
     env_steps: jax.Array  # env steps simulated (float64: counts beyond 2^31)
 
 
 def env_steps_per_iteration(cfg: PpoConfig, env: core.EnvParams) -> float:
-    """Env steps an iteration simulates at most (a shift per env, and the evaluation's)."""
-    return float((cfg.num_envs + cfg.eval_envs) * round(env.rules.t_end / env.rules.dt))
+    """Env steps an iteration's rollout simulates at most."""
+    return float(cfg.num_envs * cfg.num_steps * env.rules.every)
 
 
 def policy(cfg: PpoConfig, state: PpoState, env: dict[str, Any], meta: dict[str, Any]) -> Any:
@@ -118,10 +120,11 @@ def optimizer(cfg: PpoConfig) -> optax.GradientTransformation:
     return optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.adam(cfg.learning_rate))
 
 
-def init(cfg: PpoConfig, key: jax.Array, obs_dim: int) -> PpoState:
-    """Fresh networks, optimiser and observation statistics."""
+def init(cfg: PpoConfig, key: jax.Array, env: core.EnvParams) -> PpoState:
+    """Fresh networks, optimiser, observation statistics and envs."""
     actor, critic = _nets(cfg)
-    k_actor, k_critic, key = jax.random.split(key, 3)
+    k_actor, k_critic, k_envs, key = jax.random.split(key, 4)
+    obs_dim = int(env.obs0.shape[1])
     x = jnp.zeros((1, obs_dim), jnp.float32)
     params = {
         "actor": actor.init(k_actor, x)["params"],
@@ -130,7 +133,10 @@ def init(cfg: PpoConfig, key: jax.Array, obs_dim: int) -> PpoState:
     }
     opt_state = optimizer(cfg).init(params)
     zero = jnp.zeros((), jnp.int64)
-    return PpoState(params, opt_state, stats_init(obs_dim), key, zero, jnp.zeros((), jnp.float64))
+    envs = core.reset(k_envs, env, cfg.num_envs)
+    return PpoState(
+        params, opt_state, stats_init(obs_dim), envs, key, zero, jnp.zeros((), jnp.float64)
+    )
 
 
 class _Traj(NamedTuple):
@@ -139,8 +145,10 @@ class _Traj(NamedTuple):
     logp: jax.Array
     value: jax.Array
     reward: jax.Array
-    done: jax.Array
-    valid: jax.Array
+    done: jax.Array  # the shift ended at this decision (its env starts a new one)
+    cost: jax.Array  # J of the shift that ended (else 0)
+    success: jax.Array  # it completed
+    steps: jax.Array  # env steps the decision ran
 
 
 def _logp(mean: jax.Array, log_std: jax.Array, action: jax.Array) -> jax.Array:
@@ -154,37 +162,41 @@ def _rollout(
     stats: ObsStats,
     env: core.EnvParams,
     step: Any,
-    shard: Any,
+    start: Any,
     key: jax.Array,
-) -> tuple[Any, _Traj]:
-    """A shift in each of ``num_envs`` envs under the stochastic policy."""
+) -> tuple[Any, _Traj, jax.Array]:
+    """``num_steps`` decisions of every env under the stochastic policy; an env whose shift
+    ends starts a new one at once (a pool member drawn). Returns the envs, the transitions and
+    the value of the last observations (the bootstrap of the shifts still running)."""
     actor, critic = _nets(cfg)
-    k_reset, k_roll = jax.random.split(key)
 
     def act(b: Any, k: jax.Array) -> tuple[Any, _Traj]:
+        k_act, k_reset = jax.random.split(k)
         obs = b.obs.astype(jnp.float32)
         x = normalize(stats, obs)
         mean = apply(actor, params["actor"], x)
         value = apply(critic, params["critic"], x)[:, 0]
-        noise = jax.random.normal(k, mean.shape, mean.dtype)
+        noise = jax.random.normal(k_act, mean.shape, mean.dtype)
         action = mean + jnp.exp(params["log_std"]) * noise
-        valid = ~b.done
-        b2, s = step(b, action.astype(jnp.float64), env, valid)
+        b2, s = step(b, action.astype(jnp.float64), env, jnp.ones_like(b.done))
+        done = b2.done
+        shift = core.summary(b2)
         logp = _logp(mean, params["log_std"], action)
         reward = s.reward.astype(jnp.float32)
-        return b2, _Traj(obs, action, logp, value, reward, b2.done, valid)
+        cost, success = jnp.where(done, b2.cost, 0.0), done & shift["success"]
+        steps = jnp.round((b2.t - b.t) / env.rules.dt)
+        tr = _Traj(obs, action, logp, value, reward, done, cost, success, steps)
+        return core.reset_where(k_reset, b2, done, env), tr
 
-    start = core.reset(k_reset, env, cfg.num_envs)
-    if shard is not None:
-        start = shard(start)
-    return jax.lax.scan(act, start, jax.random.split(k_roll, horizon(env)))
+    end, traj = jax.lax.scan(act, start, jax.random.split(key, cfg.num_steps))
+    last = apply(critic, params["critic"], normalize(stats, end.obs.astype(jnp.float32)))[:, 0]
+    return end, traj, last
 
 
-def _advantages(cfg: PpoConfig, traj: _Traj) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """GAE over the decisions (the last decision ends every shift: no bootstrap), normalised
-    over the valid transitions; the value targets; the valid transitions' mask."""
-    n = traj.value.shape[1]
-    next_value = jnp.concatenate([traj.value[1:], jnp.zeros((1, n))], axis=0)
+def _advantages(cfg: PpoConfig, traj: _Traj, last: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """GAE over the decisions, bootstrapped from ``last`` where a shift runs on, normalised;
+    the value targets."""
+    next_value = jnp.concatenate([traj.value[1:], last[None]], axis=0)
     live = 1.0 - traj.done.astype(jnp.float32)
     delta = traj.reward + cfg.gamma * next_value * live - traj.value
 
@@ -193,13 +205,9 @@ def _advantages(cfg: PpoConfig, traj: _Traj) -> tuple[jax.Array, jax.Array, jax.
         adv = d + cfg.gamma * cfg.gae_lambda * alive * carry
         return adv, adv
 
-    _, adv = jax.lax.scan(gae, jnp.zeros(n), (delta, live), reverse=True)
+    _, adv = jax.lax.scan(gae, jnp.zeros_like(last), (delta, live), reverse=True)
     target = adv + traj.value
-    mask = traj.valid.astype(jnp.float32)
-    count = jnp.maximum(mask.sum(), 1.0)
-    mean_adv = (adv * mask).sum() / count
-    std_adv = jnp.sqrt((((adv - mean_adv) * mask) ** 2).sum() / count) + 1e-8
-    return (adv - mean_adv) / std_adv, target, mask
+    return (adv - adv.mean()) / (adv.std() + 1e-8), target
 
 
 def _update(
@@ -208,19 +216,18 @@ def _update(
     """``epochs`` passes of minibatch steps of the clipped surrogate, value and entropy."""
     actor, critic = _nets(cfg)
     tx = optimizer(cfg)
-    total = flat[3].shape[0]
+    total = flat[2].shape[0]
     size = total // cfg.minibatches
 
     def loss_fn(p: Any, batch: Any) -> tuple[jax.Array, dict[str, jax.Array]]:
-        tr, a, tgt, m = batch
+        tr, a, tgt = batch
         x = normalize(stats, tr.obs)
         mean = apply(actor, p["actor"], x)
         value = apply(critic, p["critic"], x)[:, 0]
         ratio = jnp.exp(_logp(mean, p["log_std"], tr.action) - tr.logp)
-        w = m / jnp.maximum(m.sum(), 1.0)
         surrogate = jnp.minimum(ratio * a, jnp.clip(ratio, 1 - cfg.clip, 1 + cfg.clip) * a)
-        pg = -(surrogate * w).sum()
-        vf = 0.5 * (((value - tgt) ** 2) * w).sum()
+        pg = -surrogate.mean()
+        vf = 0.5 * ((value - tgt) ** 2).mean()
         entropy = jnp.sum(p["log_std"] + 0.5 * jnp.log(2 * jnp.pi * jnp.e))
         loss = pg + cfg.vf_coef * vf - cfg.ent_coef * entropy
         return loss, {"policy_loss": pg, "value_loss": vf, "entropy": entropy}
@@ -251,39 +258,39 @@ def iteration(
     state: PpoState,
     env: core.EnvParams,
     step: Any = None,
-    shard: Any = None,
 ) -> tuple[PpoState, dict[str, jax.Array]]:
-    """One iteration: a shift in each env, then ``epochs`` passes of minibatch updates, then the
-    deterministic policy's shifts. Returns the new state and the iteration's metrics (the
-    training shifts' J and success, the deterministic ones', the losses). ``step``: the env's
-    step (default the twin's, ``core.step``); ``shard``: a placement of the envs' batch (over
-    devices) that the iteration keeps."""
+    """One iteration: ``num_steps`` decisions of every env, then ``epochs`` passes of minibatch
+    updates, then the deterministic policy's shifts. Returns the new state and the iteration's
+    metrics (the shifts that ended: their J and success; the deterministic ones'; the losses).
+    ``step``: the env's step (default the twin's, ``core.step``)."""
     step = step or core.step
     actor, _ = _nets(cfg)
     key, k_roll, k_perm = jax.random.split(state.key, 3)
-    end, traj = _rollout(cfg, state.params, state.obs, env, step, shard, k_roll)
-    adv, target, mask = _advantages(cfg, traj)
-    steps = traj.value.shape[0] * cfg.num_envs
-    flat = jax.tree.map(lambda x: x.reshape((steps, *x.shape[2:])), (traj, adv, target, mask))
+    end, traj, last = _rollout(cfg, state.params, state.obs, env, step, state.envs, k_roll)
+    adv, target = _advantages(cfg, traj, last)
+    steps = cfg.num_steps * cfg.num_envs
+    flat = jax.tree.map(lambda x: x.reshape((steps, *x.shape[2:])), (traj, adv, target))
     params, opt_state, aux = _update(cfg, state.params, state.opt_state, state.obs, flat, k_perm)
-    stats = update_stats(state.obs, flat[0].obs, flat[3] > 0)
+    stats = update_stats(state.obs, flat[0].obs, jnp.ones(steps, bool))
 
     def deterministic(obs: jax.Array) -> jax.Array:
         return apply(actor, params["actor"], normalize(stats, obs))
 
-    summary = core.summary(end)
-    completed = jnp.where(summary["success"], summary["J"], jnp.nan)
+    ended = traj.done.sum()
+    costs = jnp.where(traj.done, traj.cost, jnp.nan).ravel()
+    completed = jnp.where(traj.success, traj.cost, jnp.nan).ravel()
     metrics = {
-        "J_mean": summary["J"].mean(),
-        "J_median": jnp.median(summary["J"]),
+        "episodes": ended,
+        "J_mean": jnp.nanmean(costs),
+        "J_median": jnp.nanmedian(costs),
         "J_median_completed": jnp.nanmedian(completed),
-        "J_best": summary["J"].min(),
-        "success": summary["success"].mean(),
-        "return": (traj.reward * mask).sum(axis=0).mean(),
+        "success": traj.success.sum() / jnp.maximum(ended, 1),
         "std": jnp.exp(params["log_std"]).mean(),
         **deterministic_shifts(deterministic, env, step, cfg.eval_envs),
         **{k: v.mean() for k, v in aux.items()},
     }
-    env_steps = jnp.round(end.t / env.rules.dt).sum()
-    new = PpoState(params, opt_state, stats, key, state.iteration + 1, state.env_steps + env_steps)
+    env_steps = traj.steps.sum()
+    new = PpoState(
+        params, opt_state, stats, end, key, state.iteration + 1, state.env_steps + env_steps
+    )
     return new, metrics

@@ -22,7 +22,7 @@ import optax
 
 from gearshift_env.twin import core
 
-from .common import ObsStats, apply, deterministic_shifts, horizon, normalize, scale, stats_init
+from .common import ObsStats, apply, deterministic_shifts, normalize, scale, stats_init
 from .common import update as update_stats
 from .networks import QPair, SquashedActor
 
@@ -41,6 +41,7 @@ class SacConfig:
     """SAC's settings (the searched space: ``agents.jaxrl.search``)."""
 
     num_envs: int = 64
+    num_steps: int = 40  # decisions an iteration (a shift of 400 env steps at decision_every 10)
     hidden: tuple[int, ...] = (256, 256)
     learning_rate: float = 3e-4
     buffer: int = 1_000_000  # transitions the replay buffer holds
@@ -53,7 +54,14 @@ class SacConfig:
     eval_envs: int = 64  # shifts of the deterministic policy after each iteration
 
     def __post_init__(self) -> None:
-        for name in ("num_envs", "buffer", "batch", "updates_per_decision", "eval_envs"):
+        for name in (
+            "num_envs",
+            "num_steps",
+            "buffer",
+            "batch",
+            "updates_per_decision",
+            "eval_envs",
+        ):
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
                 raise ValueError(f"invalid {name} = {value!r}: an int >= 1")
@@ -95,6 +103,7 @@ class SacState(NamedTuple):
     opt_alpha: Any
     buffer: Buffer
     obs: ObsStats
+    envs: Any  # the envs' batch (twin.core.Batch), shifts running across iterations
     key: jax.Array
     iteration: jax.Array
     env_steps: jax.Array
@@ -109,14 +118,15 @@ def _tx(cfg: SacConfig) -> optax.GradientTransformation:
 
 
 def env_steps_per_iteration(cfg: SacConfig, env: core.EnvParams) -> float:
-    """Env steps an iteration simulates at most (a shift per env)."""
-    return float(cfg.num_envs * round(env.rules.t_end / env.rules.dt))
+    """Env steps an iteration simulates at most."""
+    return float(cfg.num_envs * cfg.num_steps * env.rules.every)
 
 
-def init(cfg: SacConfig, key: jax.Array, obs_dim: int) -> SacState:
-    """Fresh networks, optimisers and an empty buffer."""
+def init(cfg: SacConfig, key: jax.Array, env: core.EnvParams) -> SacState:
+    """Fresh networks, optimisers, an empty buffer and envs."""
     actor, critic = _nets(cfg)
-    k_a, k_c, key = jax.random.split(key, 3)
+    k_a, k_c, k_envs, key = jax.random.split(key, 4)
+    obs_dim = int(env.obs0.shape[1])
     x, a = jnp.zeros((1, obs_dim), jnp.float32), jnp.zeros((1, 3), jnp.float32)
     pa = actor.init(k_a, x)["params"]
     pc = critic.init(k_c, x, a)["params"]
@@ -134,7 +144,8 @@ def init(cfg: SacConfig, key: jax.Array, obs_dim: int) -> SacState:
     )
     return SacState(
         pa, pc, pc, log_alpha, tx.init(pa), tx.init(pc), tx.init(log_alpha), buffer,
-        stats_init(obs_dim), key, jnp.zeros((), jnp.int64), jnp.zeros((), jnp.float64),
+        stats_init(obs_dim), core.reset(k_envs, env, cfg.num_envs), key,
+        jnp.zeros((), jnp.int64), jnp.zeros((), jnp.float64),
     )  # fmt: skip
 
 
@@ -223,24 +234,32 @@ def _update(cfg: SacConfig, s: SacState, k: jax.Array) -> tuple[SacState, dict[s
 
 
 def _decision(
-    cfg: SacConfig, env: core.EnvParams, step: Any, carry: tuple[Any, SacState], k: jax.Array
-) -> tuple[tuple[Any, SacState], Any]:
+    cfg: SacConfig, env: core.EnvParams, step: Any, s: SacState, k: jax.Array
+) -> tuple[SacState, Any]:
     """One decision of the envs (random actions until ``learning_starts``), its transitions
-    stored, then ``updates_per_decision`` gradient steps once enough are."""
+    stored, an env whose shift ended started anew, then ``updates_per_decision`` gradient steps
+    once enough transitions are stored."""
     actor, _ = _nets(cfg)
-    b, s = carry
-    k_act, k_upd = jax.random.split(k)
+    b = s.envs
+    k_act, k_reset, k_upd = jax.random.split(k, 3)
     obs = b.obs.astype(jnp.float32)
     action, _ = _sample(actor, s.actor, normalize(s.obs, obs), k_act)
     random = jax.random.uniform(k_act, action.shape, action.dtype, -1.0, 1.0)
     action = jnp.where(s.buffer.size < cfg.learning_starts, random, action)
-    valid = ~b.done
-    b2, out = step(b, action.astype(jnp.float64), env, valid)
+    b2, out = step(b, action.astype(jnp.float64), env, jnp.ones_like(b.done))
+    every = jnp.ones_like(b.done)
     buffer = _store(
         s.buffer, obs, action, out.reward.astype(jnp.float32),
-        b2.obs.astype(jnp.float32), b2.done.astype(jnp.float32), valid,
+        b2.obs.astype(jnp.float32), b2.done.astype(jnp.float32), every,
     )  # fmt: skip
-    s = s._replace(buffer=buffer, obs=update_stats(s.obs, obs, valid))
+    done, shift = b2.done, core.summary(b2)
+    ended = (done, jnp.where(done, b2.cost, 0.0), done & shift["success"])
+    steps = jnp.round((b2.t - b.t) / env.rules.dt).sum()
+    s = s._replace(
+        buffer=buffer,
+        obs=update_stats(s.obs, obs, every),
+        envs=core.reset_where(k_reset, b2, done, env),
+    )
 
     def learn(s: SacState) -> tuple[SacState, dict[str, jax.Array]]:
         keys = jax.random.split(k_upd, cfg.updates_per_decision)
@@ -253,46 +272,43 @@ def _decision(
         return s, {**dict.fromkeys(names, zero), "alpha": jnp.exp(s.log_alpha)}
 
     s, aux = jax.lax.cond(s.buffer.size >= cfg.learning_starts, learn, wait, s)
-    return (b2, s), (aux, out.reward * valid)
+    return s, (aux, ended, steps)
 
 
 def iteration(
     cfg: SacConfig, state: SacState, env: core.EnvParams, step: Any = None
 ) -> tuple[SacState, dict[str, jax.Array]]:
-    """One iteration: a shift in each env, ``updates_per_decision`` gradient steps after each
-    decision once ``learning_starts`` transitions are stored, then the deterministic policy's
-    shifts. Returns the new state and the iteration's metrics (the shifts' J and success, the
-    deterministic ones', losses). ``step``: the env's step (default the twin's,
-    ``core.step``)."""
+    """One iteration: ``num_steps`` decisions of every env, ``updates_per_decision`` gradient
+    steps after each once ``learning_starts`` transitions are stored, then the deterministic
+    policy's shifts. Returns the new state and the iteration's metrics (the shifts that ended:
+    their J and success; the deterministic ones'; losses). ``step``: the env's step (default
+    the twin's, ``core.step``)."""
     step = step or core.step
     actor, _ = _nets(cfg)
-    key, k_reset, k_roll = jax.random.split(state.key, 3)
-    start = core.reset(k_reset, env, cfg.num_envs)
-    (end, state), (aux, rewards) = jax.lax.scan(
-        lambda c, k: _decision(cfg, env, step, c, k),
-        (start, state),
-        jax.random.split(k_roll, horizon(env)),
+    key, k_roll = jax.random.split(state.key)
+    state, (aux, (done, cost, success), steps) = jax.lax.scan(
+        lambda s, k: _decision(cfg, env, step, s, k),
+        state,
+        jax.random.split(k_roll, cfg.num_steps),
     )
 
     def deterministic(obs: jax.Array) -> jax.Array:
         mean, _ = apply(actor, state.actor, normalize(state.obs, obs))
         return jnp.tanh(mean)
 
-    summary = core.summary(end)
-    completed = jnp.where(summary["success"], summary["J"], jnp.nan)
+    ended = done.sum()
+    costs = jnp.where(done, cost, jnp.nan).ravel()
     metrics = {
-        "J_mean": summary["J"].mean(),
-        "J_median": jnp.median(summary["J"]),
-        "J_median_completed": jnp.nanmedian(completed),
-        "J_best": summary["J"].min(),
-        "success": summary["success"].mean(),
-        "return": rewards.sum(axis=0).mean(),
+        "episodes": ended,
+        "J_mean": jnp.nanmean(costs),
+        "J_median": jnp.nanmedian(costs),
+        "J_median_completed": jnp.nanmedian(jnp.where(success, cost, jnp.nan).ravel()),
+        "success": success.sum() / jnp.maximum(ended, 1),
         **deterministic_shifts(deterministic, env, step, cfg.eval_envs),
         **{k: v.mean() for k, v in aux.items()},
     }
-    env_steps = jnp.round(end.t / env.rules.dt).sum()
     state = state._replace(
-        key=key, iteration=state.iteration + 1, env_steps=state.env_steps + env_steps
+        key=key, iteration=state.iteration + 1, env_steps=state.env_steps + steps.sum()
     )
     return state, metrics
 

@@ -122,6 +122,7 @@ class JaxRun:
             "env_kwargs": self.env_kwargs,
             "hyperparameters": dataclasses.asdict(self.settings()),
             "scenario_pool": self.scenario_pool,
+            "step": self.step,
         }
 
 
@@ -307,8 +308,7 @@ class _Session:
         run, algo = self.run_, self.run_.algorithm()
         self.cfg = run.settings()
         self.env = core.make_params(scenario_pool=run.scenario_pool, **run.env_kwargs)
-        obs_dim = int(self.env.obs0.shape[1])
-        fresh = algo.init(self.cfg, jax.random.key(run.seed), obs_dim)
+        fresh = algo.init(self.cfg, jax.random.key(run.seed), self.env)
         self.state = fresh
         self.iteration = 0
         for it in _state_files(self.out / "checkpoints"):
@@ -343,8 +343,9 @@ class _Session:
             self.log(
                 f"{run.algo} s{run.seed}: iteration {self.iteration}, "
                 f"{self._env_steps() / 1e6:.1f} M env steps, {rate / 1e3:.0f} k env-steps/s, "
-                f"success {100 * metrics['success']:.0f} %, median J {metrics['J_median']:.4g} "
-                f"(deterministic {metrics['eval_J_median']:.4g}), "
+                f"success {100 * metrics['success']:.0f} %, median J {metrics['J_median']:.4g}; "
+                f"deterministic: success {100 * metrics['eval_success']:.0f} %, "
+                f"median J {metrics['eval_J_median']:.4g}; "
                 f"{self.wall() / 60:.1f} min"
             )
             now = time.perf_counter()
@@ -369,12 +370,16 @@ class _Session:
         return over_time or over_steps
 
     # -- files -----------------------------------------------------------------------------
+    def _curve_episodes(self) -> float:
+        return float(self.rows[-1]["episodes"]) if self.rows else 0.0
+
     def _curve(self) -> list[dict[str, float]]:
         path = self.out / CURVE
         return read_curve(path) if path.exists() else []
 
     def _row(self, metrics: dict[str, float]) -> None:
-        episodes = self.iteration * self.algo_envs()
+        self.episodes = getattr(self, "episodes", self._curve_episodes()) + metrics["episodes"]
+        episodes = self.episodes
         self.rows.append(
             {
                 "learner_steps": self._decisions(),
@@ -384,12 +389,10 @@ class _Session:
                 "J_median": metrics["J_median"],
                 "J_median_completed": metrics["J_median_completed"],
                 "J_median_deterministic": metrics["eval_J_median"],
+                "success_rate_deterministic": metrics["eval_success"],
             }
         )
         write_curve(self.out / CURVE, self.rows)
-
-    def algo_envs(self) -> int:
-        return int(self.cfg.num_envs)
 
     def _checkpoint(self) -> None:
         _save_state(self.store, f"state_{self.iteration}.npz", self.state)

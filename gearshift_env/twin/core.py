@@ -64,6 +64,12 @@ class EnvParams:
         """Scenarios in the pool (1 without randomisation)."""
         return int(self.scenarios.shape[0])
 
+    @property
+    def max_steps_in_episode(self) -> int:
+        """Decisions until a shift has ended on the fixed schedule (gymnax's name)."""
+        steps = round(self.rules.t_end / self.rules.dt)
+        return -(-steps // self.rules.every)
+
 
 def make_params(
     scenario_pool: int = 1024,
