@@ -36,7 +36,6 @@ from typing import Any
 import numpy as np
 
 from gearshift_env.infra import sweep
-from gearshift_env.infra.codekey import code_digest
 from gearshift_env.infra.sweep import Tally
 from gearshift_env.model.params import Params, validate
 from gearshift_env.model.scenario import Scenario, validate_scenario
@@ -121,10 +120,14 @@ def guess(ocp: ShiftOcp, start: Start) -> np.ndarray:
     return perturbed(x0, start.scale, start.seed) if start.kind == "noise" else x0
 
 
+GUESSES = 1  # how the starts' guesses are made: bump where a change should solve them afresh
+
+
 def _start_name(start: Start) -> str:
     """The store name of a start's solve: its name and a digest of how its guess is made
-    (this module's code and the tuned gains), so that a changed generator re-solves."""
-    h = hashlib.sha256(code_digest("baselines.multistart").encode())
+    (``GUESSES``, the start's fields and the tuned gains), so that a changed generator
+    re-solves (the problem itself is in the solve's key)."""
+    h = hashlib.sha256(f"guesses {GUESSES}".encode())
     h.update(json.dumps(dataclasses.asdict(start), sort_keys=True).encode())
     if start.kind in ("tuned", "gains"):
         h.update(TUNED_GAINS.read_bytes())

@@ -1,10 +1,10 @@
 """Optimal solves as a cache: a solution file per problem, named by what determines it.
 
-* ``cached_solve``: ``ocp.closure.solve_searched`` behind a folder of solution files named by a
-  hash of what determines the answer (parameters, scenario, options, schedule, the solver's
-  version, and the source of the model and of the transcription), so a sweep or a scoring run
-  that is interrupted resumes without redoing finished solves, and a model change never serves
-  a stale optimum.
+* ``cached_solve``: ``ocp.closure.solve_searched`` behind a folder of solution files named by
+  what the solver sees (``ocp.digest.problem_digest``: the NLP's functions, the problem's
+  numbers, the solver and its options), so a sweep or a scoring run that is interrupted
+  resumes without redoing finished solves, a model change never serves a stale optimum, and a
+  change of code that leaves the NLP as it was re-keys nothing.
 * ``refresh``: brings a folder's stale files onto the current code (re-keyed or re-solved).
 """
 
@@ -19,7 +19,6 @@ from typing import Any
 
 import numpy as np
 
-from gearshift_env.infra.codekey import code_digest
 from gearshift_env.infra.files import Store
 from gearshift_env.model.params import Params, validate
 from gearshift_env.model.scenario import Scenario, validate_scenario
@@ -28,10 +27,7 @@ from gearshift_env.model.schedule import Schedule
 from .codegen import cache_root
 from .ocp import OcpOptions, ShiftOcp, Solution, load_solution, save_solution
 from .ocp.closure import solve_searched as _solve_robust
-
-# what an optimum depends on: the transcription and, through its imports, the model, the
-# steady start and target, the heuristic guess (gearshift_env.infra.codekey finds the closure)
-_TRANSCRIPTION = "baselines.ocp.closure"
+from .ocp.digest import problem_digest, solver_version
 
 
 def problem_key(
@@ -57,16 +53,10 @@ def problem_key(
 def solution_key(
     params: Params, scenario: Scenario, options: OcpOptions, schedule: Schedule | None = None
 ) -> str:
-    """Hash of everything that determines an optimum (the solver's own options included, the
-    solver's version, and the code of every module the transcription imports)."""
-    return problem_key(params, scenario, options, schedule, source=code_digest(_TRANSCRIPTION))
-
-
-def solver_version() -> str:
-    """The solver that computes an optimum: CasADi's release, which ships IPOPT and MUMPS."""
-    import casadi
-
-    return f"casadi {casadi.__version__}"  # type: ignore[attr-defined]
+    """The key of an optimum: what the solver sees (``ocp.digest.problem_digest``: the NLP's
+    functions, the problem's numbers and bounds, the solver and its options, the procedure's
+    version), not the code that posed it."""
+    return problem_digest(params, scenario, options, schedule)
 
 
 def default_cache() -> Path:
@@ -139,8 +129,41 @@ def cached_solve(
         sol = _solve_robust(ocp, guess=guess, warm=warm)
         if refreshed_from is not None:
             sol.meta["refreshed_from"] = refreshed_from
+        sol.meta["provenance"] = provenance(name, warm is not None)
         store.put(entry, functools.partial(save_solution, sol), key=key)
     return sol
+
+
+def provenance(name: str | None, warm: bool) -> dict[str, Any]:
+    """How an optimum was found, for its ``meta``: the solve's name (its start, for a
+    multistart's), whether it was warm-started, the procedure's version, the package's version
+    and the checkout's commit (where it is a git checkout), and when."""
+    import subprocess
+    import time
+
+    import gearshift_env
+    from gearshift_env.infra.codekey import ROOT
+
+    from .ocp.digest import PROCEDURE
+
+    try:
+        commit = subprocess.run(
+            ["git", "-C", str(ROOT), "rev-parse", "--short=12", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=False,
+        ).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        commit = ""
+    return {
+        "name": name or "",
+        "warm": warm,
+        "procedure": PROCEDURE,
+        "gearshift": gearshift_env.__version__,
+        "commit": commit,
+        "solved": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+    }
 
 
 def refresh(folder: str | Path) -> list[dict[str, Any]]:

@@ -430,8 +430,8 @@ FAULTS: dict[str, Fault] = {
                   "None, nothing compiled"),
     "auto-backend": F(auto_backend_fallback, "backend=auto with no working compiler",
                       "the reference backend, said so"),
-    "stale-key": F(R.stale_key, "an edit of steady.py's code, then of its docstring",
-                   "the code edit re-keys, the docstring does not"),
+    "stale-key": F(R.stale_key, "edits of the store and the heuristic, then of a model equation",
+                   "the code edits keep every key, the model's re-keys"),
     **TRAINING_FAULTS,
     **R.FAULTS,
 }  # fmt: skip

@@ -346,7 +346,7 @@ def _env_inputs() -> dict[str, bool]:
 
 def another_solver(work: Path) -> Row:
     """The default's J* asked for under another CasADi release (its version patched)."""
-    import baselines.solves as solves
+    import baselines.ocp.digest as solves
     from baselines.jstar import jstar
 
     folder = work / "jstar"
@@ -440,8 +440,12 @@ def _simulated_foreign_writer(folder: Path, why: str) -> Row:
     )
 
 
+_FUTURE = "from __future__ import annotations"
+
+
 def stale_key(work: Path) -> Row:
-    """An edit of ``steady.py`` (the OCP's start and target) and of a docstring."""
+    """Edits of the code that leave the NLP (the store's, the heuristic's) and one of a model
+    equation (the road load 0.1 % higher), each in a copy of the checkout."""
     import shutil
 
     from gearshift_env.infra import codekey
@@ -450,22 +454,41 @@ def stale_key(work: Path) -> Row:
     for pkg in codekey.PACKAGES:
         shutil.copytree(ROOT / pkg, tree / pkg, ignore=shutil.ignore_patterns("__pycache__"))
     probe = (
-        "import sys; sys.path.insert(0, {t!r}); import gearshift_env.infra.codekey as c; "
-        "print(c.code_digest('baselines.ocp'))"
+        "import sys; sys.path.insert(0, {t!r}); from baselines.solves import solution_key; "
+        "from baselines.jstar import jstar_options; from gearshift_env.model.params import "
+        "Params; from gearshift_env.model.scenario import Scenario; o = jstar_options(); "
+        "print(solution_key(Params(), Scenario(), o, o.schedule()))"
     )
-    key0 = py(probe.format(t=str(tree)), work / "cache", tree).stdout.strip()
-    steady = tree / "gearshift_env" / "steady.py"
-    text = steady.read_text()
-    steady.write_text(text.replace('"""Steady operating points', '"""Steady  operating points'))
-    key_doc = py(probe.format(t=str(tree)), work / "cache", tree).stdout.strip()
-    steady.write_text(text.replace("CREEP_TOL = 1e-9", "CREEP_TOL = 2e-9"))
-    key_code = py(probe.format(t=str(tree)), work / "cache", tree).stdout.strip()
-    ok = bool(key0) and key0 == key_doc and key_code != key0
+
+    def key() -> str:
+        return py(probe.format(t=str(tree)), work / "cache", tree).stdout.strip()
+
+    key0 = key()
+    edits = {
+        "gearshift_env/infra/files.py": ("_SIDECAR = ", "_EDITED = 1\n_SIDECAR = "),
+        "baselines/heuristic.py": (
+            "from __future__ import annotations",
+            "from __future__ import annotations\n_EDITED = 1",
+        ),
+    }
+    for name, (old, new) in edits.items():
+        path = tree / name
+        path.write_text(path.read_text().replace(old, new, 1))
+    key_code = key()
+    road = tree / "gearshift_env" / "model" / "driveline.py"
+    text = road.read_text()
+    road.write_text(
+        text.replace("def road_load(", "def _road_load(", 1)
+        + ("\n\ndef road_load(w_w, p, sc, ops):\n    return 1.001 * _road_load(w_w, p, sc, ops)\n")
+    )
+    key_model = key()
+    ok = bool(key0) and key_code == key0 and key_model not in (key0, "")
     return Row(
-        "edit of steady.py",
+        "edits of the code and of the model",
         ok,
         0,
-        f"docstring keeps the key: {key0 == key_doc}; code changes it: {key_code != key0}",
+        f"the store's and the heuristic's edits keep the key: {key_code == key0}; "
+        f"a model equation's changes it: {key_model not in (key0, '')}",
     )
 
 

@@ -74,6 +74,38 @@ def shift_nlp(
     return _NLPS[key]
 
 
+def duration_bounds(o: OcpOptions, sch: Schedule) -> tuple[np.ndarray, np.ndarray]:
+    """The phases' duration bounds of a problem: free between the schedule's minimum and the
+    grid's maximum in the minimum-time problem (the synchronisation's fixed), else fixed."""
+    grid = o.grid
+    hi = np.array(grid.max_durations, float)
+    first = grid.first_phase
+    if o.problem == "min-time":
+        lo = np.array(sch.min_durations[first:], float)
+        if first <= Phase.SYNC:  # the synchronisation time is fixed (eq. 30, problem 1)
+            lo[Phase.SYNC - first] = hi[Phase.SYNC - first] = sch.min_durations[Phase.SYNC]
+        lo = np.minimum(lo, hi)
+        return lo, hi
+    fixed = np.array(o.durations if o.durations is not None else sch.durations[first:], float)
+    if fixed.shape != hi.shape or np.any(fixed > hi + 1e-12):
+        raise ValueError(
+            f"durations {tuple(fixed)} must be {len(hi)} values within the grid's "
+            f"max_durations {grid.max_durations}"
+        )
+    return fixed, fixed.copy()
+
+
+def problem_numbers(
+    params: Params, scenario: Scenario, options: OcpOptions, schedule: Schedule | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A problem's numbers from its steady start (no NLP built): the parameter vector and the
+    duration bounds, as ``ShiftOcp`` poses them."""
+    params, scenario = validate(params), validate_scenario(scenario)
+    boundary = shift_boundary(params, scenario)
+    p = parameter_vector(options.weights(), scenario, boundary.start.z, boundary.start.u)
+    return (p, *duration_bounds(options, options.schedule(schedule)))
+
+
 class ShiftOcp:
     """One problem of eq. (30) for one scenario: the grid's NLP with its parameters and bounds.
 
@@ -108,7 +140,7 @@ class ShiftOcp:
                 raise ValueError("a grid that starts after the torque phase needs a start state")
             start = (self.boundary.start.z, self.boundary.start.u)
         self.p = parameter_vector(self.weights, self.scenario, *start)
-        self.t_lo, self.t_hi = self._duration_bounds()
+        self.t_lo, self.t_hi = duration_bounds(o, self.schedule)
         solver_options = {
             "ipopt.tol": o.tol,
             "ipopt.constr_viol_tol": 1e-8,
@@ -122,24 +154,6 @@ class ShiftOcp:
         self.nlp = shift_nlp(self.params, grid, self.scenario.form, o, solver_options, closure_rows)
         self.closure: int | None = None
         self.build_time = time.perf_counter() - t0
-
-    def _duration_bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        o, sch, grid = self.options, self.schedule, self.options.grid
-        hi = np.array(grid.max_durations, float)
-        first = grid.first_phase
-        if o.problem == "min-time":
-            lo = np.array(sch.min_durations[first:], float)
-            if first <= Phase.SYNC:  # the synchronisation time is fixed (eq. 30, problem 1)
-                lo[Phase.SYNC - first] = hi[Phase.SYNC - first] = sch.min_durations[Phase.SYNC]
-            lo = np.minimum(lo, hi)
-            return lo, hi
-        fixed = np.array(o.durations if o.durations is not None else sch.durations[first:], float)
-        if fixed.shape != hi.shape or np.any(fixed > hi + 1e-12):
-            raise ValueError(
-                f"durations {tuple(fixed)} must be {len(hi)} values within the grid's "
-                f"max_durations {grid.max_durations}"
-            )
-        return fixed, fixed.copy()
 
     @property
     def counts(self) -> tuple[int, ...]:

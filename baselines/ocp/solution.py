@@ -162,6 +162,7 @@ _META = (
     "certificate",
     "closure",
     "found_by",  # an optimum offered to the J* store: what found it (baselines.jstar)
+    "provenance",  # how it was found (baselines.solves.provenance)
 )
 
 

@@ -90,10 +90,11 @@ def test_a_damaged_best_jstar_stops_the_evaluation_and_names_its_repair(
 def test_the_solver_version_is_in_the_key_of_an_optimum(monkeypatch):
     """An optimum of another CasADi (another IPOPT and MUMPS) has another key: it is never
     served as this one's (``gearshift refresh`` checks it onto the current solver)."""
+    import baselines.ocp.digest as digest
     import baselines.solves as expert
     from gearshift_env.model.params import Params
     from gearshift_env.model.scenario import Scenario
 
     key = expert.solution_key(Params(), Scenario(), OcpOptions())
-    monkeypatch.setattr(expert, "solver_version", lambda: "casadi 9.9.9")
+    monkeypatch.setattr(digest, "solver_version", lambda: "casadi 9.9.9")
     assert expert.solution_key(Params(), Scenario(), OcpOptions()) != key
