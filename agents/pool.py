@@ -3,12 +3,12 @@
 The points: the first ``n`` scenarios of ``GearshiftRandom-v0``'s training pool, then the
 feasible corners and face centres of its ranges (``env.RANDOM_RANGES``); never a scenario of
 the evaluation protocol (``agents.protocol``). Each point's optimum is that of the J* problem
-(``baselines.expert.jstar_options``).
+(``baselines.jstar.jstar_options``).
 
 Continuation: the points form a tree, the minimum spanning tree of their coordinates in the
 unit cube of the ranges, rooted at the default shift (whose optimum is the shipped J*). Each
-point is solved warm-started from its parent's kept optimum (``expert.cached_solve(warm=...)``)
-and, unless told not to, once from the heuristic guess (``expert.single_path_jstar``; told
+point is solved warm-started from its parent's kept optimum (``solves.cached_solve(warm=...)``)
+and, unless told not to, once from the heuristic guess (``jstar.single_path_jstar``; told
 not to, a cached one still counts); the lower of the two that lies in the pool's mode is
 kept. The mode: the lash closes at the traverse's last node, as it does in the default's
 optimum (``baselines.ocp.closure``), so that interpolating between optima never mixes a shift

@@ -1,7 +1,7 @@
 """``gearshift reproduce``: the paper's Figs. 4, 6-10 and Table 3, each as a PNG and a CSV.
 
 All solves share the default grid's compiled NLP and are cached as solution files in a
-solution folder (``expert.cached_solve``; default ``reproduce`` in the solution cache, the
+solution folder (``solves.cached_solve``; default ``reproduce`` in the solution cache, the
 multistart's starts in its ``starts``), so an interrupted run resumes where it stopped.
 Sweeps are warm-started from their neighbouring point. Table 3's optima are written into
 ``<out>/optima`` (``baselines.table3``).
@@ -54,7 +54,7 @@ def _solver(
     jstar_folder: str | Path | None = None,
 ) -> Callable[..., Solution]:
     """``solve(name, options, warm=None)``: a cached, logged solve of ``scenario``; an optimum
-    of J*'s problem is offered to the J* store of ``jstar_folder`` (``expert.offer_jstar``)."""
+    of J*'s problem is offered to the J* store of ``jstar_folder`` (``jstar.offer_jstar``)."""
 
     def solve(name: str, options: OcpOptions, warm: Solution | None = None) -> Solution:
         ocp = ShiftOcp(scenario=scenario, options=options)

@@ -10,7 +10,7 @@ shows, so each side is the best optimum known:
   shipped optimum and from the jerk + fuel J* (so a run on any machine reaches at least what
   was shipped); then ``continuation``: the fuel sweep from it, and the jerk-only problem solved
   back from any sweep point of less jerk, the lower optimum found so the new reference;
-* at delta = 1/g (the env's weight): the lower of J* (its own multistart, ``expert.jstar``)
+* at delta = 1/g (the env's weight): the lower of J* (its own multistart, ``baselines.jstar.jstar``)
   and the continuation's point;
 * at the paper's trade (``matched``): the paper gives neither its delta nor absolute values,
   only -3.57 % fuel for +0.29 % jerk in total. The sweep brackets the delta at which the

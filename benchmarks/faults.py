@@ -41,6 +41,7 @@ from fault_kit import (
     scratch,
     table,
 )
+from faults_keys import stale_key
 from faults_training import TRAINING_FAULTS
 
 _WARM: dict[str, Path] = {}
@@ -250,7 +251,7 @@ def solve_out_suffixes(work: Path) -> Row:
 
 _JSTAR = """
 import sys, warnings
-from baselines.expert import jstar
+from baselines.jstar import jstar
 warnings.simplefilter("always")
 sol = jstar(None, sys.argv[1], solve=sys.argv[2] == "1")
 print(None if sol is None else repr(sol.objective))
@@ -328,7 +329,7 @@ def killed_solve(work: Path) -> Row:
     """``kill -9`` of a process in the middle of an OCP solve (the library already built)."""
     cache, _ = _warm_nlp(work)
     (work / "solve.py").write_text(
-        "from baselines.expert import cached_solve\n"
+        "from baselines.solves import cached_solve\n"
         "from baselines.ocp import OcpOptions, ShiftOcp\n"
         f"cached_solve(ShiftOcp(options=OcpOptions(problem='min-jerk')), {str(work / 'sol')!r})\n"
     )
@@ -430,7 +431,7 @@ FAULTS: dict[str, Fault] = {
                   "None, nothing compiled"),
     "auto-backend": F(auto_backend_fallback, "backend=auto with no working compiler",
                       "the reference backend, said so"),
-    "stale-key": F(R.stale_key, "edits of the store and the heuristic, then of a model equation",
+    "stale-key": F(stale_key, "edits of the store and the heuristic, then of a model equation",
                    "the code edits keep every key, the model's re-keys"),
     **TRAINING_FAULTS,
     **R.FAULTS,
