@@ -15,7 +15,6 @@ import numpy as np
 from gearshift_env.model import state as S
 from gearshift_env.model.params import Params
 from gearshift_env.model.phases import PHASES, Phase, phase_of_label
-from gearshift_env.model.schedule import DT
 from gearshift_env.observation import physical_to_action
 
 from .ocp import Grid, ShiftOcp, Solution
@@ -33,7 +32,12 @@ def replay_cost(sol: Solution) -> dict[str, Any]:
 
     if sol.options.problem == "min-time":
         raise ValueError("a minimum-time optimum does not replay on the env's step grid")
-    env = gym.make("Gearshift-v0", scenario=sol.scenario, weights=sol.options.weights())
+    env = gym.make(
+        "Gearshift-v0",
+        scenario=sol.scenario,
+        weights=sol.options.weights(),
+        dt=sol.options.grid.dt,
+    )
     policy = OcpReplayPolicy(sol)
     _, info = env.reset(seed=0)
     while True:
@@ -58,12 +62,14 @@ class OcpReplayPolicy:
         self.params = params or sol.params
         self.first_phase = int(sol.phases[0].phase)
         self.plan = {int(p.phase): (p.t - p.t[0], p.u) for p in sol.phases}
+        self.dt = sol.options.grid.dt  # the env's step the solution's grid was made for
 
-    def control(self, phase: int, time_in_phase: float, dt: float = DT) -> np.ndarray:
+    def control(self, phase: int, time_in_phase: float, dt: float | None = None) -> np.ndarray:
         """The physical control [u_mf, u_wg, P_gen] commanded for the step ending at
-        ``time_in_phase + dt`` (held at the phase's last node beyond its end)."""
+        ``time_in_phase + dt`` (default the grid's step; held at the phase's last node beyond
+        its end)."""
         t, u = self.plan[phase]
-        tau = min(time_in_phase + dt, float(t[-1]))
+        tau = min(time_in_phase + (self.dt if dt is None else dt), float(t[-1]))
         return np.array([np.interp(tau, t, u[:, i]) for i in range(u.shape[1])])
 
     def __call__(self, info: dict[str, Any]) -> np.ndarray:
@@ -87,12 +93,13 @@ class ShrinkingHorizonPolicy(OcpReplayPolicy):
         every: int = 25,
         max_iter: int = 100,
         feasible_tol: float = 1e-4,
-        dt: float = DT,
+        dt: float | None = None,
     ) -> None:
         if sol.options.problem == "min-time":
             raise ValueError("the shrinking horizon needs fixed phase durations")
         super().__init__(sol)
-        self.sol, self.every, self.max_iter, self.dt = sol, every, max_iter, dt
+        self.sol, self.every, self.max_iter = sol, every, max_iter
+        self.dt = sol.options.grid.dt if dt is None else dt
         self.feasible_tol = feasible_tol
         self.durations = {int(p.phase): p.duration for p in sol.phases}
         self.h = {int(p.phase): p.duration / (len(p.t) - 1) for p in sol.phases}

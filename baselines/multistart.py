@@ -11,14 +11,14 @@ solve ladder, then the search of the lash's closure time, ``ocp.closure.solve_se
 * ``policy-NAME``: any policy's rollout in the env (``trajectory_start``);
 * ``single-path``: the scenario's J* solved before without a multistart, where there is one.
 
-Every start is a cached solve of its own (``expert.cached_solve``, under the store's lock and
+Every start is a cached solve of its own (``solves.cached_solve``, under the store's lock and
 checks, in the solution cache's ``starts`` folder), so an interrupted multistart resumes with
 every finished start kept and a rerun solves nothing twice. J* is the best ``Solve_Succeeded``
 objective; the ``Certificate`` says how many starts ran and succeeded, how many reached within
 0.1 % and 1 % of the best, and their spread; J* is *certified* when at least ``CERTIFY_MIN``
 starts reach it within 0.1 %, else it is a best-known value. The best solution is stored as
-the scenario's J* entry (``expert.store_best``) with the certificate in its ``meta``, where
-``expert.jstar`` finds it. Starts run as Ray tasks (``gearshift_env.infra.sweep``), one thread each,
+the scenario's J* entry (``jstar.store_best``) with the certificate in its ``meta``, where
+``jstar.jstar`` finds it. Starts run as Ray tasks (``gearshift_env.infra.sweep``), one thread each,
 on this machine or a cluster.
 """
 
@@ -39,7 +39,6 @@ from gearshift_env.infra import sweep
 from gearshift_env.infra.sweep import Tally
 from gearshift_env.model.params import Params, validate
 from gearshift_env.model.scenario import Scenario, validate_scenario
-from gearshift_env.model.schedule import DT
 
 from .certificate import CERTIFY_MIN, Certificate, certify
 from .heuristic import Gains
@@ -115,7 +114,8 @@ def guess(ocp: ShiftOcp, start: Start) -> np.ndarray:
         gains = drawn_gains(tuned_gains(), start.seed)
     elif start.kind not in ("heuristic", "noise"):
         raise ValueError(f"unknown start kind {start.kind!r}")
-    t, z, u, ph = simulate_heuristic(ocp.params, ocp.scenario, ocp.schedule, DT, gains=gains)
+    dt = ocp.options.grid.dt
+    t, z, u, ph = simulate_heuristic(ocp.params, ocp.scenario, ocp.schedule, dt, gains=gains)
     x0 = ocp.guess_from_trajectory(t, z, u, ph)
     return perturbed(x0, start.scale, start.seed) if start.kind == "noise" else x0
 

@@ -25,7 +25,7 @@ from gearshift_env.model.scenario import Scenario, validate_scenario
 from gearshift_env.model.schedule import Schedule
 
 from .codegen import cache_root
-from .ocp import OcpOptions, ShiftOcp, Solution, load_solution, save_solution
+from .ocp import Grid, OcpOptions, ShiftOcp, Solution, load_solution, save_solution
 from .ocp.closure import solve_searched as _solve_robust
 from .ocp.digest import problem_digest, solver_version
 
@@ -38,11 +38,16 @@ def problem_key(
     **more: Any,
 ) -> str:
     """Hash of what poses a problem (the parameters, scenario, options and schedule) and the
-    solver's version, with ``more`` entries: a key of anything determined by that problem."""
+    solver's version, with ``more`` entries: a key of anything determined by that problem.
+    The grid's ``dt`` enters only off the env's default step: the keys taken before the grid
+    held it (the pool's entries) were taken at that step."""
+    settings = dataclasses.asdict(options)
+    if settings["grid"]["dt"] == Grid().dt:
+        del settings["grid"]["dt"]
     spec = {
         "params": dataclasses.asdict(params),
         "scenario": dataclasses.asdict(scenario),
-        "options": dataclasses.asdict(options),
+        "options": settings,
         "schedule": dataclasses.asdict(schedule or Schedule()),
         "solver": solver_version(),
         **more,

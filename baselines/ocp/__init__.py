@@ -22,8 +22,6 @@ model's phases as NLP blocks), ``nlp`` (the multi-phase NLP: layout, solving),
 search).
 """
 
-from gearshift_env.model.schedule import DT
-
 from .config import (
     N_PARAMS,
     OBJECTIVE_SCALE,
@@ -48,7 +46,6 @@ from .solution import (
 
 __all__ = [
     "ADAPTIVE",
-    "DT",
     "N_PARAMS",
     "OBJECTIVE_SCALE",
     "PROBLEMS",

@@ -24,7 +24,6 @@ from gearshift_env.model.integrate import rk4_substep
 from gearshift_env.model.params import Params
 from gearshift_env.model.phases import PhaseSpec, enter, rhs
 from gearshift_env.model.scenario import Form
-from gearshift_env.model.schedule import DT
 
 from .config import N_PARAMS, Grid, start_of, symbolic
 from .nlp import PhaseBlock
@@ -35,10 +34,17 @@ _FUEL_SCALES = (10.0, 10.0, 1e4, 1e4, 1e4)
 
 
 def phase_block(
-    spec: PhaseSpec, n: int, n_sub: int, prm: Params, form: Form, closure_rows: bool = False
+    spec: PhaseSpec,
+    n: int,
+    n_sub: int,
+    prm: Params,
+    form: Form,
+    dt: float,
+    closure_rows: bool = False,
 ) -> PhaseBlock:
     """The multiple-shooting block of one phase (``n`` intervals of ``n_sub`` substeps);
-    ``closure_rows``: the lash's closure condition as a switch at the traverse's nodes."""
+    ``closure_rows``: the lash's closure condition as a switch at the traverse's nodes; ``dt``:
+    the grid's step, the rate rows' scale."""
     z, k1, ua, un = (
         ca.SX.sym(s, k) for s, k in (("z", S.N_Z), ("k1", S.N_Z), ("u_a", 3), ("u_n", 3))
     )
@@ -60,7 +66,7 @@ def phase_block(
     ]
     wg_room, gen_room = rate_room(z, h, prm)
     d_wg, d_gen = un[S.U_WG] - ua[S.U_WG], un[S.P_GEN] - ua[S.P_GEN]
-    wg_scale, gen_scale = lim.c_wg * DT, lim.c_gen * 100.0 * DT
+    wg_scale, gen_scale = lim.c_wg * dt, lim.c_gen * 100.0 * dt
     node = ca.Function(
         f"node_{name}",
         [z, ua, un, h, p],
@@ -107,7 +113,7 @@ def shift_blocks(
 ) -> list[PhaseBlock]:
     """The blocks of every phase on the grid."""
     return [
-        phase_block(spec, n, k, params, form, closure_rows)
+        phase_block(spec, n, k, params, form, grid.dt, closure_rows)
         for spec, n, k in zip(grid.specs, grid.intervals, grid.substeps(), strict=True)
     ]
 

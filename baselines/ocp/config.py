@@ -48,14 +48,23 @@ class Grid:
     interval). From ``first_phase`` on (a shrinking-horizon re-solve starts mid-shift).
     """
 
-    # default: the env's step grid over the schedule's fixed durations (175/75/50/100)
-    intervals: tuple[int, ...] = tuple(round(d / DT) for d in Schedule().durations)
+    # the env's step [s]: the intervals of the env's step grid (their default), the scale of
+    # the rate rows, the step of the simulations the guesses come from, the replays' step: the
+    # one place the OCP reads it
+    dt: float = DT
+    # default: the env's step grid over the schedule's fixed durations (175/75/50/100 at 4 ms)
+    intervals: tuple[int, ...] = ()
     max_durations: tuple[float, ...] = Schedule().durations  # s
     first_phase: int = Phase.TORQUE
     h_max: float = H_MAX
     h_lash: float = H_LASH
 
     def __post_init__(self) -> None:
+        if not (isinstance(self.dt, int | float) and 0 < self.dt <= 0.1):
+            raise ValueError(f"invalid grid dt = {self.dt!r}: in (0, 0.1] s")
+        if not self.intervals:
+            steps = tuple(max(1, round(d / self.dt)) for d in self.max_durations)
+            object.__setattr__(self, "intervals", steps)
         n = len(PHASES) - self.first_phase
         if not 0 <= self.first_phase < len(PHASES):
             raise ValueError(f"invalid grid first_phase = {self.first_phase!r}")

@@ -8,7 +8,7 @@ import numpy as np
 
 from gearshift_env.model.params import Params
 from gearshift_env.model.scenario import Scenario
-from gearshift_env.model.schedule import DT, Schedule
+from gearshift_env.model.schedule import Schedule
 
 if TYPE_CHECKING:
     from baselines.heuristic import Gains
@@ -65,5 +65,6 @@ def simulate_heuristic(
 
 def heuristic_guess(ocp: ShiftOcp, gains: Gains | None = None) -> np.ndarray:
     """Initial guess of an OCP from a simulation of the heuristic controller."""
-    t, z, u, ph = simulate_heuristic(ocp.params, ocp.scenario, ocp.schedule, DT, gains=gains)
+    dt = ocp.options.grid.dt
+    t, z, u, ph = simulate_heuristic(ocp.params, ocp.scenario, ocp.schedule, dt, gains=gains)
     return ocp.guess_from_trajectory(t, z, u, ph)

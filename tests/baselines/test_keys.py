@@ -65,3 +65,24 @@ def test_the_problems_numbers_and_the_solvers_options_are_in_the_key(fresh):
         assert solution_key(Params(), Scenario(), other, other.schedule()) != base, change
     evaluated = dataclasses.replace(o, compiled=False)  # how it is evaluated: the same numbers
     assert solution_key(Params(), Scenario(), evaluated, evaluated.schedule()) == base
+
+
+def test_the_grids_step_is_in_both_keys_and_the_pools_keys_hold_at_the_default():
+    """An optimum for the env at 2 ms is another problem (another grid, other rate rows) in the
+    optimum's key and the pool's; at the default 4 ms the pool's keys are those it shipped with."""
+    import dataclasses
+
+    from baselines.ocp import Grid
+    from baselines.solves import problem_key
+
+    o = jstar_options()
+    fine = dataclasses.replace(o, grid=Grid(dt=0.002))
+    assert fine.grid.intervals == (350, 150, 100, 200)
+    assert solution_key(Params(), Scenario(), fine, fine.schedule()) != solution_key(
+        Params(), Scenario(), o, o.schedule()
+    )
+    assert problem_key(Params(), Scenario(), fine) != problem_key(Params(), Scenario(), o)
+    from agents.pool_data import load_pool
+    from tests.root import ROOT
+
+    assert len(load_pool(ROOT / "results" / "pool").scenarios) == 150  # each entry's key checked

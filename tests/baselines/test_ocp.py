@@ -9,7 +9,6 @@ import pytest
 
 from baselines.heuristic import HeuristicController
 from baselines.ocp import (
-    DT,
     Z_SCALE,
     OcpOptions,
     ShiftOcp,
@@ -20,6 +19,7 @@ from baselines.ocp import (
 )
 from baselines.ocp.nlp import NlpResult
 from gearshift_env.model.cost import MIN_JERK
+from gearshift_env.model.schedule import DT
 from gearshift_env.simulator import Simulator
 
 
@@ -194,7 +194,7 @@ def test_a_shooting_interval_is_the_env_interval_to_the_bit():
     rng = np.random.default_rng(0)
     for spec, n_sub in zip(PHASES, (2, 3, 16, 2), strict=True):
         fn = PhaseFunctions(
-            phase_block(spec, 7, n_sub, prm, sc.form), N_PARAMS, Z_SCALE, U_SCALE, "t"
+            phase_block(spec, 7, n_sub, prm, sc.form, DT), N_PARAMS, Z_SCALE, U_SCALE, "t"
         )
         z = Z_SCALE * v[: S.N_Z]
         ua, ub = U_SCALE * v[S.N_Z : S.N_Z + 3], U_SCALE * v[S.N_Z + 3 : S.N_Z + 6]
@@ -471,7 +471,7 @@ def test_optimal_cost_poses_the_env_default_cost(tmp_path, monkeypatch):
         "OcpOptions",
         lambda **kw: OcpOptions(**kw, compiled=False),  # no compile in this unit test
     )
-    expert.optimal_cost(folder=tmp_path)
+    expert.jstar(None, tmp_path, solve=True)
     w = Weights()
     assert seen  # the zero point is infeasible, so the rescue ran too: it poses the same cost
     for ocp in seen:
@@ -501,13 +501,13 @@ def test_a_failed_optimal_cost_is_rescued_at_a_larger_budget(tmp_path, monkeypat
 
     monkeypatch.setattr(solves, "_solve_robust", fake_solve)
     monkeypatch.setattr(expert, "OcpOptions", lambda **kw: OcpOptions(**kw, compiled=False))
-    assert expert.cached_optimal_cost(folder=tmp_path) is None
+    assert expert.jstar(None, tmp_path, solve=False) is None
     solves.cached_solve(expert._jstar_ocp(None, None), tmp_path, name="jstar")
-    flagged = expert.cached_optimal_cost(folder=tmp_path)
+    flagged = expert.jstar(None, tmp_path, solve=False)
     assert flagged is not None and not flagged.stats.success
-    sol = expert.optimal_cost(folder=tmp_path)
+    sol = expert.jstar(None, tmp_path, solve=True)
     assert sol.stats.success and budgets == [OcpOptions().max_iter, expert.RESCUE_MAX_ITER]
-    again = expert.cached_optimal_cost(folder=tmp_path)
+    again = expert.jstar(None, tmp_path, solve=False)
     assert again is not None and again.stats.success and "cached" in again.meta
     assert len(budgets) == 2 and len(list(tmp_path.glob("jstar-*.npz"))) == 2
 

@@ -13,7 +13,7 @@ import pytest
 from baselines import figures as F
 from baselines import reproduce as R
 from baselines.jstar import Offer
-from baselines.ocp import DT, OcpOptions, ShiftOcp, Solution, simulate_heuristic
+from baselines.ocp import OcpOptions, ShiftOcp, Solution, simulate_heuristic
 from baselines.ocp.nlp import NlpResult
 from tests.root import ROOT
 
@@ -21,7 +21,7 @@ from tests.root import ROOT
 def _stand_in(problem: str, fuel_scale: float = 1.0) -> Solution:
     """A 'solution' read from a heuristic rollout (the writers only need its data)."""
     ocp = ShiftOcp(options=OcpOptions(problem=problem, compiled=False))
-    t, z, u, phase = simulate_heuristic(ocp.params, ocp.scenario, ocp.schedule, DT)
+    t, z, u, phase = simulate_heuristic(ocp.params, ocp.scenario, ocp.schedule, ocp.options.grid.dt)
     x = ocp.guess_from_trajectory(t, z, u, phase)
     res = NlpResult(
         x, np.zeros(len(ocp.nlp.lbg)), np.zeros_like(x), 1.0, "Solve_Succeeded", True, 1, 0.0, 0.0
