@@ -11,7 +11,7 @@ the boundary, path and failure penalties, which the optimum meets as constraints
 sums to the gap), and the shift's KPIs
 (duration, jerk, fuel, the peak driveshaft-torque oscillation after engagement, the path
 violation and the worst boundary miss; in the CSV also each boundary condition's residual at its
-phase end and its penalty). J* is ``baselines.expert.optimal_cost`` (cached); a
+phase end and its penalty). J* is ``baselines.jstar.jstar`` (cached); a
 scenario whose J* did not solve is flagged and left out of the mean gap, never scored.
 
 Policies (``load_policy``): a stable-baselines3 model (a run folder or its ``model.zip``, with

@@ -1,6 +1,6 @@
 """Expert data from the optimum: OCP demonstrations as a Minari dataset, behaviour cloning.
 
-``record_demonstrations`` solves J* for each scenario (``baselines.expert.optimal_cost``,
+``record_demonstrations`` solves J* for each scenario (``baselines.jstar.jstar``,
 cached) and replays its controls open loop in ``Gearshift-v0`` (``OcpReplayPolicy``: on the
 default grid the replay is the optimum itself); an unsolved scenario is reported and left out.
 ``export_minari`` writes the episodes as the Minari dataset ``DATASET_ID`` (HDF5), with J*,

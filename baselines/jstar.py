@@ -1,10 +1,16 @@
-"""J*(scenario), the yardstick: the optimal episode cost of ``Gearshift-v0``'s problem.
+"""J*(scenario), the yardstick: the optimal episode cost of ``Gearshift-v0``'s problem, served
+through four functions (everything else here is private):
 
-* ``jstar``: the J* served for a scenario: a multistart's best (``BEST`` entries, stored by
-  ``store_best``) where one ran, else the single-path optimum (``single_path_jstar``); a damaged
-  best is a ``DamagedYardstick``, never a quiet fallback.
-* ``offer_jstar``: J* only moves down: every optimum of J*'s problem a command computes is
-  offered here, and a lower one that replays in the env becomes the J* served.
+* ``jstar``: the J* served (the best known, else the single path; ``solve``: solve if missing);
+  a damaged best is a ``DamagedYardstick``, never a quiet fallback;
+* ``single_path_jstar``: the J* procedure from the heuristic guess alone (the ladder, then its
+  rescue at a larger budget);
+* ``offer_jstar`` (store if lower): J* only moves down: every optimum of J*'s problem a command
+  computes is offered here, and a lower one that replays in the env becomes the J* served;
+* ``store_best``: a multistart's best with its certificate, unless a lower one is kept.
+
+Its entries are ``solves``' cached solves: keyed by what the solver sees, checked before they
+are read.
 """
 
 from __future__ import annotations
@@ -27,49 +33,27 @@ from .solves import _entry, cached_solution, cached_solve
 RESCUE_MAX_ITER = 2000  # IPOPT iterations per rung of the J* rescue
 
 
-def optimal_cost(
-    scenario: Scenario | None = None,
-    params: Params | None = None,
-    folder: str | Path | None = None,
-) -> Solution:
-    """J*(scenario): the jerk + fuel optimum under the env's default cost (``Weights()``), on
-    the env's fixed schedule. Its ``objective`` is the best episode cost ``J`` an agent can
-    reach in ``Gearshift-v0`` for the scenario; check ``stats.success`` before scoring with it.
-
-    The procedure: ``solve_robust`` at the default iteration budget per rung; where that fails,
-    the ladder once more at ``RESCUE_MAX_ITER`` per rung (near its optimum IPOPT creeps along a
-    flat valley of the jerk + fuel problem, and a rung stopped at the default budget restarts
-    the creep). Both solves are cached; the rescue's is returned where it ran.
-    """
-    sol = _jstar_stages(scenario, params, folder, solve=True)
-    assert sol is not None
-    return sol
-
-
-def cached_optimal_cost(
-    scenario: Scenario | None = None,
-    params: Params | None = None,
-    folder: str | Path | None = None,
-) -> Solution | None:
-    """``optimal_cost`` as far as it has been solved before, else None (nothing is solved)."""
-    return _jstar_stages(scenario, params, folder, solve=False)
-
-
 def jstar(
     scenario: Scenario | None = None,
     folder: str | Path | None = None,
     solve: bool = True,
     fallback: bool = False,
+    params: Params | None = None,
 ) -> Solution | None:
-    """``optimal_cost``; without ``solve`` only a cached one (None if it is not cached). A
-    damaged best-known J* is a ``DamagedYardstick``; with ``fallback`` the single-path J* is
-    served instead, its ``meta["jstar_fallback"]`` saying why."""
+    """The J* served for a scenario: the jerk + fuel optimum under the env's default cost
+    (``Weights()``) on the env's fixed schedule, the best episode cost ``J`` an agent can reach
+    in ``Gearshift-v0`` (check ``stats.success`` before scoring with it). The best known (a
+    multistart's or an offered optimum, ``BEST`` entries) where there is one, else the single
+    path (``single_path_jstar``: solved where missing with ``solve``; without it only a cached
+    one, None if there is none, nothing built). A damaged best-known J* is a
+    ``DamagedYardstick``; with ``fallback`` the single-path J* is served instead, its
+    ``meta["jstar_fallback"]`` saying why."""
     try:
-        return _jstar_stages(scenario, None, folder, solve)
+        return _jstar_stages(scenario, params, folder, solve)
     except DamagedYardstick as exc:
         if not fallback:
             raise
-        found = single_path_jstar(scenario, None, folder, solve)
+        found = single_path_jstar(scenario, params, folder, solve)
         if found is not None:
             found.meta["jstar_fallback"] = str(exc)
         return found
@@ -152,8 +136,10 @@ def single_path_jstar(
     scenario: Scenario | None, params: Params | None, folder: str | Path | None, solve: bool
 ) -> Solution | None:
     """The J* procedure from the heuristic guess alone (no multistart): the ladder at the
-    default budget, then at ``RESCUE_MAX_ITER``; the first success, else the last stage
-    reached (without ``solve``: the last one cached, nothing built or compiled)."""
+    default budget, then at ``RESCUE_MAX_ITER`` (near its optimum IPOPT creeps along a flat
+    valley of the jerk + fuel problem, and a rung stopped at the default budget restarts the
+    creep); the first success, else the last stage reached (without ``solve``: the last one
+    cached, nothing built or compiled). Both stages are cached."""
     found = None
     for max_iter in (None, RESCUE_MAX_ITER):
         options = jstar_options(max_iter)
@@ -249,3 +235,16 @@ def _jstar_ocp(
     scenario: Scenario | None, params: Params | None, max_iter: int | None = None
 ) -> ShiftOcp:
     return ShiftOcp(params, scenario, jstar_options(max_iter))
+
+
+__all__ = [
+    "BEST",
+    "DamagedYardstick",
+    "Offer",
+    "is_jstar_problem",
+    "jstar",
+    "jstar_options",
+    "offer_jstar",
+    "single_path_jstar",
+    "store_best",
+]

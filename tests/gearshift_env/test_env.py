@@ -191,9 +191,9 @@ def test_step_refinement_keeps_the_optimum_jerk():
     error at the lash contact (the env's h_lash resolves it)."""
 
     from baselines.expert import OcpReplayPolicy
-    from baselines.jstar import cached_optimal_cost
+    from baselines.jstar import jstar
 
-    optimum = cached_optimal_cost(folder=ROOT / "results" / "jstar")
+    optimum = jstar(None, ROOT / "results" / "jstar", solve=False)
     assert optimum is not None, "results/jstar is stale: gearshift refresh results/jstar"
     env_steps, quarter = (
         run_episode(
