@@ -60,7 +60,7 @@ class PpoConfig:
     vf_coef: float = 0.5
     ent_coef: float = 0.0
     max_grad_norm: float = 0.5
-    log_std: float = -0.5  # the initial log standard deviation of the actions
+    log_std: float = -1.0  # the initial log standard deviation of the actions (std 0.37)
     eval_envs: int = 64  # shifts of the deterministic policy after each iteration
 
     def __post_init__(self) -> None:

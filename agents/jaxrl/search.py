@@ -68,6 +68,21 @@ def suggest(trial: Any, algo: str) -> dict[str, Any]:
 FAILED = 1e10  # the score of a failed deterministic shift: above any completed one's J
 
 
+def defaults(algo: str) -> dict[str, Any]:
+    """The algorithm's defaults as a trial's parameters (the choices JSON-encoded)."""
+    import dataclasses
+
+    from .ppo import PpoConfig
+    from .sac import SacConfig
+
+    config = dataclasses.asdict(PpoConfig() if algo == "ppo" else SacConfig())
+    out: dict[str, Any] = {}
+    for name, (kind, *_) in SPACES[algo].items():
+        value = list(config[name]) if isinstance(config[name], tuple) else config[name]
+        out[name] = value if kind in ("log", "float") else json.dumps(value)
+    return out
+
+
 def score(folder: Path, last: int = 5) -> float:
     """A run's score (lower is better): the median over its last iterations of the
     deterministic policy's median J where all its shifts completed, else ``FAILED`` times
@@ -129,8 +144,10 @@ def main(argv: list[str] | None = None) -> None:
         study_name=args.algo,
         storage=f"sqlite:///{out / 'study.db'}",
         load_if_exists=True,
-        sampler=optuna.samplers.TPESampler(seed=0),
+        sampler=optuna.samplers.TPESampler(seed=0, n_startup_trials=4),
     )
+    if not study.trials:  # the defaults are the first trial: a winner must beat them
+        study.enqueue_trial(defaults(args.algo))
 
     def objective(trial: Any) -> float:
         hp = suggest(trial, args.algo)
