@@ -83,7 +83,8 @@ def table(rows: list[dict[str, Any]], summary: dict[str, Any]) -> str:
             continue  # that group was not asked for
         lines.append(
             f"\n{key}: {g['scored']}/{g['scenarios']} scored, success rate "
-            f"{100 * g['success_rate']:.0f} %, mean gap {100 * g['mean_gap']:+.1f} %"
+            f"{100 * g['success_rate']:.0f} %, mean gap {100 * g['mean_gap']:+.1f} % "
+            f"(J/J* {multiple(g['mean_gap'])})"
             + (f"; flagged (J* unsolved): {', '.join(g['flagged'])}" if g["flagged"] else "")
             + f"; J* certified for {g['certified']}/{g['scored']}"
             + (f"; BELOW J*: {', '.join(g['below_jstar'])}" if g["below_jstar"] else "")
@@ -155,6 +156,82 @@ def overview(root: str | Path, agents: str | Path = "results/agents") -> str:
         lines.append(
             f"| {name} ({len(runs)}) | {spread('default')} | {spread('held_out')} | "
             f"{100 * min(ok):.0f} % (lowest) | {minutes} min, {steps / 1e6:.1f} M learner steps |"
+        )
+    return "\n".join(lines)
+
+
+# The README's approaches, one row each (every evaluated policy is in docs/agents.md): the
+# evaluation folder's name, or a seeds' group's (NAME-sK folders), and how the row reads it.
+APPROACHES: tuple[tuple[str, str], ...] = (
+    ("ocp-replay", "J\\*'s controls replayed (the yardstick)"),
+    ("heuristic-tuned", "heuristic, CMA-ES-tuned gains"),
+    ("pool-base", "the pool of optima's base policy"),
+    ("ppo-residual-tuned-reach0.4-2h", "residual PPO on the tuned heuristic"),
+    ("ppo-residual-pool", "residual PPO on the pool's base"),
+    ("jax-ppo", "PPO from scratch, the JAX learner on the twin"),
+    ("ppo-scratch", "PPO from scratch, SB3 through rl-zoo3"),
+    ("sac-scratch", "SAC from scratch, SB3 through rl-zoo3"),
+)
+
+
+def _round(v: float) -> str:
+    """A positive number to three significant figures, with thousands separators."""
+    if v < 10:
+        return f"{v:.2f}"
+    if v < 1000:
+        return f"{v:.3g}"
+    return f"{round(v, 2 - math.floor(math.log10(v))):,.0f}"
+
+
+def multiple(gap: float) -> str:
+    """A gap as J over J*: x1.23, x46.2, x9,500."""
+    return "–" if not math.isfinite(gap) else f"x{_round(1.0 + gap)}"
+
+
+def approaches(
+    root: str | Path,
+    agents: str | Path = "results/agents",
+    rows: tuple[tuple[str, str], ...] = APPROACHES,
+) -> str:
+    """The README's table: one row per approach of ``rows`` found under ``root``, its J over J*
+    on the default shift and held out (the mean over the held-out scenarios) as the best seed
+    and, over several seeds, their mean ± sd; the lowest success rate; the training per seed."""
+    lines = [
+        "| approach | seeds | default: J/J\\*, best (mean ± sd) | held-out: J/J\\*, best "
+        "(mean ± sd) | success | training per seed |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
+    folders = sorted(p for p in Path(root).iterdir() if (p / "summary.json").exists())
+    for name, label in rows:
+        mine = [f for f in folders if f.name == name or f.name.rpartition("-s")[0] == name]
+        if not mine:
+            continue
+        runs = []
+        for folder in mine:
+            s = json.loads(check(folder / "summary.json").read_text())
+            card = Path(agents) / folder.name / "run_card.json"
+            runs.append((s, json.loads(check(card).read_text()) if card.exists() else {}))
+        cells = []
+        for key in ("default", "held_out"):
+            x = np.array([1.0 + r[0][key]["mean_gap"] for r in runs], float)
+            best = multiple(float(np.nanmin(x)) - 1.0)
+            if len(x) > 1 and np.all(np.isfinite(x)):
+                best += f" ({multiple(x.mean() - 1.0)} ± {_round(x.std(ddof=1))})"
+            cells.append(best)
+        ok = min(r[0][k]["success_rate"] for r in runs for k in ("default", "held_out"))
+        minutes = [r[1].get("wall_time_s", math.nan) / 60 for r in runs]
+        train = (
+            "–"
+            if not all(math.isfinite(m) for m in minutes)
+            else (
+                f"{min(minutes):.0f}"
+                if round(min(minutes)) == round(max(minutes))
+                else f"{min(minutes):.0f}-{max(minutes):.0f}"
+            )
+            + " min"
+        )
+        lines.append(
+            f"| {label} | {len(runs)} | {cells[0]} | {cells[1]} | {100 * ok:.0f} % | {train} |"
         )
     return "\n".join(lines)
 

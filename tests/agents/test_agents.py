@@ -366,6 +366,34 @@ def test_overview_gives_the_spread_of_an_agent_over_its_seeds(tmp_path):
     )
 
 
+def test_the_approaches_table_reads_as_multiples_of_jstar_over_seeds(tmp_path):
+    from agents.report import approaches, multiple, summarise
+
+    assert [multiple(g) for g in (0.0, 0.234, 45.2, 9499.0, math.nan)] == [
+        "x1.00", "x1.23", "x46.2", "x9,500", "–",
+    ]  # fmt: skip
+    for seed, gap in enumerate([0.5, 1.5]):
+        name = f"ppo-x-s{seed}"
+        rows = [
+            {
+                "scenario": "default",
+                "jstar": 10.0,
+                "success": True,
+                "J": 10 * (1 + gap),
+                "gap": gap,
+            },
+            {"scenario": "held-out-0", "jstar": 10.0, "success": seed == 0, "J": 0.0, "gap": gap},
+        ]
+        (tmp_path / "ev" / name).mkdir(parents=True)
+        (tmp_path / "ev" / name / "summary.json").write_text(json.dumps(summarise(name, rows)))
+    (tmp_path / "ev" / "other").mkdir()
+    (tmp_path / "ev" / "other" / "summary.json").write_text(json.dumps(summarise("other", rows)))
+    text = approaches(tmp_path / "ev", tmp_path / "agents", (("ppo-x", "PPO"), ("none", "-")))
+    assert text.splitlines()[2:] == [
+        "| PPO | 2 | x1.50 (x2.00 ± 0.71) | x1.50 (x2.00 ± 0.71) | 0 % | – |"
+    ]
+
+
 def test_the_optimum_replayed_is_not_below_its_own_jstar(jstar_folder):
     """J*'s own controls replayed land a hair off J* (integration error, here below it): that
     is no lower optimum, and nothing says so."""

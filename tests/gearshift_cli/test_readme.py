@@ -1,7 +1,8 @@
 """The README is a user's manual whose numbers are the shipped results'; the docs follow the code.
 
-Its headline tables must be what the shipped files give: the agents' overview as
-``agents.report.overview`` prints it from ``results/evaluate``, Table 3 from
+Its headline tables must be what the shipped files give: the agents' approaches as
+``agents.report.approaches`` prints them from ``results/evaluate`` (every policy, as
+``agents.report.overview`` prints it, on docs/agents.md), Table 3 from
 ``results/reproduce/table3.csv``, the main job's line from ``results/simulate/summary.json``.
 """
 
@@ -27,13 +28,23 @@ def test_every_file_the_readme_links_exists():
     assert targets and not missing, missing
 
 
-def test_the_agents_table_is_the_overview_of_the_shipped_evaluations():
-    from agents.report import overview
+def test_the_agents_table_is_one_row_per_approach_from_the_shipped_evaluations():
+    from agents.report import approaches
 
-    rows = [line for line in overview(ROOT / "results" / "evaluate").splitlines() if line]
-    assert len(rows) > 6
+    rows = [line for line in approaches(ROOT / "results" / "evaluate").splitlines() if line]
+    assert 5 <= len(rows) - 2 <= 8, "the README's agent table: at most 8 approaches"
     missing = [line for line in rows if line not in README.splitlines()]
     assert not missing, f"README rows that differ from results/evaluate: {missing}"
+
+
+def test_the_agents_page_holds_every_shipped_evaluation():
+    from agents.report import overview
+
+    page = (ROOT / "docs" / "agents.md").read_text().splitlines()
+    rows = [line for line in overview(ROOT / "results" / "evaluate").splitlines() if line]
+    assert len(rows) > 6
+    missing = [line for line in rows if line not in page]
+    assert not missing, f"docs/agents.md rows that differ from results/evaluate: {missing}"
 
 
 def test_table_3_is_the_shipped_reproduction():
@@ -65,28 +76,19 @@ def test_the_parameters_page_is_generated_from_the_code():
 
 
 def test_the_readme_evaluate_command_gives_the_readme_number(tmp_path, capsys):
-    """``gearshift evaluate heuristic --scenarios default`` scores against the shipped J* by
-    default (no solve, no flag needed) and prints the default gap of the README's table."""
+    """The README's evaluation, ``gearshift evaluate results/heuristic/heuristic-tuned.json
+    --scenarios default``, scores against the shipped J* by default (no solve, no flag needed)
+    and prints the J/J* of the README's table."""
     from gearshift_cli.main import main
 
-    row = next(line for line in README.splitlines() if line.startswith("| heuristic |"))
-    gap = row.split("|")[4].strip()  # "default: gap"
-    assert (
-        main(
-            [
-                "evaluate",
-                "heuristic",
-                "--scenarios",
-                "default",
-                "--no-plots",
-                "--out",
-                str(tmp_path),
-            ]
-        )
-        == 0
-    )
-    printed = capsys.readouterr().out
-    assert f"| default | yes | {row.split('|')[3].strip()} |" in printed and gap in printed
+    command = ".venv/bin/gearshift evaluate results/heuristic/heuristic-tuned.json"
+    assert f"`{command} --scenarios default`" in README
+    row = next(line for line in README.splitlines() if line.startswith("| heuristic, CMA-ES"))
+    multiple = row.split("|")[3].strip()  # "default: J/J*"
+    _, sub, policy = command.split()
+    args = [sub, str(ROOT / policy), "--scenarios", "default"]
+    assert main([*args, "--no-plots", "--out", str(tmp_path)]) == 0
+    assert f"(J/J* {multiple})" in capsys.readouterr().out
 
 
 def test_the_quick_start_prints_what_its_comment_says(capsys):
