@@ -384,13 +384,13 @@ def writer_in_another_pid_namespace(work: Path) -> Row:
     """A writer in its own PID namespace (``unshare --pid``, as a container sharing the
     cache) is half-way through a write when a process here sweeps the folder."""
     from gearshift_env.infra.files import Store, sweep
-    from gearshift_env.infra.locks import _pid_alive
+    from gearshift_env.infra.processes import pid_alive
 
     folder = work / "store"
     folder.mkdir()
     # processes there first, until the writer's PID there is one that no process has here:
     # the case where a PID-only judgement calls a live writer dead
-    free = next(p for p in range(100, 30000) if not any(_pid_alive(p + k) for k in range(8)))
+    free = next(p for p in range(100, 30000) if not any(pid_alive(p + k) for k in range(8)))
     inner = (
         f"while :; do /bin/true & p=$!; wait $p; [ $p -ge {free} ] && break; done; "
         f'{PYTHON} -c "$0" "$1"'
@@ -408,7 +408,7 @@ def writer_in_another_pid_namespace(work: Path) -> Row:
         return _simulated_foreign_writer(folder, why[0] if why else "unshare failed")
     temp = line[1]
     pid = int(temp.split(".")[-3].rpartition("-")[2])
-    old_rule_dead = not _pid_alive(pid)  # what a PID-only judgement would have said
+    old_rule_dead = not pid_alive(pid)  # what a PID-only judgement would have said
     swept = sweep(folder)
     out, _ = writer.communicate(timeout=60)
     survived = writer.returncode == 0 and "done" in out and not swept

@@ -93,6 +93,64 @@ def test_the_infrastructure_imports_nothing_of_the_env_above_it():
     assert not wrong, wrong
 
 
+def _module_graph(root: Path, packages: tuple[str, ...]) -> dict[str, set[str]]:
+    """Module -> the project modules it imports, function-level imports included; ``from .
+    import x`` of a submodule is an edge to the submodule, of a name to its package."""
+    files = {}
+    for package in packages:
+        for path in sorted((root / package).rglob("*.py")):
+            parts = path.relative_to(root).with_suffix("").parts
+            files[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = path
+    graph: dict[str, set[str]] = {}
+    for name, path in files.items():
+        here = name.split(".") if path.name == "__init__.py" else name.split(".")[:-1]
+        found = set()
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, ast.Import):
+                found.update(a.name for a in node.names if a.name in files)
+            elif isinstance(node, ast.ImportFrom):
+                base = here[: len(here) - node.level + 1] if node.level else []
+                full = ".".join([*base, node.module] if node.module else base)
+                for alias in node.names:
+                    sub = f"{full}.{alias.name}"
+                    found.update([sub] if sub in files else [full] if full in files else [])
+        graph[name] = found - {name}
+    return graph
+
+
+def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The import cycles: strongly connected components of more than one module."""
+    reach = {}
+    for start in graph:
+        seen, todo = set(), list(graph[start])
+        while todo:
+            m = todo.pop()
+            if m not in seen:
+                seen.add(m)
+                todo.extend(graph.get(m, ()))
+        reach[start] = seen
+    groups = {frozenset({a, *(b for b in reach[a] if a in reach[b])}) for a in graph}
+    return sorted(sorted(g) for g in groups if len(g) > 1)
+
+
+def test_no_import_cycles_not_even_through_function_level_imports():
+    assert not _cycles(_module_graph(ROOT, LAYERS)), _cycles(_module_graph(ROOT, LAYERS))
+
+
+def test_the_cycle_check_can_fail(tmp_path):
+    """A function-level import back into a package is a cycle; a one-way chain is none."""
+    pkg = tmp_path / "gearshift_env"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    (pkg / "a.py").write_text("from . import b\n")
+    (pkg / "b.py").write_text("def f():\n    from .c import x\n")
+    (pkg / "c.py").write_text("x = 1\n")
+    assert not _cycles(_module_graph(tmp_path, ("gearshift_env",)))
+    (pkg / "c.py").write_text("def g():\n    from gearshift_env import a\n")
+    cycles = _cycles(_module_graph(tmp_path, ("gearshift_env",)))
+    assert cycles == [["gearshift_env.a", "gearshift_env.b", "gearshift_env.c"]]
+
+
 def test_the_benchmarks_do_not_import_the_command_line():
     users = [
         p.name

@@ -20,17 +20,15 @@
 * **Builds** (``run_build``): a compiler runs in a process group of its own, watched by a small
   process that kills the group when its parent dies (a ``kill -9`` of the parent leaves no
   compiler running); the temporaries of dead processes (``.<name>.<owner>.<tag>.tmp`` files and
-  ``.build-<owner>-*`` folders, the owner a PID and its PID namespace, ``infra.locks.owner``)
+  ``.build-<owner>-*`` folders, the owner a PID and its PID namespace, ``infra.processes.owner``)
   are removed by ``sweep``, which every ``Store`` runs on its folder once per process.
 """
 
 from __future__ import annotations
 
 import contextlib
-import hashlib
 import json
 import os
-import secrets
 import shutil
 import subprocess
 import sys
@@ -41,7 +39,10 @@ from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import IO, Any, TypeVar
 
-from .locks import EntryLock, is_dead, owner
+from . import manifest
+from .atomic import digest_file, replacing
+from .locks import EntryLock
+from .processes import is_dead, owner
 
 __all__ = [
     "CorruptEntry",
@@ -65,42 +66,19 @@ class CorruptEntry(Exception):
     """A cache entry that failed its check (the message names the file)."""
 
 
-def _temp_name(path: Path) -> Path:
-    return path.with_name(f".{path.name}.{owner()}.{secrets.token_hex(4)}.tmp")
-
-
-def _fsync_folder(folder: Path) -> None:
-    with contextlib.suppress(OSError):  # not every file system lets a folder be opened
-        fd = os.open(folder, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-
-
 @contextlib.contextmanager
 def atomic(path: str | Path) -> Iterator[Path]:
     """A temporary path beside ``path`` that replaces ``path`` when the block ends without an
-    error (its content flushed to disk first); the parent folder is created. The temporary has
-    a unique name, so concurrent writers of one target never share it; the last rename wins."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = _temp_name(path)
-    try:
+    error (``atomic.replacing``: its content flushed to disk first, the parent folder
+    created, a unique name per writer); under a manifest of shipped results the new file's
+    hash is recorded in it."""
+    with replacing(path) as tmp:
         yield tmp
-        with open(tmp, "rb+") as f:
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-        _fsync_folder(path.parent)
-        _record_shipped(path)
-    finally:
-        tmp.unlink(missing_ok=True)
+    _record_shipped(Path(path))
 
 
 def _record_shipped(path: Path) -> None:
     """A file written (or removed) under a manifest of shipped results is recorded in it."""
-    from . import manifest
-
     if path.name != manifest.MANIFEST and manifest.governing(path) is not None:
         manifest.record([path])
 
@@ -126,15 +104,6 @@ def write_json(
 ) -> None:
     """Write ``data`` as JSON to ``path`` atomically (``default`` as in ``json.dumps``)."""
     write_text(path, json.dumps(data, indent=indent, default=default) + "\n")
-
-
-def digest_file(path: str | Path) -> str:
-    """SHA-256 of a file's bytes (hex)."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 # -- temporaries of dead processes ---------------------------------------------------------
@@ -237,10 +206,8 @@ class Store:
     """
 
     def __init__(self, root: str | Path) -> None:
-        from .manifest import governing
-
         self.root = Path(root)
-        self.shipped = governing(self.root / "entry") is not None
+        self.shipped = manifest.governing(self.root / "entry") is not None
         if self.root not in _SWEPT:
             _SWEPT.add(self.root)
             sweep(self.root)

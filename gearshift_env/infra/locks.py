@@ -1,4 +1,4 @@
-"""Locks that say who holds them, and who a writer is.
+"""Locks that say who holds them.
 
 * ``EntryLock``: a ``filelock.FileLock`` (the kernel's ``flock``: released when its process
   dies) whose holder writes ``<lock>.holder.json`` (pid, host, command, since). A process that
@@ -6,15 +6,11 @@
   when; with a timeout (``timeout=`` or the environment's ``GEARSHIFT_LOCK_TIMEOUT`` seconds) the
   wait ends with a ``LockTimeout`` naming the lock and its holder. By default a wait does not
   end: a solve may hold a lock for minutes.
-* ``owner`` / ``is_dead``: a writer is named by its PID *and* its PID namespace (a container
-  sharing the cache has PIDs of its own); a writer of another namespace, whose PID means
-  nothing here, is judged dead only when its file has not changed for ``FOREIGN_STALE_S``.
 """
 
 from __future__ import annotations
 
 import contextlib
-import hashlib
 import json
 import os
 import socket
@@ -26,58 +22,16 @@ from typing import Any
 
 from filelock import FileLock, Timeout
 
-__all__ = ["FOREIGN_STALE_S", "REPORT_AFTER_S", "EntryLock", "LockTimeout", "is_dead", "owner"]
+from .atomic import replacing
+
+__all__ = ["REPORT_AFTER_S", "EntryLock", "LockTimeout"]
 
 REPORT_AFTER_S = 3.0  # a wait this long prints who holds the lock
-FOREIGN_STALE_S = 24 * 3600.0  # a temporary of another PID namespace untouched this long is dead
 _POLL_S = 0.25
 
 
 class LockTimeout(TimeoutError):
     """A lock not acquired within its timeout (the message names the lock and its holder)."""
-
-
-def _namespace() -> str:
-    """This process's PID namespace, short: the host and the namespace's inode."""
-    try:
-        ns = os.readlink("/proc/self/ns/pid")
-    except OSError:  # no /proc (not Linux): the host alone
-        ns = ""
-    return hashlib.sha256(f"{socket.gethostname()}|{ns}".encode()).hexdigest()[:8]
-
-
-NAMESPACE = _namespace()
-
-
-def owner() -> str:
-    """This process as the writer of a temporary: ``<namespace>-<pid>``."""
-    return f"{NAMESPACE}-{os.getpid()}"
-
-
-def _pid_alive(pid: int) -> bool:
-    if pid <= 0:
-        return False
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
-def is_dead(writer: str, path: Path) -> bool:
-    """Whether the writer ``writer`` (an ``owner()``, or a bare PID of an older release) of
-    ``path`` is gone: by its PID in this namespace, by the file's age in another."""
-    namespace, _, pid = writer.rpartition("-")
-    if not pid.isdigit():
-        return False
-    if namespace and namespace != NAMESPACE:
-        try:
-            return time.time() - path.stat().st_mtime > FOREIGN_STALE_S
-        except OSError:
-            return False
-    return not _pid_alive(int(pid))
 
 
 def _timeout_from_environment() -> float | None:
@@ -143,16 +97,15 @@ class EntryLock:
         self._record()
 
     def _record(self) -> None:
-        from .files import write_json  # the holder record is written atomically
-
+        """The holder record, replaced whole (``atomic.replacing``)."""
         record = {
             "pid": os.getpid(),
             "host": socket.gethostname(),
             "since": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
             "command": " ".join(sys.argv)[:200],
         }
-        with contextlib.suppress(OSError):  # a record not written leaves the lock as good
-            write_json(self.holder_file, record)
+        with contextlib.suppress(OSError), replacing(self.holder_file) as tmp:
+            tmp.write_bytes((json.dumps(record, indent=2) + "\n").encode())  # unwritten: no matter
 
     def release(self) -> None:
         """Release one level of the lock."""

@@ -28,6 +28,8 @@ from pathlib import Path
 
 from filelock import FileLock
 
+from .atomic import digest_file, replacing
+
 __all__ = [
     "MANIFEST",
     "AlteredShippedFile",
@@ -93,8 +95,6 @@ def _restore_hint(path: Path) -> str:
 def check(path: str | Path) -> Path:
     """``path``, verified against its manifest where one governs it (else unchecked): an
     ``AlteredShippedFile`` if its content is not the one listed, or it is not listed."""
-    from .files import digest_file
-
     path = Path(path)
     manifest = governing(path)
     if manifest is None:
@@ -127,8 +127,6 @@ def _listed(rel: Path) -> bool:
 def verify(folder: str | Path) -> list[Problem]:
     """Every file of ``folder`` that is altered, missing or unlisted in its manifest (a
     ``FileNotFoundError`` if no manifest governs it)."""
-    from .files import digest_file
-
     folder = Path(folder).absolute()
     manifest = _of_folder(folder)
     if manifest is None:
@@ -157,8 +155,6 @@ def _locked(manifest: Path) -> Iterator[None]:
 def record(paths: Iterable[str | Path], manifest: Path | None = None) -> None:
     """Write the current hash of each path into its manifest (a path that no longer exists
     leaves it); paths no manifest governs are ignored."""
-    from .files import digest_file, write_text
-
     by_manifest: dict[Path, list[Path]] = {}
     for p in paths:
         found = manifest or governing(p)
@@ -176,7 +172,12 @@ def record(paths: Iterable[str | Path], manifest: Path | None = None) -> None:
                 else:
                     entries.pop(name, None)
             text = "".join(f"{entries[n]}  {n}\n" for n in sorted(entries))
-            write_text(found, text)
+            _write(found, text)
+
+
+def _write(manifest: Path, text: str) -> None:
+    with replacing(manifest) as tmp:
+        tmp.write_bytes(text.encode())
 
 
 def _of_folder(folder: Path) -> Path | None:
@@ -187,15 +188,13 @@ def rewrite(folder: str | Path) -> list[Problem]:
     """Make the manifest list ``folder``'s files as they are now (``gearshift verify
     --record``, after a deliberate change by hand; a manifest is started in ``folder`` if none
     governs it); returns what it changed."""
-    from .files import write_text
-
     folder = Path(folder).absolute()
     if not folder.is_dir():
         raise FileNotFoundError(f"no folder {folder}")
     manifest = _of_folder(folder)
     if manifest is None:
         manifest = folder / MANIFEST
-        write_text(manifest, "")
+        _write(manifest, "")
     problems = verify(folder)
     record((p.path for p in problems), manifest)
     return problems

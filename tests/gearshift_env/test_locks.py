@@ -10,7 +10,7 @@ import time
 
 import pytest
 
-from gearshift_env.infra import locks
+from gearshift_env.infra import locks, processes
 from gearshift_env.infra.files import sweep
 from gearshift_env.infra.locks import EntryLock, LockTimeout
 
@@ -65,14 +65,14 @@ def test_a_lock_of_a_dead_holder_is_free_and_reentrant(held):
 def test_a_temporary_of_another_pid_namespace_is_kept_until_it_is_stale(tmp_path):
     dead = subprocess.Popen(["true"])
     dead.wait()
-    ours = tmp_path / f".x.npz.{locks.owner().rpartition('-')[0]}-{dead.pid}.ab12cd34.tmp"
+    ours = tmp_path / f".x.npz.{processes.owner().rpartition('-')[0]}-{dead.pid}.ab12cd34.tmp"
     foreign = tmp_path / f".y.npz.0badcafe-{dead.pid}.ab12cd34.tmp"  # its PID is not ours
     foreign_build = tmp_path / f".build-0badcafe-{dead.pid}-q1"
     for p in (ours, foreign):
         p.write_text("")
     foreign_build.mkdir()
     assert sweep(tmp_path) == [ours]  # a writer of this namespace, dead: swept
-    old = time.time() - locks.FOREIGN_STALE_S - 60
+    old = time.time() - processes.FOREIGN_STALE_S - 60
     for p in (foreign, foreign_build):
         os.utime(p, (old, old))
     assert sorted(sweep(tmp_path)) == sorted([foreign, foreign_build])
