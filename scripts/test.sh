@@ -12,4 +12,5 @@ export GEARSHIFT_NLP_OPT="${GEARSHIFT_NLP_OPT:--O0}"
 site=$(mktemp -d)
 trap 'rm -rf "$site"' EXIT
 NO_MKDOCS_2_WARNING=1 .venv/bin/mkdocs build --strict --quiet --site-dir "$site"
-.venv/bin/python -m pytest -q -m "not slow" "$@"
+# both cores, a test file per worker (its module fixtures built once); the ten slowest named
+.venv/bin/python -m pytest -q -m "not slow" -n 2 --dist loadfile --durations=10 "$@"
