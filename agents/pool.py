@@ -45,6 +45,7 @@ from gearshift_env.infra import sweep
 from gearshift_env.infra.codekey import ROOT as CHECKOUT
 from gearshift_env.infra.codekey import code_digest
 from gearshift_env.infra.files import Store
+from gearshift_env.infra.messages import first_line
 from gearshift_env.model.params import Params
 from gearshift_env.model.scenario import Scenario, scenario_numbers
 from gearshift_env.steady import shift_boundary
@@ -445,7 +446,7 @@ def _row(out: sweep.Outcome) -> dict[str, Any]:
         "name": item.name,
         "parent": item.parent,
         "kept": None,
-        "error": str(out.error).splitlines()[0],
+        "error": first_line(out.error),
     }
 
 

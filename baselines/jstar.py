@@ -20,7 +20,7 @@ import functools
 from pathlib import Path
 from typing import Any
 
-from gearshift_env.infra.files import Store
+from gearshift_env.infra.messages import first_line
 from gearshift_env.model.cost import Weights
 from gearshift_env.model.params import Params
 from gearshift_env.model.scenario import Scenario
@@ -106,30 +106,17 @@ def _best_entry(
     error naming the file and its repair, and is left where it is (a read moves nothing)."""
     store, entry, key = _entry(params, scenario, jstar_options(), folder, BEST)
     path = store.path(entry)
-    if not path.exists():
-        return None
     try:
-        return _read_checked(store, entry, key)
-    except Exception:
-        try:  # a read racing with the writer: checked again under the entry's lock
-            with store.lock(entry):
-                return _read_checked(store, entry, key)
-        except Exception as exc:
-            raise DamagedYardstick(
-                f"the J* {path} is damaged ({_first_line(exc)}): restore it "
-                f"(`git checkout -- {path}` for a shipped one) or solve it again "
-                f"(`gearshift jstar --jstar-cache {path.parent}`)"
-            ) from exc
-
-
-def _read_checked(store: Store, entry: str, key: str) -> Solution:
-    sol = load_solution(store.check(entry, key))
-    sol.meta["cached"] = str(store.path(entry))
+        sol = store.load(entry, load_solution, key, damaged="raise")
+    except Exception as exc:
+        raise DamagedYardstick(
+            f"the J* {path} is damaged ({first_line(exc)}): restore it "
+            f"(`git checkout -- {path}` for a shipped one) or solve it again "
+            f"(`gearshift jstar --jstar-cache {path.parent}`)"
+        ) from exc
+    if sol is not None:
+        sol.meta["cached"] = str(path)
     return sol
-
-
-def _first_line(exc: BaseException) -> str:
-    return (str(exc).strip().splitlines() or [type(exc).__name__])[0]
 
 
 def single_path_jstar(

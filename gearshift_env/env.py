@@ -12,7 +12,6 @@ import numpy as np
 from gymnasium import spaces
 
 from .decisions import check_every, decision_commands, start_action
-from .episode import score_phase_end
 from .model import state as S
 from .model.cost import MIN_TIME, Weights
 from .model.integrate import H_LASH, H_MAX
@@ -46,14 +45,6 @@ FAMILY_RANGES: dict[str, dict[str, tuple[float, float]]] = {
 
 
 T = TypeVar("T")
-
-
-def pending_of(sim: Simulator) -> float:
-    """The boundary penalty the current phase's end conditions would cost if the phase ended at
-    the simulator's state (``episode.score_phase_end``): the shaped reward's B."""
-    st, spec = sim.state, sim.spec
-    values = [v for _, v in sim._residuals(spec, st.z, st.u)]
-    return float(score_phase_end(spec, values, sim.weights, sim.scenario.form).penalty)
 
 
 def observe(sim: Simulator, t_end: float) -> list[float]:
@@ -338,7 +329,7 @@ class GearshiftEnv(gym.Env[np.ndarray, np.ndarray]):
 
     def _potential(self, ended: bool) -> float:
         """Phi of the shaped reward at the current state (``reward.potential``)."""
-        pending = 0.0 if ended else pending_of(self.sim)
+        pending = 0.0 if ended else self.sim.pending_penalty()
         return float(potential(self._cost, pending, ended, self.weights.failure))
 
     def _record(self) -> None:

@@ -35,6 +35,7 @@ from .episode import (
     score_phase_end,
 )
 from .infra.codegen import compiler
+from .infra.messages import first_line
 from .kernel import IN, N_DYNAMIC, N_IN, N_OUT, OUT, WEIGHT_FIELDS, step_kernel
 from .model import state as S
 from .model.actuators import limit_controls, limited_flags
@@ -161,7 +162,7 @@ class Simulator:
         except (RuntimeError, OSError) as exc:  # the compiler failed, the cache is read-only
             if backend == "compiled":
                 raise
-            why = f"the compiled step could not be built ({_first_line(exc)})"
+            why = f"the compiled step could not be built ({first_line(exc)})"
             _warn_once(f"gearshift: using the Python reference step: {why}")
             return "reference", why
         self._row_in, self._row_out = np.zeros(N_IN), np.zeros(N_OUT)
@@ -223,6 +224,12 @@ class Simulator:
             (c, float(c.residual(z, u, zdot, self.params, self.scenario, FLOAT)))
             for c in spec.end_conditions
         ]
+
+    def pending_penalty(self) -> float:
+        """The boundary penalty the current phase's end conditions would cost if the phase
+        ended at the current state (``episode.score_phase_end``): the shaped reward's B."""
+        values = [v for _, v in self._residuals(self.spec, self.state.z, self.state.u)]
+        return float(score_phase_end(self.spec, values, self.weights, self.scenario.form).penalty)
 
     def _guard(self, spec: PhaseSpec, z: list[float], u: list[float]) -> float:
         """Event-mode guard of a free phase with one condition: <= 0 when it is met."""
@@ -490,10 +497,6 @@ def _warn_once(message: str) -> None:
     if message not in _WARNED:
         _WARNED.add(message)
         warnings.warn(message, RuntimeWarning, stacklevel=3)
-
-
-def _first_line(exc: BaseException) -> str:
-    return (str(exc).strip().splitlines() or [type(exc).__name__])[0]
 
 
 def _lerp(a: list[float], b: list[float], s: float) -> list[float]:

@@ -30,7 +30,7 @@ from gymnasium.vector.utils import batch_space
 
 from .batch import Batch, Rules, decide
 from .decisions import start_action
-from .env import GearshiftEnv, draw_feasible, observe, pending_of
+from .env import GearshiftEnv, draw_feasible, observe
 from .episode import ARRAYS, REASONS, completion
 from .kernel import IN, N_IN, N_OUT, WEIGHT_FIELDS, observation_rows, step_kernel
 from .model import state as S
@@ -144,7 +144,9 @@ class GearshiftVectorEnv(VectorEnv):
             "u": np.array([s.state.u for s in sims]),
             "obs": np.array([observe(s, self.schedule.total) for s in sims]),
             # the shaped reward's B at the start (Python residuals: only when it is needed)
-            "pending": np.array([pending_of(s) if t.reward == "shaped" else 0.0 for s in sims]),
+            "pending": np.array(
+                [s.pending_penalty() if t.reward == "shaped" else 0.0 for s in sims]
+            ),
         }
 
     def _sim(self, sc: Scenario) -> Simulator:

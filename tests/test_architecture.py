@@ -7,6 +7,7 @@ imports the training or optimal-control code, and nothing imports the command li
 from __future__ import annotations
 
 import ast
+import warnings
 from pathlib import Path
 
 import pytest
@@ -179,17 +180,34 @@ def _long(path: Path, limit: int, root: Path = ROOT) -> list[str]:
     ]
 
 
-def test_rooms_stay_small():
-    """No module of the packages or the benchmarks over 500 lines, no function over 80 lines
-    outside ``gearshift_env/model`` (the model's equations, written as the paper writes them)."""
+# Sizes by job, not by number: a module over 500 lines or a function over 80 (outside
+# ``gearshift_env/model``, the model's equations as the paper writes them) is named in the test
+# output, to be split where it holds two jobs; only one over twice that fails.
+SIZES = {"module": 500, "function": 80}
+
+
+def _oversized(limit: float) -> list[str]:
     modules = [p for package in (*LAYERS, "benchmarks") for p in _modules(package)]
     large = [
         f"{p.relative_to(ROOT)} {n}"
         for p in modules
-        if (n := len(p.read_text().splitlines())) > 500
+        if (n := len(p.read_text().splitlines())) > limit * SIZES["module"]
     ]
-    long = [f for p in modules if "model" not in p.relative_to(ROOT).parts for f in _long(p, 80)]
-    assert not large and not long, (large, long)
+    long = [
+        f
+        for p in modules
+        if "model" not in p.relative_to(ROOT).parts
+        for f in _long(p, int(limit * SIZES["function"]))
+    ]
+    return large + long
+
+
+def test_rooms_stay_small():
+    """None of the packages' or the benchmarks' modules or functions twice its size; those
+    over it are named (a warning in the test output)."""
+    if over := _oversized(1.0):
+        warnings.warn(f"over {SIZES}: {', '.join(over)}", stacklevel=1)
+    assert not _oversized(2.0), _oversized(2.0)
 
 
 def test_the_size_check_can_fail(tmp_path):

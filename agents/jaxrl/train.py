@@ -34,6 +34,7 @@ from filelock import FileLock, Timeout
 
 from agents.curves import CURVE, read_curve, write_curve
 from gearshift_env.infra.files import CorruptEntry, Store, write_json
+from gearshift_env.infra.messages import first_line
 
 __all__ = ["ALGOS", "JaxRun", "train"]
 
@@ -283,7 +284,7 @@ class _Session:
             status = "interrupted"
         except Exception as exc:
             status = "failed"
-            error = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+            error = first_line(exc)
             raise
         finally:
             signal.signal(signal.SIGTERM, previous)

@@ -42,6 +42,7 @@ from typing import IO, Any, TypeVar
 from . import manifest
 from .atomic import digest_file, replacing
 from .locks import EntryLock
+from .messages import first_line
 from .processes import is_dead, owner
 
 __all__ = [
@@ -255,19 +256,27 @@ class Store:
         if digest_file(path) != want:
             raise CorruptEntry(f"{path}: its content does not match its checksum (altered?)")
         if self.shipped:
-            from .manifest import AlteredShippedFile, check
-
             try:
-                check(path)
-            except AlteredShippedFile as exc:
+                manifest.check(path)
+            except manifest.AlteredShippedFile as exc:
                 raise CorruptEntry(str(exc)) from exc
         return path
 
-    def load(self, name: str, read: Callable[[Path], T], key: str | None = None) -> T | None:
-        """``read(path)`` of an intact entry; None if it is missing, or corrupt (then it is
-        reported and moved aside; in a shipped folder an ``AlteredShippedFile``). A read that
-        races with a writer is re-checked under the entry's lock (which writers hold) before
-        the entry is called corrupt."""
+    def load(
+        self,
+        name: str,
+        read: Callable[[Path], T],
+        key: str | None = None,
+        damaged: str = "discard",
+    ) -> T | None:
+        """``read(path)`` of an intact entry; None if it is missing. A read that fails (its
+        check, or a file the reader cannot parse) is tried again under the entry's lock (which
+        writers hold: it may have raced with one) before the entry is called damaged; then it
+        is reported and moved aside (``damaged="discard"``; in a shipped folder an
+        ``AlteredShippedFile``) and None returned, or the failure raised (``"raise"``: the
+        caller names it, nothing is moved)."""
+        if damaged not in ("discard", "raise"):
+            raise ValueError(f"damaged={damaged!r}: 'discard' or 'raise'")
         try:
             return read(self.check(name, key))
         except FileNotFoundError:
@@ -280,6 +289,8 @@ class Store:
             except FileNotFoundError:
                 return None
             except Exception as exc:
+                if damaged == "raise":
+                    raise
                 self.discard(name, str(exc))
                 return None
 
@@ -288,10 +299,8 @@ class Store:
         raise ``AlteredShippedFile`` instead (nothing moved)."""
         path = self.path(name)
         if self.shipped:
-            from .manifest import AlteredShippedFile
-
-            raise AlteredShippedFile(
-                f"the shipped {path} is unusable ({reason.splitlines()[0]}): restore it "
+            raise manifest.AlteredShippedFile(
+                f"the shipped {path} is unusable ({first_line(reason)}): restore it "
                 f"(`git checkout -- {path}`), or solve it again into another folder"
             )
         warnings.warn(f"cache entry {path} is unusable and is rebuilt: {reason}", stacklevel=3)

@@ -20,13 +20,15 @@ from .params import PI, Params
 # the physical ranges of a scenario's numbers (open below, closed above), enforced by
 # ``validate_scenario``: gear ratios, the engine speed [rad/s] (~2900 rpm), the mass [kg],
 # the lash [deg]; the grade [rad] is [-0.2, 0.2]
+# each number's valid interval: (lo, hi], or [lo, hi] where the lower end is a value too (a
+# level road)
 RANGES = {
-    "i_g1": (0.0, 20.0),
-    "i_g2": (0.0, 20.0),
-    "w_e0": (0.0, 300.0),
-    "m_veh": (0.0, 100_000.0),
-    "grade": (-0.2, 0.2),
-    "backlash_deg": (0.0, 90.0),
+    "i_g1": (0.0, 20.0, "(]"),
+    "i_g2": (0.0, 20.0, "(]"),
+    "w_e0": (0.0, 300.0, "(]"),
+    "m_veh": (0.0, 100_000.0, "(]"),
+    "grade": (-0.2, 0.2, "[]"),
+    "backlash_deg": (0.0, 90.0, "(]"),
 }
 
 FAMILIES = ("upshift", "downshift", "coasting-upshift")
@@ -160,20 +162,18 @@ def validate_scenario(s: Scenario) -> Scenario:
     def bad(name: str, why: str) -> None:
         raise ValueError(f"invalid scenario {name} = {getattr(s, name)!r}: {why}")
 
-    for name, (lo, hi) in RANGES.items():
+    for name, (lo, hi, ends) in RANGES.items():
         value = getattr(s, name)
         if isinstance(value, bool) or not isinstance(value, int | float):
             bad(name, "must be a number")
-        if not lo < value <= hi and name != "grade":
-            bad(name, f"must be in ({lo:g}, {hi:g}]")
+        if not (lo <= value if ends[0] == "[" else lo < value) or not value <= hi:
+            bad(name, f"must be in {ends[0]}{lo:g}, {hi:g}{ends[1]}")
     if s.family not in FAMILIES:
         bad("family", f"must be one of {list(FAMILIES)}")
     if s.family == "downshift" and not s.i_g2 > s.i_g1:
         bad("i_g2", f"a down-shift needs i_g2 > i_g1 = {s.i_g1}")
     if s.family != "downshift" and not s.i_g2 < s.i_g1:
         bad("i_g2", f"an up-shift (family {s.family!r}) needs i_g2 < i_g1 = {s.i_g1}")
-    if not isinstance(s.grade, int | float) or not -0.2 <= s.grade <= 0.2:
-        bad("grade", "must be a slope in [-0.2, 0.2] rad")
     if s.backlash_side not in ("crank", "wheel"):
         bad("backlash_side", "must be 'crank' or 'wheel'")
     return s
