@@ -152,12 +152,21 @@ def overview(root: str | Path, agents: str | Path = "results/agents") -> str:
         ok = [r["summary"][k]["success_rate"] for r in runs for k in ("default", "held_out")]
         lo, hi = (f(r["run"].get("wall_time_s", math.nan) / 60 for r in runs) for f in (min, max))
         minutes = f"{lo:.0f}" if round(lo) == round(hi) else f"{lo:.0f}-{hi:.0f}"
-        steps = max(r["run"].get("timesteps_done", 0) for r in runs)
+        steps = max(_decisions(r["run"]) for r in runs)
         lines.append(
             f"| {name} ({len(runs)}) | {spread('default')} | {spread('held_out')} | "
             f"{100 * min(ok):.0f} % (lowest) | {minutes} min, {steps / 1e6:.1f} M learner steps |"
         )
     return "\n".join(lines)
+
+
+def _decisions(run: dict[str, Any]) -> float:
+    """A run's learner steps (decisions): SB3's timesteps, or the JAX learners' env steps over
+    the run's decision rate."""
+    if "timesteps_done" in run:
+        return float(run["timesteps_done"])
+    every = run.get("config", {}).get("env_kwargs", {}).get("decision_every", 1)
+    return float(run.get("env_steps_done", 0)) / every
 
 
 # The README's approaches, one row each (every evaluated policy is in docs/agents.md): the

@@ -1,10 +1,10 @@
 #!/usr/bin/env bash
 # PPO or SAC from scratch on the JAX learners (gearshift train --backend jax), seeds 0, 1 and 2
 # of ALGO, two side by side, each pinned to one core with one XLA thread, for MINUTES each
-# (default 110), with the settings of agents/hyperparams/jax_ALGO.json (the search's best,
-# agents.jaxrl.search) on GearshiftRandom-v0's ranked reward at its decision rate. Each run's
-# folder is runs/jax-ALGO-sS; its policy is copied into results/agents/jax-ALGO-sS, which
-# scripts/evaluate.sh scores. About 3 x MINUTES / 2 of wall time for three seeds.
+# (default 110), with the settings of agents/hyperparams/jax_ALGO.json (its "source" says
+# where they come from) on GearshiftRandom-v0's ranked reward at its decision rate. Each run's
+# folder is runs/jax-ALGO-sS; its policy is copied into results/agents/jax-ALGO-sS (recorded in
+# results/SHA256SUMS), which scripts/evaluate.sh scores. About 3 x MINUTES / 2 of wall time for three seeds.
 #   bash scripts/train_jax.sh ALGO [MINUTES]
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -22,6 +22,7 @@ run() {  # core seed
   mkdir -p "results/agents/jax-$algo-s$2"
   cp "$out"/policy.npz "$out"/policy.json "$out"/run_card.json "$out"/learning_curve.csv \
     "results/agents/jax-$algo-s$2/"
+  .venv/bin/gearshift verify --record "results/agents/jax-$algo-s$2" > /dev/null  # shipped on purpose
 }
 mkdir -p runs
 (run 0 0; run 0 2) &
