@@ -106,6 +106,24 @@ def _pct(x: float | None) -> str:
     return "–" if x is None or not math.isfinite(x) else f"{100 * x:+.1f} %"
 
 
+def _seed_group(folder: str) -> str | None:
+    """The agent a folder ``NAME-sK`` (K a seed) belongs to, or None for one of no seed."""
+    name, _, seed = folder.rpartition("-s")
+    return name if name and seed.isdigit() else None
+
+
+def _run_card(agents: str | Path, folder: str) -> dict[str, Any]:
+    """The run card of the agent evaluated in ``folder`` (checked; {} where it has none)."""
+    card = Path(agents) / folder / "run_card.json"
+    return json.loads(check(card).read_text()) if card.exists() else {}
+
+
+def _minutes(runs: list[dict[str, Any]]) -> str:
+    """The runs' training wall times in minutes: one number, or the range."""
+    lo, hi = (f(r.get("wall_time_s", math.nan) / 60 for r in runs) for f in (min, max))
+    return f"{lo:.0f}" if round(lo) == round(hi) else f"{lo:.0f}-{hi:.0f}"
+
+
 def overview(root: str | Path, agents: str | Path = "results/agents") -> str:
     """Markdown tables of the policies evaluated under ``root``: one row per policy (its
     ``summary.json`` and rows), then one per agent trained over several seeds (folders
@@ -128,11 +146,8 @@ def overview(root: str | Path, agents: str | Path = "results/agents") -> str:
             f"{_pct(d['mean_gap'])} | {rate} | {h['scored']}/{h['scenarios']} | "
             f"{_pct(h['mean_gap'])} |"
         )
-        name, _, seed = folder.name.rpartition("-s")
-        if name and seed.isdigit():
-            card = Path(agents) / folder.name / "run_card.json"
-            run = json.loads(check(card).read_text()) if card.exists() else {}
-            seeds.setdefault(name, []).append({"summary": s, "run": run})
+        if (name := _seed_group(folder.name)) is not None:
+            seeds.setdefault(name, []).append({"summary": s, "run": _run_card(agents, folder.name)})
     groups = {k: v for k, v in seeds.items() if len(v) > 1}
     if groups:
         lines += [
@@ -150,8 +165,7 @@ def overview(root: str | Path, agents: str | Path = "results/agents") -> str:
             return f"{100 * x.mean():+.1f} ± {100 * x.std(ddof=1):.1f} %"
 
         ok = [r["summary"][k]["success_rate"] for r in runs for k in ("default", "held_out")]
-        lo, hi = (f(r["run"].get("wall_time_s", math.nan) / 60 for r in runs) for f in (min, max))
-        minutes = f"{lo:.0f}" if round(lo) == round(hi) else f"{lo:.0f}-{hi:.0f}"
+        minutes = _minutes([r["run"] for r in runs])
         steps = max(_decisions(r["run"]) for r in runs)
         lines.append(
             f"| {name} ({len(runs)}) | {spread('default')} | {spread('held_out')} | "
@@ -212,14 +226,13 @@ def approaches(
     ]
     folders = sorted(p for p in Path(root).iterdir() if (p / "summary.json").exists())
     for name, label in rows:
-        mine = [f for f in folders if f.name == name or f.name.rpartition("-s")[0] == name]
+        mine = [f for f in folders if name in (f.name, _seed_group(f.name))]
         if not mine:
             continue
-        runs = []
-        for folder in mine:
-            s = json.loads(check(folder / "summary.json").read_text())
-            card = Path(agents) / folder.name / "run_card.json"
-            runs.append((s, json.loads(check(card).read_text()) if card.exists() else {}))
+        runs = [
+            (json.loads(check(f / "summary.json").read_text()), _run_card(agents, f.name))
+            for f in mine
+        ]
         cells = []
         for key in ("default", "held_out"):
             x = np.array([1.0 + r[0][key]["mean_gap"] for r in runs], float)
@@ -228,17 +241,8 @@ def approaches(
                 best += f" ({multiple(x.mean() - 1.0)} ± {_round(x.std(ddof=1))})"
             cells.append(best)
         ok = min(r[0][k]["success_rate"] for r in runs for k in ("default", "held_out"))
-        minutes = [r[1].get("wall_time_s", math.nan) / 60 for r in runs]
-        train = (
-            "–"
-            if not all(math.isfinite(m) for m in minutes)
-            else (
-                f"{min(minutes):.0f}"
-                if round(min(minutes)) == round(max(minutes))
-                else f"{min(minutes):.0f}-{max(minutes):.0f}"
-            )
-            + " min"
-        )
+        timed = all(math.isfinite(r[1].get("wall_time_s", math.nan)) for r in runs)
+        train = f"{_minutes([r[1] for r in runs])} min" if timed else "–"
         lines.append(
             f"| {label} | {len(runs)} | {cells[0]} | {cells[1]} | {100 * ok:.0f} % | {train} |"
         )
