@@ -37,7 +37,7 @@ import time
 import warnings
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
-from typing import IO, Any, TypeVar
+from typing import IO, Any, Literal, TypeVar
 
 from . import manifest
 from .atomic import digest_file, replacing
@@ -267,7 +267,7 @@ class Store:
         name: str,
         read: Callable[[Path], T],
         key: str | None = None,
-        damaged: str = "discard",
+        damaged: Literal["discard", "raise"] = "discard",
     ) -> T | None:
         """``read(path)`` of an intact entry; None if it is missing. A read that fails (its
         check, or a file the reader cannot parse) is tried again under the entry's lock (which
