@@ -1,5 +1,6 @@
 """J*(scenario), the yardstick: the optimal episode cost of ``Gearshift-v0``'s problem, served
-through four functions (everything else here is private):
+through four functions (beside them only J*'s problem, ``jstar_options`` and
+``is_jstar_problem``, and what they return are public; the rest is private):
 
 * ``jstar``: the J* served (the best known, else the single path; ``solve``: solve if missing);
   a damaged best is a ``DamagedYardstick``, never a quiet fallback;
