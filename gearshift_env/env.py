@@ -12,6 +12,7 @@ import numpy as np
 from gymnasium import spaces
 
 from .decisions import check_every, decision_commands, start_action
+from .episode import StepReport
 from .model import state as S
 from .model.cost import MIN_TIME, Weights
 from .model.integrate import H_LASH, H_MAX
@@ -21,7 +22,7 @@ from .model.scenario import Scenario, family_default, scenario_from
 from .model.schedule import DT, Schedule
 from .observation import N_OBS, OBS_LIMIT, control_box, observation
 from .ops import FLOAT
-from .reward import check_gamma, check_reward, potential, ranked_reward, shaping
+from .reward import SCALAR, check_gamma, check_reward, potential, ranked_reward, shaping
 from .simulator import Simulator
 
 RANDOM_RANGES: dict[str, tuple[float, float]] = {  # the up-shift's (the paper's family)
@@ -263,7 +264,7 @@ class GearshiftEnv(gym.Env[np.ndarray, np.ndarray]):
             return result
         obs, reward, terminated, truncated, info = result
         phi = self._potential(ended=terminated or truncated)
-        reward += float(shaping(self._phi, phi, self.gamma))
+        reward += float(shaping(self._phi, phi, self.gamma, SCALAR))
         self._phi = phi
         return obs, reward, terminated, truncated, info
 
@@ -297,7 +298,7 @@ class GearshiftEnv(gym.Env[np.ndarray, np.ndarray]):
             failed = truncated or (terminated and sim.state.failure is not None)
             left = (self._t_end - t_before) / self._t_end
             reward = float(
-                ranked_reward(self._cost, report.cost, failed, left, self.weights.failure)
+                ranked_reward(self._cost, report.cost, failed, left, self.weights.failure, SCALAR)
             )
         self._cost += report.cost
         return obs, reward, terminated, truncated, info
@@ -330,7 +331,7 @@ class GearshiftEnv(gym.Env[np.ndarray, np.ndarray]):
     def _potential(self, ended: bool) -> float:
         """Phi of the shaped reward at the current state (``reward.potential``)."""
         pending = 0.0 if ended else self.sim.pending_penalty()
-        return float(potential(self._cost, pending, ended, self.weights.failure))
+        return float(potential(self._cost, pending, ended, self.weights.failure, SCALAR))
 
     def _record(self) -> None:
         st = self.sim.state
@@ -339,16 +340,24 @@ class GearshiftEnv(gym.Env[np.ndarray, np.ndarray]):
     def _obs(self) -> np.ndarray:
         return np.array(observe(self.sim, self._t_end), np.float32)
 
-    def _info(self, report: Any) -> dict[str, Any]:
+    def _info(self, report: StepReport | None) -> dict[str, Any]:
         st = self.sim.state
+        if report is None:  # at reset
+            jerk = fuel = cost = 0.0
+            limited = dict.fromkeys(S.CONTROL_NAMES, False)
+        else:
+            jerk, fuel, limited = report.jerk, report.fuel, report.limited
+            cost = report.path_violation
+        # zip's strict check would cost a sixth of this, every step: z's lengths are fixed, and
+        # z[9] (the fuel integral) has no name here
         return {
             "phase": LABELS[st.phase],
             "time": st.t,
             "time_in_phase": st.t_phase,
-            "state": dict(zip(S.STATE_NAMES, st.z, strict=False)),  # z[9] is the fuel integral
-            "controls": dict(zip(S.CONTROL_NAMES, st.u, strict=True)),
-            "jerk": report.jerk if report else 0.0,
-            "fuel": report.fuel if report else 0.0,
-            "cost": report.path_violation if report else 0.0,
-            "limited": report.limited if report else dict.fromkeys(S.CONTROL_NAMES, False),
+            "state": dict(zip(S.STATE_NAMES, st.z)),  # noqa: B905
+            "controls": dict(zip(S.CONTROL_NAMES, st.u)),  # noqa: B905
+            "jerk": jerk,
+            "fuel": fuel,
+            "cost": cost,
+            "limited": limited,
         }

@@ -165,6 +165,8 @@ class Arith:
 
 
 def _first_check(margins: Sequence[float]) -> int:
+    if max(margins) <= 0:  # the common case, every check passed
+        return 0
     return next((CHECK0 + i for i, m in enumerate(margins) if m > 0), 0)
 
 

@@ -18,8 +18,10 @@ vector maths is within a few ulp of the scalar maths of the Python reference.
 from __future__ import annotations
 
 import ctypes
+import functools
 import os
 import re
+import struct
 import subprocess
 from pathlib import Path
 from typing import Any
@@ -144,6 +146,16 @@ class StepKernel:
 
         call.buffers = (row_in, row_out)  # type: ignore[attr-defined]  # keep them alive
         return call
+
+    @staticmethod
+    def loader(row_in: np.ndarray) -> Any:
+        """A call ``load(*values)`` writing the ``N_DYNAMIC`` dynamic inputs (``IN``'s first
+        rows) into ``row_in``: struct's packing, a quarter of NumPy's per-element conversion."""
+        if row_in.dtype != np.float64 or row_in.shape != (N_IN,) or not row_in.flags.c_contiguous:
+            raise ValueError(f"kernel buffers must be contiguous float64 of shape ({N_IN},)")
+        return functools.partial(
+            struct.Struct(f"{N_DYNAMIC}d").pack_into, memoryview(row_in).cast("B"), 0
+        )
 
     def step_batch(self, phases: np.ndarray, cols_in: np.ndarray, cols_out: np.ndarray) -> None:
         """Step every env i with ``phases[i] >= 0``: columns of ``IN`` -> columns of ``OUT``.

@@ -25,12 +25,14 @@ the batched one.
 from __future__ import annotations
 
 import math
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
 
 __all__ = [
     "REWARDS",
+    "SCALAR",
     "check_gamma",
     "check_reward",
     "potential",
@@ -40,6 +42,13 @@ __all__ = [
 ]
 
 REWARDS = ("ranked", "shaped", "cost")
+
+SCALAR = SimpleNamespace(
+    log1p=math.log1p,
+    asarray=lambda x, dtype=float: dtype(x),
+    float64=float,
+    where=lambda c, a, b: a if c else b,
+)  # the few array functions the rewards use, on Python floats: the single env's ``xp``
 
 
 def check_reward(reward: Any) -> str:

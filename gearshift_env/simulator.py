@@ -36,7 +36,7 @@ from .episode import (
 )
 from .infra.codegen import compiler
 from .infra.messages import first_line
-from .kernel import IN, N_DYNAMIC, N_IN, N_OUT, OUT, WEIGHT_FIELDS, step_kernel
+from .kernel import IN, N_IN, N_OUT, OBS_ROWS, OUT, WEIGHT_FIELDS, step_kernel
 from .model import state as S
 from .model.actuators import limit_controls, limited_flags
 from .model.constraints import STATE_CHECKS, path_constraints
@@ -103,6 +103,7 @@ class Simulator:
     ) -> None:
         self.params = validate(params or Params())
         self.scenario = validate_scenario(scenario or Scenario())
+        self.form = self.scenario.form  # the compiled functions' fields, read every step
         self.schedule = schedule or Schedule()
         self.weights = weights or Weights()
         dt, h_max, h_lash = (as_float(x) if is_real(x) else x for x in (dt, h_max, h_lash))
@@ -123,7 +124,7 @@ class Simulator:
     def __getstate__(self) -> dict[str, Any]:
         """Pickle without the compiled kernel's buffers (``__setstate__`` binds them again)."""
         state = dict(self.__dict__)
-        for key in ("_kernel_step", "_row_in", "_row_out", "_obs_views"):
+        for key in ("_kernel_step", "_load_inputs", "_row_in", "_row_out", "_obs_views"):
             state.pop(key, None)
         return state
 
@@ -158,7 +159,7 @@ class Simulator:
                 raise ValueError(f"the compiled backend does not apply: {why}")
             return "reference", why
         try:
-            kernel = step_kernel(self.params, self.dt, self.h_max, self.h_lash, self.scenario.form)
+            kernel = step_kernel(self.params, self.dt, self.h_max, self.h_lash, self.form)
         except (RuntimeError, OSError) as exc:  # the compiler failed, the cache is read-only
             if backend == "compiled":
                 raise
@@ -170,6 +171,7 @@ class Simulator:
         self._row_in[IN["w"]] = [getattr(self.weights, k) for k in WEIGHT_FIELDS]
         self._row_in[IN["t_end"]] = self.schedule.total
         self._kernel_step = kernel.bind(self._row_in, self._row_out)
+        self._load_inputs = kernel.loader(self._row_in)
         self._obs_views = (self._row_out[OUT["obs"]], self._row_out[OUT["obs_next"]])
         assert ends is not None
         self._phase_ends = ends
@@ -229,12 +231,12 @@ class Simulator:
         """The boundary penalty the current phase's end conditions would cost if the phase
         ended at the current state (``episode.score_phase_end``): the shaped reward's B."""
         values = [v for _, v in self._residuals(self.spec, self.state.z, self.state.u)]
-        return float(score_phase_end(self.spec, values, self.weights, self.scenario.form).penalty)
+        return float(score_phase_end(self.spec, values, self.weights, self.form).penalty)
 
     def _guard(self, spec: PhaseSpec, z: list[float], u: list[float]) -> float:
         """Event-mode guard of a free phase with one condition: <= 0 when it is met."""
         ((cond, value),) = self._residuals(spec, z, u)
-        if cond.kind_in(self.scenario.form) == "ge":
+        if cond.kind_in(self.form) == "ge":
             return -value
         return value * self.state.torque_sign
 
@@ -319,9 +321,9 @@ class Simulator:
         if st.done:
             raise RuntimeError("the shift has ended; call reset()")
         phase = st.phase
-        self._row_in[:N_DYNAMIC] = [*st.z, *st.u, *action, st.t, st.t_phase]
+        self._load_inputs(*st.z, *st.u, *action, st.t, st.t_phase)
         self._kernel_step(phase)
-        out = self._row_out.tolist()
+        out = self._row_out[:OBS_ROWS].tolist()  # the observations stay in their views
         u1 = out[_U_OUT]
         limited = {"u_mf": out[_LIM] > 0, "u_wg": out[_LIM + 1] > 0, "P_gen": out[_LIM + 2] > 0}
         o = compiled_step(
@@ -331,7 +333,7 @@ class Simulator:
             int(phase),
             self._phase_ends,
             self.weights,
-            self.scenario.form,
+            self.form,
             self.dt,
             FLOATS,
         )
@@ -393,7 +395,7 @@ class Simulator:
             return False
         if st.t_phase < self.schedule.min_durations[Phase.ACCEL] - _EPS_T:
             return False
-        form = self.scenario.form
+        form = self.form
         return all(c.violation(v, form) <= c.tol for c, v in self._residuals(self.spec, st.z, u))
 
     def _locate(
@@ -422,7 +424,7 @@ class Simulator:
     def _end_phase(self, spec: PhaseSpec, u: list[float]) -> float:
         """Score the phase's end conditions at the state (the reference step) and close it."""
         values = [v for _, v in self._residuals(spec, self.state.z, u)]
-        end = score_phase_end(spec, values, self.weights, self.scenario.form)
+        end = score_phase_end(spec, values, self.weights, self.form)
         return self._close_phase(spec, values, end)
 
     def _close_phase(
