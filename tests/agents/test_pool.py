@@ -142,11 +142,15 @@ def test_the_array_base_gives_the_per_env_actions_on_a_batch(pool):
     rng = np.random.default_rng(1)
     _, info = venv.reset(seed=3)
     form = venv.template.base_scenario.form
+    nominals: dict[tuple[float, ...], object] = {}  # one interpolation per scenario drawn
     for step in range(120):
         actions = base(info)
         x = batched_state(info)
         for i in range(venv.num_envs):
-            nominal = interpolate(pool, scenario_of(venv.scenarios[i].tolist(), form))
+            drawn = tuple(venv.scenarios[i].tolist())
+            if drawn not in nominals:
+                nominals[drawn] = interpolate(pool, scenario_of(list(drawn), form))
+            nominal = nominals[drawn]
             k = round(info["time"][i] / venv.dt)
             np.testing.assert_allclose(actions[i], nominal.label(k, x[i]), atol=1e-6)
         noisy = np.clip(actions + 0.02 * rng.normal(size=actions.shape), -1, 1)

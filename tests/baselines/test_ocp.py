@@ -562,6 +562,7 @@ def test_a_rung_descends_at_the_guesss_scale_then_polishes_with_the_exact_hessia
     assert calls == [("convex", "fixed scale", False), ("exact", "fixed scale", True)]
 
 
+@pytest.mark.slow  # two min-time solves from one start, 4 min
 def test_gauss_newton_and_exact_hessian_descents_reach_the_same_min_time_optimum(tmp_path):
     """From a start near the minimum-time optimum (the optimum of the convex descent, its
     controls perturbed by 1e-3), the ladder with the Gauss-Newton descent and with the exact

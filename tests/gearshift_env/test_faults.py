@@ -1,6 +1,7 @@
 """The fault-injection script's faults as tests (``benchmarks/faults.py``): every one must be
 survived with no finished data lost. The faults that need the compiled NLP (several minutes
-of compiling and solving) are marked slow."""
+of compiling and solving) are marked slow, and so is the truncated kernel (two builds of the
+env's step, 2 min): the altered kernel takes the same path of recovery by default."""
 
 from __future__ import annotations
 
@@ -26,11 +27,12 @@ NEED_NLP = {
     "nlp-compile-killed",
     "solve-killed",
 }
+SLOW = NEED_NLP | {"kernel-truncated"}
 
 
 @pytest.mark.parametrize(
     "name",
-    [pytest.param(n, marks=pytest.mark.slow) if n in NEED_NLP else n for n in faults.FAULTS],
+    [pytest.param(n, marks=pytest.mark.slow) if n in SLOW else n for n in faults.FAULTS],
 )
 def test_fault_is_survived_without_losing_data_or_changing_a_result(name):
     row = faults.run(name)
