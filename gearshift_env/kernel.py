@@ -153,9 +153,7 @@ class StepKernel:
         rows) into ``row_in``: struct's packing, a quarter of NumPy's per-element conversion."""
         if row_in.dtype != np.float64 or row_in.shape != (N_IN,) or not row_in.flags.c_contiguous:
             raise ValueError(f"kernel buffers must be contiguous float64 of shape ({N_IN},)")
-        return functools.partial(
-            struct.Struct(f"{N_DYNAMIC}d").pack_into, memoryview(row_in).cast("B"), 0
-        )
+        return functools.partial(struct.Struct(f"{N_DYNAMIC}d").pack_into, row_in.data.cast("B"), 0)
 
     def step_batch(self, phases: np.ndarray, cols_in: np.ndarray, cols_out: np.ndarray) -> None:
         """Step every env i with ``phases[i] >= 0``: columns of ``IN`` -> columns of ``OUT``.
