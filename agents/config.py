@@ -11,6 +11,7 @@ from typing import Any
 
 import yaml
 
+import gearshift_env  # noqa: F401  (registers the envs)
 from baselines.heuristic import Gains
 
 HYPERPARAMS = Path(__file__).resolve().parent / "hyperparams"
@@ -72,8 +73,6 @@ def algorithm_kwargs(algo: str, env_id: str = ZOO_ENV) -> dict[str, Any]:
 def _check_env_id(env_id: str) -> None:
     """An env id Gymnasium knows (the project's are registered on import)."""
     import gymnasium as gym
-
-    import gearshift_env  # noqa: F401  (registers the envs)
 
     try:
         gym.spec(env_id)

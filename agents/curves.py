@@ -15,6 +15,7 @@ import io
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
+from gearshift_env.analysis import pyplot, save_figure
 from gearshift_env.infra.files import write_text
 
 CURVE = "learning_curve.csv"
@@ -50,7 +51,6 @@ def plot_curves(
 ) -> None:
     """Success rate and median J against env steps, one line per run folder, one colour per
     label (``runs``: label -> run folders, e.g. the seeds of one setting)."""
-    from gearshift_env.analysis import pyplot, save_figure
 
     plt = pyplot()
     fig, (top, bottom) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)

@@ -37,6 +37,10 @@ import gymnasium as gym
 import numpy as np
 
 import gearshift_env  # noqa: F401  (registers the envs)
+from baselines.expert import OcpReplayPolicy, ShrinkingHorizonPolicy
+from baselines.heuristic import Gains, HeuristicPolicy
+from baselines.jstar import jstar as optimum
+from baselines.tune import load_gains
 from gearshift_env.analysis import series
 from gearshift_env.decisions import check_every, decision_commands, start_action
 from gearshift_env.infra.files import write_json, write_text
@@ -50,6 +54,8 @@ from gearshift_env.model.scenario import Scenario
 from gearshift_env.observation import control_box
 from gearshift_env.ops import FLOAT
 
+from .interpolated import Interpolator, PoolPolicy
+from .plots import overlay
 from .policy_file import is_policy_folder
 from .policy_file import load as load_array_policy
 from .pool_data import Pool, is_pool, load_pool, pool_folder
@@ -104,7 +110,7 @@ class EveryK:
         return np.asarray(self.queue.pop(0), np.float64)  # the k-env's commands exactly
 
 
-def _sb3_policy(
+def sb3_policy(
     path: Path, trust_pickle: bool = False, pool_base: Callable[[gym.Env], Any] | None = None
 ) -> PolicySpec:
     """A saved SB3 model with its observation normalisation (from ``gearshift train``, or a
@@ -112,8 +118,7 @@ def _sb3_policy(
     replaces a residual run's pool base by another per env (``agents.selection``)."""
     from stable_baselines3 import PPO, SAC
 
-    from baselines.heuristic import Gains
-
+    # lazy: the rl extra (torch, SB3): only a learned policy needs it
     from .zoo import zoo_run
 
     folder = path if path.is_dir() else path.parent
@@ -156,6 +161,7 @@ def _sb3_policy(
             return np.asarray(action, np.float32)
 
         if config.get("residual") is not None:
+            # lazy: the rl extra (torch, SB3): only a learned policy needs it
             from .residual import ResidualPolicy
 
             scale, every = config["residual_scale"], config["residual_every"]
@@ -189,7 +195,6 @@ def _array_policy(folder: Path) -> PolicySpec:
 def _interpolator(pool: Pool) -> Any:
     """The pool's base (``Interpolator``), built once for all the scenarios a policy is made
     for rather than once per scenario."""
-    from .interpolated import Interpolator
 
     return Interpolator(pool)
 
@@ -197,8 +202,6 @@ def _interpolator(pool: Pool) -> Any:
 def load_policy(spec: str, seed: int = 0, trust_pickle: bool = False) -> PolicySpec:
     """A policy of the protocol by its name or model path (see the module docstring);
     ``trust_pickle`` lets a model folder's pickles be loaded (they run code)."""
-    from baselines.expert import OcpReplayPolicy, ShrinkingHorizonPolicy
-    from baselines.heuristic import HeuristicPolicy
 
     if spec == "random":
 
@@ -217,11 +220,10 @@ def load_policy(spec: str, seed: int = 0, trust_pickle: bool = False) -> PolicyS
         )
     path = Path(spec)
     if path.suffix == ".json" and path.is_file():
-        from baselines.tune import load_gains
-
         gains = load_gains(path)
         return PolicySpec(path.stem, lambda env, j: _info_policy(HeuristicPolicy(env, gains)))
     if path.is_dir() and (path / "pool_dagger.json").is_file():
+        # lazy: the rl extra (torch, SB3): only a learned policy needs it
         from .pool_dagger import PoolResidualPolicy, filter_share, load_run
 
         learner, pool, cfg = load_run(path)
@@ -233,11 +235,10 @@ def load_policy(spec: str, seed: int = 0, trust_pickle: bool = False) -> PolicyS
 
         return PolicySpec(path.name, make_residual)
     if is_pool(path):
-        from .interpolated import PoolPolicy
-
         base = _interpolator(load_pool(path))
         return PolicySpec(f"{path.name}-base", lambda env, j: _info_policy(PoolPolicy(env, base)))
     if path.is_dir() and (path / "dagger.json").is_file():
+        # lazy: the rl extra (torch, SB3): only a learned policy needs it
         from .dagger import load_learner
 
         learner = load_learner(path)
@@ -245,7 +246,7 @@ def load_policy(spec: str, seed: int = 0, trust_pickle: bool = False) -> PolicyS
     if is_policy_folder(path):
         return _array_policy(path)
     if path.exists():
-        return _sb3_policy(path, trust_pickle)
+        return sb3_policy(path, trust_pickle)
     raise ValueError(
         f"unknown policy {spec!r}: a model path, a DAgger folder (gearshift dagger), a pool "
         "folder (gearshift pool), a gains file, heuristic, ocp-replay, shrinking-horizon, random"
@@ -354,7 +355,6 @@ def evaluate(
     A damaged best-known J* stops the evaluation (``baselines.expert.DamagedYardstick``); with
     ``jstar_fallback`` its scenario is scored against the single-path J*, and its row and the
     summary say so. ``progress`` is told each scenario's outcome as it is scored."""
-    from baselines.jstar import jstar as optimum
 
     rows: list[dict[str, Any]] = []
     episodes: dict[str, tuple[Episode, Any]] = {}
@@ -384,8 +384,6 @@ def evaluate(
         write_text(folder / "results.md", table(rows, summary))
         write_json(folder / "summary.json", summary, default=float)
         if plots:
-            from .plots import overlay
-
             for name, (ep, jstar) in episodes.items():
                 overlay(ep, jstar if jstar.stats.success else None, folder / f"{name}.png", name)
     return {"rows": rows, "summary": summary}

@@ -26,6 +26,9 @@ import gymnasium as gym
 import numpy as np
 
 import gearshift_env  # noqa: F401  (registers the envs)
+from baselines.expert import OcpReplayPolicy
+from baselines.jstar import jstar
+from gearshift_env.infra import sweep
 from gearshift_env.model.scenario import NUMERIC_FIELDS, Scenario, scenario_numbers
 from gearshift_env.vector import training_pool
 
@@ -54,7 +57,6 @@ def demonstration_scenarios(n: int = 24, pool_seed: int = 0) -> list[Scenario]:
 
 def _solve_jstar(item: tuple[Scenario, str | Path | None]) -> str:
     """A scenario's J* solved into its cache, as a sweep task; returns its status."""
-    from baselines.jstar import jstar
 
     sol = jstar(item[0], item[1], True)
     return "not solved" if sol is None else sol.stats.status
@@ -73,9 +75,6 @@ def record_demonstrations(
     solved first as Ray tasks (``gearshift_env.infra.sweep``: an embedded Ray with ``jobs`` CPUs, or
     the cluster at ``address``), where Ray is installed and ``jobs`` is not 1. ``progress`` is
     told each solve and each recorded scenario."""
-    from baselines.expert import OcpReplayPolicy
-    from baselines.jstar import jstar
-    from gearshift_env.infra import sweep
 
     if solve and (address is not None or (jobs != 1 and sweep.available())):
         todo = [(sc, jstar_folder) for sc in scenarios if jstar(sc, jstar_folder, False) is None]

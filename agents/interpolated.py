@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+import gearshift_env  # noqa: F401  (registers the ids)
 from baselines.tvlqr import state_of
 from gearshift_env.env import RANDOM_RANGES
 from gearshift_env.model import state as S
@@ -317,8 +318,6 @@ def leave_one_out(pool: Pool, **interpolator: Any) -> list[dict[str, Any]]:
     import dataclasses
 
     import gymnasium as gym
-
-    import gearshift_env  # noqa: F401  (registers the ids)
 
     rows = []
     for i, (name, sc) in enumerate(zip(pool.names, pool.scenarios, strict=True)):

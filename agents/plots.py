@@ -9,6 +9,8 @@ from baselines.ocp.solution import solution_series
 from gearshift_env.analysis import pyplot, save_figure, series
 from gearshift_env.model.phases import LABELS
 
+from .pool_data import FIELDS
+
 PANELS = (
     ("w_e", "engine speed [rad/s]"),
     ("M_gs", "genset torque [N m]"),
@@ -48,8 +50,6 @@ def pool_figure(pool: Any, loo: list[dict[str, Any]], path: Path) -> None:
     """The pool across the ranges: J* against each coordinate (``agents.pool_data.FIELDS``),
     and the interpolated base policy's gap at each point from the others (leave-one-out)."""
     import numpy as np
-
-    from .pool_data import FIELDS
 
     plt = pyplot()
     gap = {r["name"]: 100 * r["gap"] for r in loo}

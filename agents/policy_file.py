@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from gearshift_env.infra.files import write_json, write_with
+from gearshift_env.infra.manifest import check
 
 __all__ = ["FORMAT", "POLICY_JSON", "POLICY_NPZ", "MlpPolicy", "is_policy_folder", "load"]
 
@@ -134,7 +135,6 @@ def is_policy_folder(path: str | Path) -> bool:
 def load(folder: str | Path) -> MlpPolicy:
     """The policy of a folder; a missing, damaged or foreign file is a ``ValueError`` naming
     it."""
-    from gearshift_env.infra.manifest import check
 
     folder = Path(folder)
     spec_file, npz_file = folder / POLICY_JSON, folder / POLICY_NPZ

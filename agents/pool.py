@@ -39,7 +39,8 @@ import numpy as np
 from baselines.jstar import jstar, jstar_options, single_path_jstar
 from baselines.ocp import ShiftOcp, Solution, load_solution, save_solution
 from baselines.ocp.closure import closure_node
-from baselines.solves import cached_solve
+from baselines.ocp.ladder import EXACT, WARM_START
+from baselines.solves import cached_solution, cached_solve, default_cache
 from gearshift_env.env import RANDOM_RANGES
 from gearshift_env.infra import sweep
 from gearshift_env.infra.codekey import ROOT as CHECKOUT
@@ -47,8 +48,10 @@ from gearshift_env.infra.codekey import code_digest
 from gearshift_env.infra.files import Store
 from gearshift_env.infra.messages import first_line
 from gearshift_env.model.params import Params
+from gearshift_env.model.phases import Phase
 from gearshift_env.model.scenario import Scenario, scenario_numbers
 from gearshift_env.steady import shift_boundary
+from gearshift_env.vector import training_pool
 
 from .pool_data import ENTRY, FIELDS, entry_key, optimum_key, read_summary, unit
 from .pool_replay import parent_replay_guess, teacher_arrays
@@ -61,7 +64,6 @@ SHIPPED_JSTAR = CHECKOUT / "results" / "jstar"
 
 def default_solutions() -> Path:
     """Where a build caches its solves unless told (beside the other cached optima)."""
-    from baselines.solves import default_cache
 
     return default_cache() / "pool"
 
@@ -71,7 +73,6 @@ def pool_points(n: int = N_TRAINING, params: Params | None = None) -> list[tuple
     (bit j of K: field j of ``FIELDS`` at its upper bound, else its lower) and
     ``face-FIELD-lo|hi`` (that field at a bound, the others at their centres); corners and
     faces without a steady start or target are left out, and so is any evaluation scenario."""
-    from gearshift_env.vector import training_pool
 
     p = params or Params()
     base = Scenario()
@@ -145,7 +146,6 @@ def _kept_name(name: str, scenario: Scenario) -> str:
 
 def in_mode(sol: Solution) -> bool:
     """Whether a solved optimum closes the lash at the traverse's last node (the pool's mode)."""
-    from gearshift_env.model.phases import Phase
 
     if not sol.stats.success:
         return False
@@ -156,7 +156,6 @@ def in_mode(sol: Solution) -> bool:
 def in_mode_ocp(ocp: ShiftOcp, like: Solution) -> ShiftOcp:
     """``ocp`` with the pool's mode imposed: the lash open before the traverse's last node and
     closed there (``ShiftOcp(closure_rows=True)``, ``closure`` that node of ``like``'s grid)."""
-    from gearshift_env.model.phases import Phase
 
     closed = ShiftOcp(ocp.params, ocp.scenario, ocp.options, ocp.schedule, closure_rows=True)
     closed.closure = next(len(p.t) - 1 for p in like.phases if p.phase == Phase.BACKLASH)
@@ -167,7 +166,6 @@ def solve_in_mode(ocp: ShiftOcp, start: Solution) -> Solution:
     """The optimum of ``in_mode_ocp`` from an optimum ``start`` that closes the lash earlier:
     warm-started at it, else descending from its point (as ``baselines.ocp.closure`` solves
     each node)."""
-    from baselines.ocp.ladder import EXACT, WARM_START
 
     closed = in_mode_ocp(ocp, start)
     out = closed.solve(warm=start, extra={**EXACT, **WARM_START})
@@ -241,7 +239,6 @@ def neighbour_of(kind: str) -> str | None:
 def _continued(task: Task, ocp: ShiftOcp, before: dict[str, Any] | None) -> tuple[Solution, str]:
     """The continuation's optimum (cached, else solved from the parent) and its start: the
     problem with the pool's mode imposed (``in_mode_ocp``), so the continuation stays in it."""
-    from baselines.solves import cached_solution
 
     solutions = Path(task.solutions)
     for name in (f"continued-in-mode-{task.name}", f"continued-{task.name}"):  # (an earlier
@@ -256,7 +253,6 @@ def _continue_from(
 ) -> tuple[Solution, str]:
     """Solve the point in the mode from a solved point ``source`` (cached): its TVLQR's replay
     in this scenario as the start (``parent_replay_guess``), its kept optimum as the warm start."""
-    from baselines.solves import cached_solution
 
     solutions, name = Path(task.solutions), f"{prefix}-{task.name}"
     found = cached_solution(None, task.scenario, ocp.options, solutions, name)

@@ -42,7 +42,7 @@ from gearshift_env.infra.manifest import check
 
 from .config import PoolDaggerConfig
 from .dagger import Learner, load_learner, save_learner
-from .interpolated import Interpolated, Interpolator, interpolate
+from .interpolated import Interpolated, Interpolator, PoolPolicy, interpolate
 from .pool_data import Pool, is_pool, load_pool
 
 RUN_FILE = "pool_dagger.json"  # the configuration, the split, the rounds, the pool's folder
@@ -261,7 +261,6 @@ class PoolResidualPolicy:
     def __init__(
         self, env: Any, pool: Pool | Interpolator, learner: Learner, reach: float, alpha: float
     ) -> None:
-        from .interpolated import PoolPolicy
 
         self.base = PoolPolicy(env, pool)
         self.residual = Residual(learner, reach, alpha)

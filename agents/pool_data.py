@@ -19,12 +19,17 @@ from typing import Any
 
 import numpy as np
 
+import gearshift_env  # noqa: F401  (registers the ids)
 from baselines.jstar import jstar_options
 from baselines.solves import problem_key
 from gearshift_env.env import RANDOM_RANGES
+from gearshift_env.infra.codekey import ROOT
 from gearshift_env.infra.files import Store
 from gearshift_env.model.params import Params
+from gearshift_env.model.phases import PHASES, Phase, rhs
 from gearshift_env.model.scenario import Scenario
+from gearshift_env.model.state import N_X
+from gearshift_env.ops import FLOAT
 
 FIELDS = tuple(RANDOM_RANGES)  # a point's coordinates: m_veh, grade, backlash_deg, w_e0
 ENTRY = "point"  # entry names: point-NAME-KEY.npz
@@ -57,9 +62,6 @@ def closure_steps(phase: np.ndarray, x: np.ndarray, scenario: Scenario) -> np.nd
     """The indices of a nominal's states (``x[k]``: before env step k, ``x[K]`` the end) from
     the lash traverse's start to its end at which the lash is closed (its end condition met):
     in the pool's mode only the traverse's end, the state after its last step."""
-    from gearshift_env.model.phases import PHASES, Phase, rhs
-    from gearshift_env.model.state import N_X
-    from gearshift_env.ops import FLOAT
 
     spec = PHASES[Phase.BACKLASH]
     (lash,) = spec.end_conditions
@@ -123,7 +125,6 @@ def is_pool(folder: str | Path) -> bool:
 def pool_folder(name: str | Path) -> Path:
     """A pool's folder by the name a run card keeps: as it is if it holds a pool (absolute,
     or relative to the working directory), else relative to the repository's root."""
-    from gearshift_env.infra.codekey import ROOT
 
     path = Path(name)
     if is_pool(path) or path.is_absolute():
@@ -168,8 +169,6 @@ def load_pool(folder: str | Path) -> Pool:
 def replay_cost(scenario: Scenario, actions: np.ndarray) -> float:
     """J of a shift driven by ``actions`` (one per env step) open loop in ``Gearshift-v0``."""
     import gymnasium as gym
-
-    import gearshift_env  # noqa: F401  (registers the ids)
 
     env = gym.make("Gearshift-v0", scenario=dataclasses.asdict(scenario))
     env.reset(seed=0)

@@ -14,7 +14,11 @@ from typing import Any
 
 import numpy as np
 
+import gearshift_env  # noqa: F401  (registers the ids)
 from baselines.ocp import ShiftOcp, Solution
+from baselines.tvlqr import TvlqrPolicy, state_of
+from gearshift_env.model import state as S
+from gearshift_env.model.phases import phase_of_label
 from gearshift_env.model.scenario import Scenario
 
 from .pool_data import TEACHER
@@ -26,9 +30,6 @@ def teacher_arrays(
     """The optimum's replay in its env: the nominal, the TVLQR gains (``teacher``:
     ``TvlqrPolicy``'s options) and the replay's J."""
     import gymnasium as gym
-
-    import gearshift_env  # noqa: F401  (registers the ids)
-    from baselines.tvlqr import TvlqrPolicy
 
     env = gym.make("Gearshift-v0", scenario=dataclasses.asdict(scenario))
     policy = TvlqrPolicy(env, sol, **teacher)
@@ -65,11 +66,6 @@ def _drive(
     """TVLQR around (x, action) in the scenario's env: the samples (t, phase, z, u) of the
     shift and whether it completed."""
     import gymnasium as gym
-
-    import gearshift_env  # noqa: F401  (registers the ids)
-    from baselines.tvlqr import state_of
-    from gearshift_env.model import state as S
-    from gearshift_env.model.phases import phase_of_label
 
     env = gym.make("Gearshift-v0", scenario=dataclasses.asdict(scenario))
     _, info = env.reset(seed=0)

@@ -15,6 +15,7 @@ from gearshift_env.infra.files import atomic
 from gearshift_env.infra.manifest import check
 from gearshift_env.model.phases import Phase
 
+from .curves import CURVE, read_curve
 from .protocol import PROTOCOL, below_jstar, name_prefix
 
 
@@ -254,7 +255,6 @@ def learning_table(root: str | Path) -> str:
     ``learning_curve.csv`` and ``run_card.json`` and its evaluation's ``summary.json``): the
     env steps and wall time, the env steps by which the training episodes first completed 90 %
     of shifts, the last report's training success and median J, and the protocol's scores."""
-    from .curves import CURVE, read_curve
 
     lines = [
         "| run | env steps | wall time | training success ≥ 90 % at | training: success, "

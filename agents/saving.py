@@ -30,11 +30,13 @@ __all__ = [
     "NORMALIZATION_FILE",
     "Normalization",
     "UntrustedPickle",
+    "complete_checkpoints",
     "load_model",
     "load_normalization",
     "load_replay_buffer",
     "save_normalization",
     "save_replay_buffer",
+    "saved_steps",
 ]
 
 NORMALIZATION_FILE = "vecnormalize.npz"
@@ -190,3 +192,20 @@ def load_model(cls: Any, path: str | Path, env: Any = None, **hyperparameters: A
     }
     custom = {key: rebuilt.get(key) for key in pickled}  # the rest (last observations): None
     return cls.load(str(path), env=env, device="cpu", custom_objects=custom)
+
+
+def saved_steps(folder: Path) -> list[int]:
+    """Timesteps of the normalisation files in a checkpoints folder (written last of a
+    checkpoint), newest first."""
+    steps = []
+    for path in folder.glob("vecnormalize_*.npz"):
+        stem = path.name[len("vecnormalize_") : -len(".npz")]
+        if stem.isdigit():
+            steps.append(int(stem))
+    return sorted(steps, reverse=True)
+
+
+def complete_checkpoints(folder: Path) -> list[int]:
+    """Timesteps of the complete checkpoints (their normalisation written last), newest first."""
+    ckpt = folder / "checkpoints"
+    return [s for s in saved_steps(ckpt) if (ckpt / f"model_{s}.zip").exists()]

@@ -23,7 +23,10 @@ import numpy as np
 from gearshift_env.infra.files import atomic, write_json
 from gearshift_env.infra.manifest import check
 
+from .evaluate import run_episode, sb3_policy
+from .interpolated import Interpolator
 from .pool_data import Pool, load_pool, pool_folder
+from .saving import complete_checkpoints
 
 VALIDATION_POINTS = 16
 CARD = "run_card.json"
@@ -39,7 +42,6 @@ def validation_points(pool: Pool, n: int = VALIDATION_POINTS, seed: int = 0) -> 
 
 def leave_out_bases(pool: Pool, points: list[int]) -> dict[int, Any]:
     """Per point, the base from the pool without it (``Interpolator``)."""
-    from .interpolated import Interpolator
 
     every = range(len(pool))
     return {i: Interpolator(pool.without([j for j in every if j != i])) for i in points}
@@ -48,7 +50,6 @@ def leave_out_bases(pool: Pool, points: list[int]) -> dict[int, Any]:
 def score(spec: Any, pool: Pool, points: list[int]) -> dict[str, float]:
     """Drive each of the pool's ``points`` with the policy ``spec`` (``evaluate.PolicySpec``):
     the share of shifts completed and the mean gap to the points' J*."""
-    from .evaluate import run_episode
 
     gaps, done = [], []
     for i in points:
@@ -67,9 +68,6 @@ def select_checkpoint(
 ) -> dict[str, Any]:
     """Score every kept checkpoint of ``run`` on the pool's validation points and make the
     best the run's model; returns the record written into the run card."""
-    from .evaluate import _sb3_policy
-    from .train import _checkpoints
-
     run = Path(run)
     card = json.loads(check(run / CARD).read_text())
     name = card.get("config", {}).get("residual_pool")
@@ -83,12 +81,12 @@ def select_checkpoint(
     def base_of(env: gym.Env) -> Any:
         return by_scenario[env.unwrapped.sim.scenario]  # type: ignore[attr-defined]
 
-    steps = sorted(_checkpoints(run))
+    steps = sorted(complete_checkpoints(run))
     if not steps:
         raise ValueError(f"{run} keeps no checkpoints to choose from")
     rows = []
     for s in steps:
-        spec = _sb3_policy(run / "checkpoints" / f"model_{s}.zip", pool_base=base_of)
+        spec = sb3_policy(run / "checkpoints" / f"model_{s}.zip", pool_base=base_of)
         row = {"timesteps": s, **score(spec, pool, chosen)}
         rows.append(row)
         progress(f"checkpoint {s}: success {row['success']:.0%}, gap {row['mean_gap']:+.1%}")

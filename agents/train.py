@@ -38,27 +38,32 @@ from typing import Any
 import numpy as np
 from filelock import FileLock, Timeout
 
+import gearshift_env
 from baselines.heuristic import Gains
 from gearshift_env.infra.files import CorruptEntry, Store, write_json, write_with
 
 from .config import TrainConfig
+from .expert_data import behaviour_clone, dataset_arrays, load_minari
+from .pool_data import load_pool, pool_folder
+from .residual import ResidualVecEnv
 from .saving import (
     NORMALIZATION_FILE,
+    complete_checkpoints,
     load_model,
     load_normalization,
     load_replay_buffer,
     save_normalization,
     save_replay_buffer,
+    saved_steps,
 )
 from .shift_curve import ShiftCurve
+from .vec_env import GearshiftSb3VecEnv
 
 
 def _versions() -> dict[str, str]:
     import gymnasium
     import stable_baselines3
     import torch
-
-    import gearshift_env
 
     return {
         "gearshift": gearshift_env.__version__,
@@ -68,23 +73,6 @@ def _versions() -> dict[str, str]:
         "stable_baselines3": stable_baselines3.__version__,
         "torch": torch.__version__,
     }
-
-
-def _saved_steps(folder: Path) -> list[int]:
-    """Timesteps of the normalisation files in a checkpoints folder (written last of a
-    checkpoint), newest first."""
-    steps = []
-    for path in folder.glob("vecnormalize_*.npz"):
-        stem = path.name[len("vecnormalize_") : -len(".npz")]
-        if stem.isdigit():
-            steps.append(int(stem))
-    return sorted(steps, reverse=True)
-
-
-def _checkpoints(folder: Path) -> list[int]:
-    """Timesteps of the complete checkpoints (their normalisation written last), newest first."""
-    ckpt = folder / "checkpoints"
-    return [s for s in _saved_steps(ckpt) if (ckpt / f"model_{s}.zip").exists()]
 
 
 def _checkpoint_files(steps: int, sac: bool) -> list[str]:
@@ -97,7 +85,7 @@ def _latest_checkpoint(folder: Path, sac: bool = False) -> tuple[int, Path] | No
     against their checksums); a damaged one is reported, moved aside, and the next older
     one is tried."""
     store = Store(folder / "checkpoints")
-    for steps in _checkpoints(folder):
+    for steps in complete_checkpoints(folder):
         bad = None
         for name in _checkpoint_files(steps, sac):
             try:
@@ -117,7 +105,7 @@ def _prune(folder: Path, keep: int) -> None:
     """Delete all but the ``keep`` newest complete checkpoints, and the replay buffers (230 MB
     each for SAC's default size) of all but the two newest."""
     store = Store(folder)
-    steps = sorted(_saved_steps(folder))
+    steps = sorted(saved_steps(folder))
     for old in steps[:-keep]:
         for name in (f"model_{old}.zip", f"vecnormalize_{old}.npz"):
             store.remove(name)
@@ -134,8 +122,6 @@ def make_env(config: TrainConfig, seed: int) -> Any:
     """The training env: the batched env, monitored and normalised."""
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
-    from .vec_env import GearshiftSb3VecEnv
-
     gamma = config.merged()["gamma"]
     kwargs = config.env_options
     if kwargs.get("reward") == "shaped":  # the shaping's discount is the learner's
@@ -144,9 +130,6 @@ def make_env(config: TrainConfig, seed: int) -> Any:
         config.env_id, config.envs, reward_transform=config.transform, **kwargs
     )
     if config.residual is not None:
-        from .pool_data import load_pool, pool_folder
-        from .residual import ResidualVecEnv
-
         gains = Gains.from_dict(config.residual_gains) if config.residual_gains else None
         pool = load_pool(pool_folder(config.residual_pool)) if config.residual_pool else None
         inner = ResidualVecEnv(inner, config.residual_scale, config.residual_every, gains, pool)
@@ -230,7 +213,7 @@ def _train_locked(
 
     torch.set_num_threads(1)
     (out / "checkpoints").mkdir(parents=True, exist_ok=True)
-    if not card and (_saved_steps(out / "checkpoints") or (out / "model.zip").exists()):
+    if not card and (saved_steps(out / "checkpoints") or (out / "model.zip").exists()):
         raise ValueError(
             f"{out} holds a run without its run_card.json: its settings are unknown, so it is "
             "not resumed; restore the card or use a new --out"
@@ -415,7 +398,6 @@ def _warmup(run: _Run) -> Any:
 def _warm_start(model: Any, env: Any, config: TrainConfig) -> dict[str, Any]:
     """Behaviour cloning from the expert dataset before RL; the observation normalisation
     starts from the demonstrations' statistics."""
-    from .expert_data import behaviour_clone, dataset_arrays, load_minari
 
     assert config.bc_dataset is not None
     dataset = load_minari(config.bc_dataset)

@@ -26,9 +26,11 @@ import numpy as np
 import yaml
 
 from gearshift_env.decisions import check_every
+from gearshift_env.infra.files import write_bytes, write_json, write_with
 from gearshift_env.reward import check_gamma, check_reward
 
 from .config import REWARD_TRANSFORMS, wrapper_options
+from .saving import NORMALIZATION_FILE, load_normalization, save_normalization
 from .vec_env import learning_reward
 
 
@@ -116,10 +118,6 @@ def import_run(folder: str | Path, out: str | Path) -> Path:
     learner steps and wall time (the latest episode end of its Monitor files)."""
     import csv
     import json
-
-    from gearshift_env.infra.files import write_bytes, write_json, write_with
-
-    from .saving import NORMALIZATION_FILE, load_normalization, save_normalization
 
     folder, out = Path(folder), Path(out)
     run = zoo_run(folder)

@@ -37,6 +37,10 @@ from typing import Any
 
 from stable_baselines3.common.vec_env import VecEnvWrapper, VecMonitor
 
+from .config import DEFAULTS
+from .vec_env import GearshiftSb3VecEnv
+from .zoo import LearningReward
+
 __all__ = ["batched_env", "file_trial", "install", "main", "sample_ppo", "sample_sac"]
 
 
@@ -105,7 +109,6 @@ def file_trial(algo: str) -> dict[str, Any] | None:
     that beats them."""
     if algo != "ppo":
         return None
-    from .config import DEFAULTS
 
     d = DEFAULTS["ppo"]
     (width,) = set(d["policy_kwargs"]["net_arch"])
@@ -190,9 +193,6 @@ def batched_env(env_id: str, n_envs: int, env_kwargs: dict[str, Any], wrapper: A
     """The batched env of ``n_envs`` shifts with the options the file's wrappers set on a single
     env (``agents.zoo.EnvOptions``; ``agents.zoo.LearningReward``'s transform)."""
     import gymnasium as gym
-
-    from .vec_env import GearshiftSb3VecEnv
-    from .zoo import LearningReward
 
     probe = gym.make(env_id, **env_kwargs)
     wrapped = wrapper(probe) if wrapper is not None else probe

@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+import gearshift_env  # noqa: F401  (registers the environments)
 from gearshift_env.model import state as S
 from gearshift_env.model.params import Params
 from gearshift_env.model.phases import PHASES, Phase, phase_of_label
@@ -27,8 +28,6 @@ def replay_cost(sol: Solution) -> dict[str, Any]:
     phases end off the env's 4 ms grid, and its bang-bang controls do not replay open loop.
     """
     import gymnasium as gym
-
-    import gearshift_env  # noqa: F401  (registers the environments)
 
     if sol.options.problem == "min-time":
         raise ValueError("a minimum-time optimum does not replay on the env's step grid")

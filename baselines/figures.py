@@ -25,6 +25,7 @@ from gearshift_env.ops import NUMPY
 
 from .ocp import Solution
 from .ocp.solution import solution_series
+from .table3 import phase_balance
 
 # [P] Table 3: change [%] of fuel and jerk per phase when the fuel penalty is added (the
 # paper's phases 1, 2, 3, 4 are the torque, synchronisation, 3a and 3b phases)
@@ -250,7 +251,6 @@ def write_table3(out: Path, r: Results) -> list[list[Any]]:
 def write_table3_phases(out: Path, r: Results) -> list[dict[str, Any]]:
     """Where the fuel goes, per phase (``table3.phase_balance``), in Table 3's optima and in
     the jerk-only optima near the best (``Results.near``): ``table3_phases.csv``."""
-    from .table3 import phase_balance
 
     named = {f"jerk-only {k}": s for k, s in r.near.items()} or {"jerk-only best": r.min_jerk}
     named[f"jerk + fuel (delta = {TABLE3_DELTA:g}/g)"] = r.penalised

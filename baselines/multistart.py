@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from gearshift_env.infra import sweep
+from gearshift_env.infra.files import write_text
 from gearshift_env.infra.sweep import Tally
 from gearshift_env.model.params import Params, validate
 from gearshift_env.model.scenario import Scenario, validate_scenario
@@ -44,7 +45,9 @@ from .certificate import CERTIFY_MIN, Certificate, certify
 from .heuristic import Gains
 from .jstar import jstar_options, single_path_jstar, store_best
 from .ocp import OcpOptions, ShiftOcp, Solution, load_solution, simulate_heuristic
+from .ocp.closure import closure_node
 from .solves import cached_solution, cached_solve, default_cache
+from .tune import load_gains, numeric_gains
 
 TUNED_GAINS = Path(__file__).resolve().parent.parent / "results/heuristic/heuristic-tuned.json"
 _GAIN_SPREAD = 0.25
@@ -80,14 +83,12 @@ def start_plan(k: int, seed: int = 0) -> list[Start]:
 
 def tuned_gains() -> Gains:
     """The gains of ``gearshift tune`` shipped in ``results/heuristic``."""
-    from .tune import load_gains
 
     return load_gains(TUNED_GAINS)
 
 
 def drawn_gains(base: Gains, seed: int, spread: float = _GAIN_SPREAD) -> Gains:
     """``base`` with each tuned gain times exp(spread N(0, 1))."""
-    from .tune import numeric_gains
 
     rng = np.random.default_rng(seed)
     names = numeric_gains(base)
@@ -260,7 +261,6 @@ def multistart(
 
 def start_record(name: str, sol: Solution) -> dict[str, Any]:
     """One start's outcome as plain data (a row of ``Certificate.records``)."""
-    from .ocp.closure import closure_node
 
     return {
         "start": name,
@@ -303,8 +303,6 @@ def write_start_table(
     atomically. Returns its path."""
     import csv
     import io
-
-    from gearshift_env.infra.files import write_text
 
     path = Path(folder if folder is not None else default_cache()) / START_TABLE
     rows: list[dict[str, Any]] = []

@@ -19,6 +19,8 @@ from typing import Any
 
 import numpy as np
 
+import gearshift_env
+from gearshift_env.infra.codekey import ROOT
 from gearshift_env.infra.files import Store
 from gearshift_env.model.params import Params, validate
 from gearshift_env.model.scenario import Scenario, validate_scenario
@@ -27,7 +29,7 @@ from gearshift_env.model.schedule import Schedule
 from .codegen import cache_root
 from .ocp import Grid, OcpOptions, ShiftOcp, Solution, load_solution, save_solution
 from .ocp.closure import solve_searched as _solve_robust
-from .ocp.digest import problem_digest, solver_version
+from .ocp.digest import PROCEDURE, problem_digest, solver_version
 
 
 def problem_key(
@@ -145,11 +147,6 @@ def provenance(name: str | None, warm: bool) -> dict[str, Any]:
     and the checkout's commit (where it is a git checkout), and when."""
     import subprocess
     import time
-
-    import gearshift_env
-    from gearshift_env.infra.codekey import ROOT
-
-    from .ocp.digest import PROCEDURE
 
     try:
         commit = subprocess.run(

@@ -36,11 +36,14 @@ import numpy as np
 
 from gearshift_env.infra.files import Store
 from gearshift_env.infra.sweep import Tally
+from gearshift_env.model.engine import engine_torque, indicated_work
+from gearshift_env.model.phases import PHASES
 
 from .certificate import Certificate, certify
 from .multistart import cached_start, multistart, start_plan
 from .ocp import OcpOptions, Solution, load_solution, save_solution
 from .ocp.closure import closure_node
+from .ocp.solution import solution_series
 from .solves import solution_key
 
 PAPER_DJERK = 0.29  # [%] [P] Table 3: the total jerk change with the fuel penalty
@@ -280,10 +283,6 @@ def phase_balance(sol: Solution) -> list[dict[str, Any]]:
     [kJ], fuel per indicated kWh [g], the electrical energy the generator delivers [kJ]
     (negative: it motors) and the roughness of u_mf (the sum of its second differences'
     magnitudes [mg/cycle])."""
-    from gearshift_env.model.engine import engine_torque, indicated_work
-    from gearshift_env.model.phases import PHASES
-
-    from .ocp.solution import solution_series
 
     x, e = solution_series(sol), sol.params.engine
     brake = engine_torque(x["u_mf"], x["w_e"], x["p_im"], x["p_em"], e) * x["w_e"]

@@ -44,6 +44,8 @@ from fault_kit import (
 from faults_keys import stale_key
 from faults_training import TRAINING_FAULTS
 
+from gearshift_env.infra.files import write_json
+
 _WARM: dict[str, Path] = {}
 
 
@@ -465,8 +467,6 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  {rows[-1]}", file=sys.stderr, flush=True)
     print(table(rows))
     if args.out:
-        from gearshift_env.infra.files import write_json
-
         write_json(args.out, [asdict(r) for r in rows])
     return 0 if all(r.survived and r.data_lost == r.silent == 0 for r in rows) else 1
 

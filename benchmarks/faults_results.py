@@ -21,7 +21,11 @@ from pathlib import Path
 import numpy as np
 from fault_kit import PYTHON, ROOT, Fault, Row
 
+import baselines.ocp.digest as solves
+from baselines.jstar import BEST, jstar
+from gearshift_env.infra.files import Store, digest_file, sweep
 from gearshift_env.infra.manifest import MANIFEST
+from gearshift_env.infra.processes import pid_alive
 
 SHIPPED = ROOT / "results"
 
@@ -52,7 +56,6 @@ def _shipped_copy(work: Path, *folders: str) -> Path:
 
 
 def _default_best(folder: Path) -> Path:
-    from baselines.jstar import jstar
 
     sol = jstar(None, folder, solve=False)
     assert sol is not None
@@ -77,7 +80,6 @@ def _shipped_gap(policy: str) -> float:
 def _single_path_stand_in(best: Path) -> None:
     """A single-path J* beside the best-known one (the shipped folder holds only the best):
     a copy of it under the single-path entry's name, the same key."""
-    from baselines.jstar import BEST
 
     for p in (best, best.with_name(best.name + ".sha256.json")):
         shutil.copy(p, p.with_name(p.name.replace(f"{BEST}-", "jstar-", 1)))
@@ -109,7 +111,6 @@ def damaged_yardstick(work: Path) -> Row:
 
 def altered_shipped_jstar(work: Path) -> Row:
     """A shipped J*'s objective halved and its checksum sidecar recomputed to match."""
-    from gearshift_env.infra.files import digest_file
 
     root = _shipped_copy(work, "jstar")
     best = _default_best(root / "jstar")
@@ -346,8 +347,6 @@ def _env_inputs() -> dict[str, bool]:
 
 def another_solver(work: Path) -> Row:
     """The default's J* asked for under another CasADi release (its version patched)."""
-    import baselines.ocp.digest as solves
-    from baselines.jstar import jstar
 
     folder = work / "jstar"
     shutil.copytree(SHIPPED / "jstar", folder)
@@ -383,8 +382,6 @@ print("done", flush=True)
 def writer_in_another_pid_namespace(work: Path) -> Row:
     """A writer in its own PID namespace (``unshare --pid``, as a container sharing the
     cache) is half-way through a write when a process here sweeps the folder."""
-    from gearshift_env.infra.files import Store, sweep
-    from gearshift_env.infra.processes import pid_alive
 
     folder = work / "store"
     folder.mkdir()
@@ -425,7 +422,6 @@ def writer_in_another_pid_namespace(work: Path) -> Row:
 
 def _simulated_foreign_writer(folder: Path, why: str) -> Row:
     """A live temporary named as a writer of another namespace with a PID dead here writes."""
-    from gearshift_env.infra.files import sweep
 
     dead = subprocess.Popen(["true"])
     dead.wait()

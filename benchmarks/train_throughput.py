@@ -31,6 +31,7 @@ ENV = {"randomize": True}
 def _jax_row(name: str, args: argparse.Namespace) -> dict[str, Any]:
     import jax
 
+    # lazy: an optional extra (jax or the rl extra), only for the learners timed
     from agents.jaxrl import ppo
     from gearshift_env.twin import compiled, core
 
@@ -69,6 +70,7 @@ def _sb3_row(args: argparse.Namespace) -> dict[str, Any]:
     import torch
     from stable_baselines3 import PPO
 
+    # lazy: an optional extra (jax or the rl extra), only for the learners timed
     from agents.vec_env import GearshiftSb3VecEnv
 
     torch.set_num_threads(1)
@@ -112,6 +114,7 @@ def _rejax_row(args: argparse.Namespace) -> dict[str, Any] | None:
         return None
     import jax
 
+    # lazy: an optional extra (jax or the rl extra), only for the learners timed
     from gearshift_env.twin.gymnax import GymnaxGearshift
 
     env = GymnaxGearshift(decision_every=args.every, **ENV)

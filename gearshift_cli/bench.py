@@ -25,7 +25,9 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from baselines.heuristic import HeuristicPolicy, record_actions
 from gearshift_env.infra.machine import cpu_model, versions
+from gearshift_env.kernel import build_target, step_kernel, vector_maths
 
 SIZES = (64, 256, 1024, 4096)
 
@@ -47,7 +49,6 @@ def _time_single(env: gym.Env, actions: np.ndarray, episode: int) -> float:
 
 def shift_actions() -> np.ndarray:
     """The heuristic controller's actions of one default shift."""
-    from baselines.heuristic import HeuristicPolicy, record_actions
 
     env = gym.make("Gearshift-v0")
     actions, _ = record_actions(env, HeuristicPolicy(env), seed=0)
@@ -131,7 +132,6 @@ def _scalar_kernel_rate(n: int, actions: np.ndarray, steps: int, repeat: int) ->
 
 def kernel_build() -> dict[str, Any]:
     """What the env's kernel was built for and which vector maths its loops call."""
-    from gearshift_env.kernel import build_target, step_kernel, vector_maths
 
     sim = gym.make("Gearshift-v0").unwrapped.sim  # type: ignore[attr-defined]
     kernel = step_kernel(sim.params, sim.dt, sim.h_max, sim.h_lash, sim.scenario.form)

@@ -11,6 +11,8 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from baselines.tune import load_gains
+
 REPOSITORY = Path(__file__).resolve().parents[1]
 SHIPPED_JSTAR = REPOSITORY / "results" / "jstar"  # the protocol's J* as the repository ships them
 
@@ -49,7 +51,6 @@ def json_object(text: str) -> dict[str, Any]:
 
 def gains_file(path: str) -> dict[str, Any]:
     """A gains file of ``gearshift tune`` as the dict of its gains."""
-    from baselines.tune import load_gains
 
     return dataclasses.asdict(load_gains(path))
 

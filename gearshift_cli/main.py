@@ -11,7 +11,19 @@ from __future__ import annotations
 import argparse
 import sys
 
+from gearshift_cli.commands import (
+    bench,
+    dagger,
+    evaluate,
+    jstar,
+    ocp,
+    pool,
+    simulate,
+    train,
+    verify,
+)
 from gearshift_cli.common import Defaults
+from gearshift_env import __version__
 
 DESCRIPTION = """gearshift: a Gymnasium env of an engine-controlled truck gearshift with
 driveline backlash, and the optimal-control solution of the same problem as the yardstick.
@@ -21,18 +33,6 @@ exit codes: 0 success, 1 a failed solve or evaluation, 2 a usage or input error,
 
 
 def _parser() -> argparse.ArgumentParser:
-    from gearshift_cli.commands import (
-        bench,
-        dagger,
-        evaluate,
-        jstar,
-        ocp,
-        pool,
-        simulate,
-        train,
-        verify,
-    )
-    from gearshift_env import __version__
 
     parser = argparse.ArgumentParser(
         prog="gearshift", description=DESCRIPTION, formatter_class=argparse.RawTextHelpFormatter

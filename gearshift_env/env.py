@@ -22,6 +22,7 @@ from .model.scenario import Scenario, family_default, scenario_from
 from .model.schedule import DT, Schedule
 from .observation import N_OBS, OBS_LIMIT, control_box, observation
 from .ops import FLOAT
+from .render import draw_shift
 from .reward import SCALAR, check_gamma, check_reward, potential, ranked_reward, shaping
 from .simulator import Simulator
 
@@ -307,7 +308,6 @@ class GearshiftEnv(gym.Env[np.ndarray, np.ndarray]):
         """An RGB picture of the shift so far (``render_mode="rgb_array"``)."""
         if self.render_mode != "rgb_array":
             return None
-        from .render import draw_shift
 
         return draw_shift(self._history, self.sim)
 

@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from .kernel import OUT
 from .model.constraints import STATE_CHECKS
 from .model.cost import Weights, boundary_cost, path_cost
 from .model.phases import PHASES, Condition, Phase, PhaseSpec
@@ -227,8 +228,6 @@ _LAST = len(PHASES) - 1
 def _out_layout() -> Any:
     """Where the kernel's outputs sit (``kernel.OUT``), looked up once."""
     from types import SimpleNamespace
-
-    from .kernel import OUT
 
     starts = {k: OUT[k].start for k in ("finite", "cost", "residuals", "violation", "jerk", "fuel")}
     return SimpleNamespace(**starts, margins=OUT["margins"], z=OUT["z"], z_next=OUT["z_next"])

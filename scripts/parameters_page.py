@@ -12,6 +12,8 @@ import dataclasses
 import sys
 from pathlib import Path
 
+from gearshift_env.model.params import Params
+
 ROOT = Path(__file__).resolve().parents[1]
 SOURCE = ROOT / "gearshift_env" / "model" / "params.py"
 PAGE = ROOT / "docs" / "parameters.md"
@@ -66,7 +68,6 @@ def _comments() -> dict[tuple[str, str], str]:
 
 def page() -> str:
     sys.path.insert(0, str(ROOT))
-    from gearshift_env.model.params import Params
 
     comments = _comments()
     parts = [HEADER]

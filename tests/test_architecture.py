@@ -152,6 +152,55 @@ def test_the_cycle_check_can_fail(tmp_path):
     assert cycles == [["gearshift_env.a", "gearshift_env.b", "gearshift_env.c"]]
 
 
+LAZY = "# lazy:"  # the comment a function-level import of the project's own code carries
+MAX_LAZY = 20
+
+
+def _lazy_imports(root: Path, folders: tuple[str, ...]) -> tuple[int, list[str]]:
+    """How many imports of the project's own modules sit inside functions under ``folders``,
+    and those without a ``# lazy:`` reason heading their block of imports."""
+    count, bare = 0, []
+    for path in sorted(p for folder in folders for p in (root / folder).rglob("*.py")):
+        lines = path.read_text().splitlines()
+        for fn in ast.walk(ast.parse("\n".join(lines), str(path))):
+            if not isinstance(fn, ast.FunctionDef | ast.AsyncFunctionDef):
+                continue
+            for node in ast.walk(fn):
+                if isinstance(node, ast.ImportFrom) and (node.level or node.module):
+                    top = "" if node.level else (node.module or "").split(".")[0]
+                    names = [top] if top else ["."]
+                elif isinstance(node, ast.Import):
+                    names = [alias.name.split(".")[0] for alias in node.names]
+                else:
+                    continue
+                if not any(n == "." or n in LAYERS for n in names):
+                    continue
+                count += 1
+                k = node.lineno - 2  # up through the block of imports above it
+                while k >= 0 and lines[k].strip().startswith(("from ", "import ")):
+                    k -= 1
+                if k < 0 or not lines[k].strip().startswith(LAZY):
+                    bare.append(f"{path.relative_to(root)}:{node.lineno}")
+    return count, bare
+
+
+def test_imports_sit_at_the_top_unless_a_reason_keeps_them_in_a_function():
+    """An import inside a function only for an optional extra (torch, SB3, JAX) or a measured
+    import cost, its reason in a ``# lazy:`` comment; at most MAX_LAZY of them."""
+    count, bare = _lazy_imports(ROOT, (*LAYERS, "benchmarks", "scripts"))
+    assert not bare, f"function-level imports without a '{LAZY}' reason: {bare}"
+    assert count <= MAX_LAZY, f"{count} function-level imports of the project's own modules"
+
+
+def test_the_lazy_import_check_can_fail(tmp_path):
+    (tmp_path / "agents").mkdir()
+    (tmp_path / "agents" / "m.py").write_text(
+        "import json\n\ndef f():\n    from . import x\n\n"
+        "def g():\n    # lazy: the rl extra\n    from baselines import y\n    import os\n"
+    )
+    assert _lazy_imports(tmp_path, ("agents",)) == (2, ["agents/m.py:4"])
+
+
 def test_the_benchmarks_do_not_import_the_command_line():
     users = [
         p.name

@@ -32,7 +32,7 @@ from gearshift_env.twin import core
 
 from .common import ObsStats, apply, deterministic_shifts, normalize, scale, stats_init
 from .common import update as update_stats
-from .networks import Mlp
+from .networks import Mlp, to_policy
 
 __all__ = [
     "PpoConfig",
@@ -105,7 +105,6 @@ def env_steps_per_iteration(cfg: PpoConfig, env: core.EnvParams) -> float:
 
 def policy(cfg: PpoConfig, state: PpoState, env: dict[str, Any], meta: dict[str, Any]) -> Any:
     """The actor's mean as plain arrays (``agents.policy_file.MlpPolicy``)."""
-    from .networks import to_policy
 
     p = to_policy(state.params["actor"], cfg.hidden, "clip", env, meta)
     mean, sd = np.asarray(state.obs.mean, np.float64), np.asarray(scale(state.obs), np.float64)

@@ -24,7 +24,7 @@ from gearshift_env.twin import core
 
 from .common import ObsStats, apply, deterministic_shifts, normalize, scale, stats_init
 from .common import update as update_stats
-from .networks import QPair, SquashedActor
+from .networks import QPair, SquashedActor, to_policy
 
 __all__ = [
     "SacConfig",
@@ -315,7 +315,6 @@ def iteration(
 
 def policy(cfg: SacConfig, state: SacState, env: dict[str, Any], meta: dict[str, Any]) -> Any:
     """The actor's mean as plain arrays (``agents.policy_file.MlpPolicy``, tanh output)."""
-    from .networks import to_policy
 
     p = to_policy(state.actor, cfg.hidden, "tanh", env, meta)
     mean, sd = np.asarray(state.obs.mean, np.float64), np.asarray(scale(state.obs), np.float64)

@@ -72,6 +72,7 @@ def defaults(algo: str) -> dict[str, Any]:
     """The algorithm's defaults as a trial's parameters (the choices JSON-encoded)."""
     import dataclasses
 
+    # lazy: the jax extra: the learners compile on import of their configs' modules
     from .ppo import PpoConfig
     from .sac import SacConfig
 

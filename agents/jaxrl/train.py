@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 from filelock import FileLock, Timeout
 
+import gearshift_env
 from agents.curves import CURVE, read_curve, write_curve
 from gearshift_env.infra.files import CorruptEntry, Store, write_json
 from gearshift_env.infra.messages import first_line
@@ -80,9 +81,11 @@ class JaxRun:
     def algorithm(self) -> Any:
         """The algorithm's module (``agents.jaxrl.ppo`` or ``.sac``)."""
         if self.algo == "ppo":
+            # lazy: the jax extra, only for the algorithm or twin this run uses
             from . import ppo
 
             return ppo
+        # lazy: the jax extra, only for the algorithm or twin this run uses
         from . import sac
 
         return sac
@@ -106,6 +109,7 @@ class JaxRun:
         """The env step the learner drives (``STEPS``)."""
         import jax
 
+        # lazy: the jax extra, only for the algorithm or twin this run uses
         from gearshift_env.twin import compiled, core
 
         use = self.step
@@ -131,8 +135,6 @@ def _versions() -> dict[str, str]:
     import flax
     import jax
     import optax
-
-    import gearshift_env
 
     return {
         "gearshift": gearshift_env.__version__,
@@ -304,6 +306,7 @@ class _Session:
     def _learn(self) -> None:
         import jax
 
+        # lazy: the jax extra, only for the algorithm or twin this run uses
         from gearshift_env.twin import core
 
         run, algo = self.run_, self.run_.algorithm()

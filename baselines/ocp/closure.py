@@ -15,9 +15,10 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from gearshift_env.model.phases import PHASES, Phase
+from gearshift_env.model.phases import PHASES, Phase, rhs
+from gearshift_env.ops import FLOAT
 
-from .ladder import EXACT, WARM_START, verified
+from .ladder import EXACT, WARM_START, solve_robust, verified
 from .problem import ShiftOcp
 from .solution import Solution
 
@@ -51,8 +52,6 @@ def search(solve: Solve, start: Any, nodes: Sequence[int]) -> tuple[Any, list[di
 
 def closure_node(sol: Solution) -> int | None:
     """The first node of the lash traverse at which the lash is closed (None: never)."""
-    from gearshift_env.model.phases import rhs
-    from gearshift_env.ops import FLOAT
 
     spec = PHASES[Phase.BACKLASH]
     (lash,) = spec.end_conditions
@@ -130,7 +129,6 @@ def solve_searched(
 ) -> Solution:
     """The procedure of an optimum: the solve ladder (``ladder.solve_robust``), then, where the
     phase durations are fixed (the jerk problems), the closure search from its optimum."""
-    from .ladder import solve_robust
 
     sol = solve_robust(ocp, guess=guess, warm=warm, seed=seed)
     if ocp.options.problem == "min-time" or not sol.stats.success:

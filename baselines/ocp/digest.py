@@ -31,7 +31,9 @@ from gearshift_env.model.params import Params
 from gearshift_env.model.scenario import Form, Scenario
 from gearshift_env.model.schedule import Schedule
 
+from .blocks import control_bounds, shift_blocks, shift_functions
 from .config import U_SCALE, Z_SCALE, Grid, OcpOptions
+from .problem import problem_numbers
 
 __all__ = ["PROCEDURE", "nlp_digest", "problem_digest", "solver_version"]
 
@@ -79,7 +81,6 @@ def nlp_digest(params: Params, grid: Grid, form: Form, cached: bool = True) -> s
 
 
 def _build_digest(params: Params, grid: Grid, form: Form) -> str:
-    from .blocks import control_bounds, shift_blocks, shift_functions
 
     h = hashlib.sha256()
     for block in shift_blocks(params, grid, form, False):
@@ -98,7 +99,6 @@ def problem_digest(
     params: Params, scenario: Scenario, options: OcpOptions, schedule: Schedule | None = None
 ) -> str:
     """The key of one problem's optimum (see the module docstring), 24 hex digits."""
-    from .problem import problem_numbers
 
     p, t_lo, t_hi = problem_numbers(params, scenario, options, schedule)
     spec: dict[str, Any] = {

@@ -6,9 +6,11 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from baselines.heuristic import HeuristicController
 from gearshift_env.model.params import Params
 from gearshift_env.model.scenario import Scenario
 from gearshift_env.model.schedule import Schedule
+from gearshift_env.simulator import Simulator
 
 if TYPE_CHECKING:
     from baselines.heuristic import Gains
@@ -27,8 +29,6 @@ def simulate_heuristic(
     """(t, z, u, phase) of a shift driven by the heuristic controller (with ``gains``, default
     its own) or by given physical commands. Each phase's samples span it whole: its end state
     before the state map of the next phase is included."""
-    from baselines.heuristic import HeuristicController
-    from gearshift_env.simulator import Simulator
 
     # The Python reference, not the compiled step: the two agree to ~1e-13, but IPOPT's path on
     # the jerk problems is sensitive to its start, so the guess is pinned to one evaluation of

@@ -26,7 +26,10 @@ from gearshift_env.steady import shift_boundary
 from .blocks import control_bounds, shift_blocks, shift_functions
 from .config import N_PARAMS, SOLVERS, U_SCALE, Z_SCALE, Grid, OcpOptions, parameter_vector
 from .nlp import MultiPhaseNlp, NlpResult, Progress
+from .reference import WholeNlp
 from .solution import PhaseTrajectory, Solution, SolverStats
+from .stages import StageNlp
+from .transcription import BlockNlp
 
 _NLPS: dict[Any, MultiPhaseNlp] = {}
 
@@ -56,16 +59,10 @@ def shift_nlp(
         )
         nlp: MultiPhaseNlp
         if kind == "blocks":
-            from .transcription import BlockNlp
-
             nlp = BlockNlp("gearshift_blocks", blocks, fns["start"], *args, **common)
         elif solver == "ipopt":
-            from .reference import WholeNlp
-
             nlp = WholeNlp("gearshift_ocp", blocks, fns["start"], *args, **common)
         else:
-            from .stages import StageNlp
-
             plugin = "fatrop" if solver == "fatrop" else "ipopt"
             nlp = StageNlp(
                 "gearshift_ocp_stages", blocks, fns["start"], *args, plugin=plugin, **common

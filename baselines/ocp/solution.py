@@ -13,6 +13,8 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+import gearshift_env
+from gearshift_env.analysis import series
 from gearshift_env.infra.files import write_with
 from gearshift_env.infra.manifest import check
 from gearshift_env.model import params as P
@@ -99,7 +101,6 @@ class Solution:
 
 def solution_series(sol: Solution) -> dict[str, np.ndarray]:
     """Node-wise trajectories of a solution with derived torques (physical units)."""
-    from gearshift_env.analysis import series
 
     t = np.concatenate([ph.t for ph in sol.phases])
     phase = np.concatenate([np.full(len(ph.t), int(ph.phase)) for ph in sol.phases])
@@ -126,7 +127,6 @@ def save_solution(sol: Solution, path: str | Path) -> None:
     """Write a solution as ``.npz``: arrays ``t{k}``, ``z{k}``, ``u{k}`` per phase k, and
     ``meta`` (JSON: format and package version, params, scenario, options, solver statistics,
     per-phase jerk/fuel/cost and the objective split). Written atomically."""
-    import gearshift_env
 
     meta = {
         "format": FORMAT_VERSION,

@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from gearshift_cli.bench import run as bench
+from gearshift_cli.bench import table
 from gearshift_cli.common import stderr, writable
 from gearshift_cli.options import Opt, add, values
 from gearshift_env.infra.files import write_json
@@ -33,7 +34,6 @@ def register(command: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Env throughput against peers measured in the same run; table + JSON."""
-    from gearshift_cli.bench import table
 
     if args.out:
         writable(args.out)

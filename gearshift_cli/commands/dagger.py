@@ -7,8 +7,13 @@ import dataclasses
 from pathlib import Path
 from typing import Any
 
+from agents.config import DaggerConfig
+from baselines.jstar import jstar
+from baselines.tvlqr import TvlqrPolicy
 from gearshift_cli.common import SHIPPED_JSTAR, scenario_arg, writable
 from gearshift_cli.options import Opt, add, values
+from gearshift_env.infra.files import write_json
+from gearshift_env.model.scenario import scenario_from
 
 OPTS = tuple(
     Opt(name) for name in ("rounds", "episodes", "beta", "noise", "epochs", "learning_rate", "seed")
@@ -16,7 +21,6 @@ OPTS = tuple(
 
 
 def register(command: Any) -> None:
-    from agents.config import DaggerConfig
 
     p = command("dagger", "imitate the TVLQR expert around J* on the learner's own states (DAgger)")
     add(p, DaggerConfig, OPTS)
@@ -34,12 +38,8 @@ def run(args: argparse.Namespace) -> int:
     """DAgger rounds on one scenario; the learner and the rounds written into ``--out``."""
     import gymnasium as gym
 
-    from agents.config import DaggerConfig
+    # lazy: the rl extra (torch, SB3): only this command needs it
     from agents.dagger import RUN_FILE, dagger, save_learner
-    from baselines.jstar import jstar
-    from baselines.tvlqr import TvlqrPolicy
-    from gearshift_env.infra.files import write_json
-    from gearshift_env.model.scenario import scenario_from
 
     config = DaggerConfig(**values(args, OPTS))
     writable(args.out, folder=True)

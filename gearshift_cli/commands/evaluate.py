@@ -6,7 +6,9 @@ import argparse
 import math
 from typing import Any
 
-from agents.evaluate import evaluate
+from agents.evaluate import evaluate, load_policy
+from agents.protocol import below_jstar
+from agents.report import table
 from gearshift_cli.common import SHIPPED_JSTAR, stderr, writable
 from gearshift_cli.options import Opt, add, values
 
@@ -58,9 +60,6 @@ def register(command: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Score a policy on the evaluation protocol against J*."""
-    from agents.evaluate import load_policy
-    from agents.protocol import below_jstar
-    from agents.report import table
 
     spec = load_policy(args.policy, seed=args.seed, trust_pickle=args.trust_pickle)
     out = writable(args.out or f"out/evaluate/{spec.name}", folder=True)

@@ -6,8 +6,13 @@ import argparse
 import dataclasses
 from typing import Any
 
-from baselines.multistart import multistart
+from agents.evaluate import load_policy, run_episode
+from agents.protocol import scenarios
+from baselines.jstar import jstar, jstar_options
+from baselines.multistart import multistart, solution_start, trajectory_start, write_start_table
+from baselines.ocp import ShiftOcp, load_solution
 from gearshift_cli.options import Opt, add, values
+from gearshift_env.infra import sweep
 
 OPTS = (
     Opt("k", flag="--starts", help="starts per scenario"),
@@ -41,12 +46,6 @@ def register(command: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Multistart J* of protocol scenarios: every start solved and kept, a certificate each."""
-    from agents.evaluate import load_policy, run_episode
-    from agents.protocol import scenarios
-    from baselines.jstar import jstar, jstar_options
-    from baselines.multistart import solution_start, trajectory_start
-    from baselines.ocp import ShiftOcp, load_solution
-    from gearshift_env.infra import sweep
 
     chosen = scenarios(args.scenarios)
     if args.k < 1:
@@ -97,8 +96,6 @@ def run(args: argparse.Namespace) -> int:
 
             ray.shutdown()
         if tables:
-            from baselines.multistart import write_start_table
-
             where = write_start_table(args.jstar_cache, tables)
             print(f"every start's outcome: {where}")
     return 1 if failed else 0

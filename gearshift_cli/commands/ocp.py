@@ -6,10 +6,15 @@ import argparse
 import time
 from typing import Any
 
+from baselines import reproduce as paper
+from baselines import solves
+from baselines.jstar import is_jstar_problem, offer_jstar
+from baselines.ocp import ShiftOcp, save_solution
+from baselines.ocp.closure import closure_node, solve_searched
 from baselines.ocp.config import HESSIANS, PROBLEMS, TRANSCRIPTIONS, OcpOptions
 from gearshift_cli.common import SHIPPED_JSTAR, scenario_arg, writable
 from gearshift_cli.options import Opt, add, values
-from gearshift_env.model.scenario import FAMILIES
+from gearshift_env.model.scenario import FAMILIES, scenario_from
 
 SOLVE = (
     # the CLI's default is J*'s problem; OcpOptions' is the paper's first jerk problem
@@ -74,10 +79,6 @@ def register(command: Any) -> None:
 
 def solve(args: argparse.Namespace) -> int:
     """Solve one of the paper's OCPs for a scenario and print a summary."""
-    from baselines.jstar import is_jstar_problem, offer_jstar
-    from baselines.ocp import ShiftOcp, save_solution
-    from baselines.ocp.closure import closure_node, solve_searched
-    from gearshift_env.model.scenario import scenario_from
 
     options = OcpOptions(**values(args, SOLVE))
     if args.out:
@@ -128,7 +129,6 @@ def solve(args: argparse.Namespace) -> int:
 
 def reproduce(args: argparse.Namespace) -> int:
     """Solve the paper's problems and write its figures and Table 3."""
-    from baselines.reproduce import reproduce, reproduce_family
 
     if args.out:
         writable(args.out, folder=True)
@@ -137,19 +137,18 @@ def reproduce(args: argparse.Namespace) -> int:
             raise ValueError(f"invalid --{name} {getattr(args, name)}: must be >= 1")
     jstar = args.jstar_cache or (SHIPPED_JSTAR if SHIPPED_JSTAR.is_dir() else None)
     if args.family is not None:
-        summary = reproduce_family(args.family, args.out, jstar_folder=jstar)
+        summary = paper.reproduce_family(args.family, args.out, jstar_folder=jstar)
     else:
         starts = {} if args.starts is None else {"starts": args.starts}
         out = args.out or "out/reproduce"
-        summary = reproduce(out, print, jstar, jobs=args.jobs, cache=args.cache, **starts)
+        summary = paper.reproduce(out, print, jstar, jobs=args.jobs, cache=args.cache, **starts)
     return 0 if all(s["success"] for s in summary["solves"].values()) else 1
 
 
 def refresh(args: argparse.Namespace) -> int:
     """Bring the stale optima of a solution folder onto the current code (re-key or re-solve)."""
-    from baselines.solves import refresh
 
-    rows = refresh(args.folder)
+    rows = solves.refresh(args.folder)
     for r in rows:
         how = "re-keyed, unchanged" if r["rekeyed"] else f"re-solved, {r['iterations']} it"
         print(

@@ -11,8 +11,15 @@ import time
 from collections import Counter
 from typing import Any
 
+from agents.config import PoolDaggerConfig
+from agents.interpolated import leave_one_out
+from agents.plots import pool_figure
+from agents.pool import N_TRAINING, build_pool, neighbour_of, pool_points, stored_rows
+from agents.pool_data import load_pool
+from agents.report import write_csv
 from gearshift_cli.common import writable
 from gearshift_cli.options import Opt, add, values
+from gearshift_env.infra.files import write_json
 
 OPTS = (
     Opt("cpus", flag="--jobs", help="CPUs of the embedded Ray (default: all)"),
@@ -41,7 +48,6 @@ FIGURE_FILE = "pool.png"
 
 
 def register(command: Any) -> None:
-    from agents.pool import N_TRAINING, build_pool
 
     p = command("pool", "the pool of optima over the training range, by continuation (resumable)")
     p.add_argument("--out", default="out/pool", help="the pool's folder: its entries and tables")
@@ -74,7 +80,6 @@ def register(command: Any) -> None:
         help="then score the interpolated base policy at each point from the others",
     )
     p.set_defaults(func=run)
-    from agents.config import PoolDaggerConfig
 
     d = command(
         "pool-dagger", "DAgger on the residual of the pool's base policy (agents.pool_dagger)"
@@ -87,9 +92,8 @@ def register(command: Any) -> None:
 
 def run_dagger(args: argparse.Namespace) -> int:
     """DAgger rounds over the pool's training points; the best round's learner into --out."""
-    from agents.config import PoolDaggerConfig
+    # lazy: the rl extra (torch, SB3): only this command needs it
     from agents.pool_dagger import pool_dagger, save_run
-    from agents.pool_data import load_pool
 
     config = PoolDaggerConfig(**values(args, DAGGER_OPTS))
     out = writable(args.out, folder=True)
@@ -113,11 +117,6 @@ def _print_round(row: dict[str, Any]) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Build (or resume) the pool; write its tables; with --leave-one-out score the base."""
-    from agents.interpolated import leave_one_out
-    from agents.pool import build_pool, pool_points, stored_rows
-    from agents.pool_data import load_pool
-    from agents.report import write_csv
-    from gearshift_env.infra.files import write_json
 
     if args.training < 0:
         raise ValueError(f"invalid --training {args.training}: must be >= 0")
@@ -150,8 +149,6 @@ def run(args: argparse.Namespace) -> int:
         "solve_hours": sum(r.get("wall_time", 0.0) for r in rows) / 3600,
     }
     if args.leave_one_out:
-        from agents.plots import pool_figure
-
         pool = load_pool(out)
         loo = leave_one_out(pool)
         write_csv(out / LOO_FILE, loo)
@@ -181,14 +178,12 @@ def _spread(name: str, values: list[float]) -> dict[str, float]:
 
 def _kind(kind: str) -> str:
     """A kept or tried solve's kind, the continuations from neighbours as one."""
-    from agents.pool import neighbour_of
 
     return kind if neighbour_of(kind) is None else "from a neighbour"
 
 
 def _flat(row: dict[str, Any]) -> dict[str, Any]:
     """A point's summary as one CSV row (its solves' columns prefixed by their kind)."""
-    from agents.pool import neighbour_of
 
     out = {k: v for k, v in row.items() if k not in ("tried", "scenario")}
     for field, value in row.get("scenario", {}).items():

@@ -6,8 +6,12 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+import gearshift_env  # noqa: F401  (registers the envs)
+from baselines.heuristic import HeuristicPolicy, run_episode
 from gearshift_cli.common import outcome, scenario_arg, writable
 from gearshift_env.infra.files import write_json
+from gearshift_env.observation import physical_to_action
+from gearshift_env.render import draw_shift
 
 
 def register(command: Any) -> None:
@@ -36,11 +40,6 @@ def run(args: argparse.Namespace) -> int:
     """Simulate one shift; write its plot and summary."""
     import gymnasium as gym
     import numpy as np
-
-    import gearshift_env  # noqa: F401  (registers the envs)
-    from baselines.heuristic import HeuristicPolicy, run_episode
-    from gearshift_env.observation import physical_to_action
-    from gearshift_env.render import draw_shift
 
     writable(args.out, folder=True)
     env = gym.make(

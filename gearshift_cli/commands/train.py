@@ -11,10 +11,14 @@ from pathlib import Path
 from typing import Any
 
 from agents.config import DEFAULTS, TrainConfig
-from agents.expert_data import demonstration_scenarios, record_demonstrations
+from agents.expert_data import demonstration_scenarios, export_minari, record_demonstrations
+from agents.jaxrl.train import JaxRun
+from agents.jaxrl.train import train as train_jax
+from agents.selection import select_checkpoint
 from baselines.tune import tune as tune_gains
 from gearshift_cli.common import gains_file, json_object, stderr, writable
 from gearshift_cli.options import Opt, add, values
+from gearshift_env.infra import sweep
 
 TRAIN = (
     Opt("algo", choices=sorted(DEFAULTS)),
@@ -114,6 +118,7 @@ def train(args: argparse.Namespace) -> int:
     for flag in ("minutes", "env_steps"):
         if getattr(args, flag) is not None:
             raise ValueError(f"--{flag.replace('_', '-')} is --backend jax's (SB3: --timesteps)")
+    # lazy: the rl extra (torch, SB3): only this command needs it
     from agents.train import train
 
     config = TrainConfig(**values(args, TRAIN))
@@ -157,8 +162,6 @@ def _train_jax(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return 2
-    from agents.jaxrl.train import JaxRun
-    from agents.jaxrl.train import train as train_jax
 
     given = {k: v for k, v in values(args, TRAIN).items() if k in _SB3_ONLY}
     defaults = {k: v for k, v in dataclasses.asdict(TrainConfig()).items() if k in _SB3_ONLY}
@@ -194,7 +197,6 @@ def _train_jax(args: argparse.Namespace) -> int:
 
 def select(args: argparse.Namespace) -> int:
     """Score a residual run's kept checkpoints on the pool's points; the best becomes its model."""
-    from agents.selection import select_checkpoint
 
     writable(args.run, folder=True)
     points = {} if args.points is None else {"points": args.points}
@@ -210,8 +212,8 @@ def _report_run(out: Path, path: Any) -> int:
 
 def _train_seeds(args: argparse.Namespace, config: Any, command: list[str]) -> int:
     """One Ray task per seed, one run folder each (``--out``/seedS, default runs/ALGO-seedS)."""
+    # lazy: the rl extra (torch, SB3): only this command needs it
     from agents.train import train_task
-    from gearshift_env.infra import sweep
 
     if len(set(args.seeds)) != len(args.seeds):
         raise ValueError(f"invalid --seeds {args.seeds}: each seed once")
@@ -244,7 +246,6 @@ def tune(args: argparse.Namespace) -> int:
 
 def demonstrations(args: argparse.Namespace) -> int:
     """Optimal demonstrations over training scenarios, as a Minari dataset."""
-    from agents.expert_data import export_minari
 
     writable(args.out, folder=True)
     scenarios = demonstration_scenarios(**values(args, DEMONSTRATE))

@@ -6,6 +6,7 @@ import argparse
 from typing import Any
 
 from gearshift_cli.common import REPOSITORY
+from gearshift_env.infra.manifest import rewrite, verify
 
 
 def register(command: Any) -> None:
@@ -26,7 +27,6 @@ def register(command: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Exit 0 if every file is the one the manifest lists, else 1 with each one named."""
-    from gearshift_env.infra.manifest import rewrite, verify
 
     if args.record:
         changed = rewrite(args.folder)

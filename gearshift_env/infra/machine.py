@@ -6,6 +6,8 @@ import os
 import platform
 from pathlib import Path
 
+import gearshift_env
+
 
 def cpu_model() -> str:
     """The CPU's model name (``/proc/cpuinfo``), else what ``platform`` says."""
@@ -23,8 +25,6 @@ def versions() -> dict[str, str]:
     import casadi
     import gymnasium
     import numpy
-
-    import gearshift_env
 
     out = {
         "gearshift": gearshift_env.__version__,

@@ -24,10 +24,12 @@ import numpy as np
 from flax import struct
 
 from gearshift_env.batch import Batch, Rules, Step, decide, select
+from gearshift_env.decisions import start_action
 from gearshift_env.model.params import Params
 from gearshift_env.model.phases import PHASES
 from gearshift_env.model.scenario import Scenario, scenario_of
 from gearshift_env.observation import N_OBS, observation
+from gearshift_env.reward import potential
 from gearshift_env.step import (
     END_PARTS,
     N_IN,
@@ -38,6 +40,7 @@ from gearshift_env.step import (
     end_parts,
     step_parts,
 )
+from gearshift_env.vector import GearshiftVectorEnv
 
 from .ops import JAX, JAX_ARRAYS, float64
 
@@ -84,7 +87,6 @@ def make_params(
     env pose one problem."""
     if not float64():
         raise RuntimeError("the JAX twin needs float64 (jax_enable_x64), set by twin.ops")
-    from gearshift_env.vector import GearshiftVectorEnv
 
     venv = GearshiftVectorEnv(1, scenario_pool=scenario_pool, pool_seed=pool_seed, **kwargs)
     pool, t = (venv.pool_of(scenarios) if scenarios else venv._pool), venv.template
@@ -103,7 +105,6 @@ def make_params(
 
 
 def _start_actions(u: np.ndarray, venv: Any) -> np.ndarray:
-    from gearshift_env.decisions import start_action
 
     return np.asarray(start_action(u, venv._box))
 
@@ -115,8 +116,6 @@ def _members(params: EnvParams, member: jax.Array) -> Batch:
     zero = jnp.zeros(n)
     phi = jnp.zeros(n)
     if params.rules.reward == "shaped":
-        from gearshift_env.reward import potential
-
         phi = potential(0.0, params.pending0[member], False, params.rules.weights.failure, jnp)
     return Batch(
         z=params.z0[member].T,

@@ -307,8 +307,8 @@ def test_the_checkpoint_of_least_gap_on_the_pools_points_becomes_the_model(tmp_p
     and normalisation become the run's, and the card records every score. A run on another
     base is refused."""
     from agents.pool_data import load_pool
+    from agents.saving import complete_checkpoints
     from agents.selection import select_checkpoint, validation_points
-    from agents.train import _checkpoints
 
     config = dataclasses.replace(
         _config("ppo", 384),
@@ -319,7 +319,7 @@ def test_the_checkpoint_of_least_gap_on_the_pools_points_becomes_the_model(tmp_p
     )
     folder = tmp_path / "run"
     train(config, folder)
-    steps = sorted(_checkpoints(folder))
+    steps = sorted(complete_checkpoints(folder))
     assert len(steps) >= 2
     record = select_checkpoint(folder, points=2, progress=lambda line: None)
     assert [r["timesteps"] for r in record["checkpoints"]] == steps
@@ -408,15 +408,15 @@ def test_a_policy_below_jstar_is_named_and_a_best_known_jstar_is_marked(jstar_fo
     say so; a J* without a multistart certificate is shown as best known."""
     import dataclasses
 
-    import baselines.jstar as expert
+    import agents.evaluate as E
 
-    real = expert.jstar
+    real = E.optimum
 
     def inflated(scenario=None, folder=None, solve=True, fallback=False):
         sol = real(scenario, folder, solve, fallback)
         return dataclasses.replace(sol, objective=1e6, meta={})
 
-    monkeypatch.setattr(expert, "jstar", inflated)
+    monkeypatch.setattr(E, "optimum", inflated)  # J* as the evaluation reads it
     result = evaluate(load_policy("heuristic"), "default", jstar_folder, plots=False, solve=False)
     (row,) = result["rows"]
     assert row["J"] < row["jstar"] == 1e6 and "below J*" in row["note"]
