@@ -29,7 +29,7 @@ from gearshift_env.model.scenario import Scenario
 from .certificate import certify
 from .expert import replay_cost
 from .ocp import OcpOptions, ShiftOcp, Solution, load_solution, save_solution
-from .solves import _entry, cached_solution, cached_solve
+from .solves import cached_solution, cached_solve, store_entry
 
 RESCUE_MAX_ITER = 2000  # IPOPT iterations per rung of the J* rescue
 
@@ -74,7 +74,7 @@ def store_best(
         raise ValueError(
             f"not a J*: the solve ended {sol.stats.status!r} (objective {sol.objective:.6g})"
         )
-    store, entry, key = _entry(params, scenario, jstar_options(), folder, BEST)
+    store, entry, key = store_entry(params, scenario, jstar_options(), folder, BEST)
     with store.lock(entry):
         kept = store.load(entry, load_solution, key=key)
         if kept is not None and kept.stats.success and kept.objective < sol.objective * (1 - 1e-12):
@@ -105,7 +105,7 @@ def _best_entry(
 ) -> Solution | None:
     """The multistart's best entry, checked; None where there is none. A damaged one is an
     error naming the file and its repair, and is left where it is (a read moves nothing)."""
-    store, entry, key = _entry(params, scenario, jstar_options(), folder, BEST)
+    store, entry, key = store_entry(params, scenario, jstar_options(), folder, BEST)
     path = store.path(entry)
     try:
         sol = store.load(entry, load_solution, key, damaged="raise")

@@ -71,7 +71,7 @@ def default_cache() -> Path:
     return cache_root() / "solutions"
 
 
-def _entry(
+def store_entry(
     params: Params | None,
     scenario: Scenario | None,
     options: OcpOptions,
@@ -87,7 +87,7 @@ def _entry(
 
 def solution_path(ocp: ShiftOcp, folder: str | Path | None, name: str | None) -> Path:
     """Where ``cached_solve`` keeps the solution of ``ocp``."""
-    store, entry, _ = _entry(ocp.params, ocp.scenario, ocp.options, folder, name)
+    store, entry, _ = store_entry(ocp.params, ocp.scenario, ocp.options, folder, name)
     return store.path(entry)
 
 
@@ -100,7 +100,7 @@ def cached_solution(
 ) -> Solution | None:
     """The cached solution of a problem if there is an intact one, else None. Builds and
     compiles nothing; a corrupt entry is reported by its path and moved aside."""
-    store, entry, key = _entry(params, scenario, options, folder, name)
+    store, entry, key = store_entry(params, scenario, options, folder, name)
     sol = store.load(entry, load_solution, key=key)
     if sol is not None:
         sol.meta["cached"] = str(store.path(entry))
@@ -125,7 +125,7 @@ def cached_solve(
     ``warm`` was loaded from (``refresh``).
     """
     args = (ocp.params, ocp.scenario, ocp.options, folder, name)
-    store, entry, key = _entry(*args)
+    store, entry, key = store_entry(*args)
     found = cached_solution(*args)
     if found is not None:
         return found
@@ -193,7 +193,7 @@ def refresh(folder: str | Path) -> list[dict[str, Any]]:
                 continue
         else:  # a file written without the store (by hand, or before it): read as it is
             old = load_solution(path)
-        _, entry, key = _entry(old.params, old.scenario, old.options, folder, name)
+        _, entry, key = store_entry(old.params, old.scenario, old.options, folder, name)
         if entry == path.name:
             continue
         if not old.raw:
