@@ -41,6 +41,7 @@ from filelock import FileLock, Timeout
 import gearshift_env
 from baselines.heuristic import Gains
 from gearshift_env.infra.files import CorruptEntry, Store, write_json, write_with
+from gearshift_env.infra.messages import first_line
 
 from .config import TrainConfig
 from .expert_data import behaviour_clone, dataset_arrays, load_minari
@@ -235,10 +236,12 @@ def _train_locked(
         }
     )
     write_json(run.card_path, card, default=str)
-    if run.learn() == "finished":
+    if run.learn() == "learned":
         run.checkpoint()  # a later, longer run of the same configuration resumes from here
         write_with(out / "model.zip", run.model.save)
         write_with(out / NORMALIZATION_FILE, lambda f: save_normalization(run.env, f))
+        card["status"] = "finished"  # only now: the model is written
+        write_json(run.card_path, card, default=str)
     return out / "model.zip"
 
 
@@ -300,15 +303,17 @@ class _Run:
         write_json(self.card_path, self.card, default=str)
 
     def learn(self) -> str:
-        """Learn the remaining timesteps; "finished", or "interrupted" (Ctrl-C, SIGTERM) with a
-        checkpoint of the steps learned from. The run card is closed either way."""
+        """Learn the remaining timesteps: "learned" (the model is then written and the run
+        ``finished``), "interrupted" (Ctrl-C, SIGTERM) with a checkpoint of the steps learned
+        from, or, on any other error, the card ``failed`` with the error's first line and the
+        error raised. The run card is closed every way."""
 
         def on_term(signum: int, frame: Any) -> None:
             raise _Interrupted
 
         every = _every(self)
         previous = signal.signal(signal.SIGTERM, on_term)
-        status, model, card = "finished", self.model, self.card
+        status, model, card = "learned", self.model, self.card
         try:
             remaining = self.config.timesteps - model.num_timesteps
             if remaining > 0:
@@ -323,6 +328,10 @@ class _Run:
             status = "interrupted"
             model.num_timesteps = every.trained  # a half-collected PPO rollout is collected again
             self.checkpoint()
+        except Exception as exc:  # a full disk, a diverged learner: a crash, said as one
+            status = "failed"
+            card["error"] = first_line(exc)
+            raise
         finally:
             signal.signal(signal.SIGTERM, previous)
             wall = time.perf_counter() - self.t0

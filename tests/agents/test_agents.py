@@ -78,6 +78,22 @@ def test_training_is_interrupted_then_resumed_without_losing_or_repeating_steps(
         train(dataclasses.replace(_config(algo, 512), seed=1), tmp_path)
 
 
+def test_a_crash_while_learning_leaves_the_run_failed_with_its_error(tmp_path, monkeypatch):
+    """Any error other than an interrupt (a full disk, a diverged learner) is a crash: the
+    run card says ``failed`` with the error's first line, and no model is written."""
+    from stable_baselines3 import PPO
+
+    def full_disk(self, *args, **kwargs):
+        raise OSError("No space left on device")
+
+    monkeypatch.setattr(PPO, "train", full_disk)
+    with pytest.raises(OSError):
+        train(_config("ppo", 512), tmp_path)
+    card = json.loads((tmp_path / "run_card.json").read_text())
+    assert card["status"] == "failed" and card["error"] == "No space left on device"
+    assert not (tmp_path / "model.zip").exists()
+
+
 def test_bad_training_configurations_raise():
     with pytest.raises(ValueError, match="algo"):
         TrainConfig(algo="dqn")
