@@ -261,6 +261,7 @@ class _Run:
         self.store = Store(out / "checkpoints")
         if latest is not None:
             steps, path = latest
+            print(f"resuming {out} from {path.name} ({steps} steps)", file=sys.stderr, flush=True)
             load_normalization(self.store.path(f"vecnormalize_{steps}.npz")).restore(env)
             self.model = load_model(algo_cls, path, env=env, **config.merged())
             if self.sac:
@@ -285,6 +286,7 @@ class _Run:
             **_where(),
             "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
             "wall_time_s": 0.0,
+            "resumed_from_steps": self.done,  # 0: a new run
         }
 
     def checkpoint(self) -> None:
