@@ -44,6 +44,24 @@ from .simulator import Simulator, whole_step_phase_ends
 _LABELS = np.array(LABELS, dtype=object)
 
 
+def _env_seeds(seed: Any, n: int) -> list[int | None]:
+    """One seed per env from ``reset``'s ``seed`` (Gymnasium's convention), else a
+    ``ValueError``."""
+    if seed is None:
+        return [None] * n
+    if isinstance(seed, int | np.integer) and not isinstance(seed, bool):
+        if seed < 0:
+            raise ValueError(f"invalid seed = {seed!r}: an int >= 0")
+        return [int(seed) + i for i in range(n)]
+    if isinstance(seed, list | tuple):
+        if len(seed) != n:
+            raise ValueError(f"seed: {len(seed)} seeds for {n} envs")
+        if not all(s is None or isinstance(s, int | np.integer) for s in seed):
+            raise ValueError(f"invalid seed = {seed!r}: each an int >= 0 or None")
+        return [s for one in seed for s in _env_seeds(one, 1)]
+    raise ValueError(f"invalid seed = {seed!r}: an int >= 0, a list of one per env, or None")
+
+
 class GearshiftVectorEnv(VectorEnv):
     """``num_envs`` shifts of ``Gearshift-v0`` stepped together (arguments as the single env).
 
@@ -112,6 +130,7 @@ class GearshiftVectorEnv(VectorEnv):
         self._batch = empty_batch(n)
         self._member = np.zeros(n, np.int64)  # pool member of each env's episode
         self._needs_reset = np.zeros(n, bool)
+        self._rngs = [np.random.default_rng() for _ in range(n)]  # reset(seed=...) seeds them
         self._box = control_box(self.params)
 
     @property
@@ -169,12 +188,15 @@ class GearshiftVectorEnv(VectorEnv):
     def reset(
         self, *, seed: int | list[int] | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
-        """Start a shift in every env (``seed`` seeds the draws from the scenario pool)."""
-        if isinstance(seed, list):
-            seed = seed[0] if seed else None
-        super().reset(seed=seed)
+        """Start a shift in every env. ``seed`` seeds each env's draws from the scenario pool
+        as Gymnasium's vector envs do: an int ``s`` seeds env i with ``s + i``, a list one seed
+        per env (``None`` entries from fresh entropy), ``None`` every env from fresh entropy;
+        an env's draws do not depend on the others'."""
         if options:
             raise ValueError(f"unknown reset options {sorted(options)}; none are known")
+        seeds = _env_seeds(seed, self.num_envs)
+        super().reset(seed=seeds[0])
+        self._rngs = [np.random.default_rng(s) for s in seeds]
         self._reset(np.ones(self.num_envs, bool))
         return self._batch.obs.astype(np.float32), self._info()
 
@@ -257,7 +279,9 @@ class GearshiftVectorEnv(VectorEnv):
         if k == 0:
             return
         size = len(self._pool["z"])
-        member = self.np_random.integers(size, size=k) if size > 1 else np.zeros(k, np.int64)
+        member = np.zeros(k, np.int64)
+        if size > 1:
+            member[:] = [self._rngs[i].integers(size) for i in np.flatnonzero(mask)]
         self._member[mask] = member
         b, pool = self._batch, self._pool
         b.z[:, mask] = pool["z"][member].T

@@ -220,6 +220,33 @@ def test_vector_env_seeding_spaces_and_bad_input():
         gym.make_vec("Gearshift-v0", 0, vectorization_mode="vector_entry_point")
 
 
+def test_vector_env_seeds_each_env_as_gymnasium_does():
+    """An int seeds env i with seed + i, a list one seed per env; an env's draws depend on its
+    own seed only (env 1 of seed=[0, 7, 9] draws what a batch of one seeded 7 draws), through
+    the autoresets too; bad seeds are refused."""
+
+    def drawn(seed, n, episodes=2):
+        vec = gym.make_vec(
+            "GearshiftRandom-v0", n, vectorization_mode="vector_entry_point", scenario_pool=64
+        ).unwrapped
+        vec.reset(seed=seed)
+        rows = [vec._member.copy()]
+        for _ in range(episodes - 1):  # whole shifts: every env resets once more
+            vec._reset(np.ones(n, bool))
+            rows.append(vec._member.copy())
+        return np.array(rows)
+
+    listed = drawn([0, 7, 9], 3)
+    np.testing.assert_array_equal(listed[:, 1], drawn(7, 1)[:, 0])
+    np.testing.assert_array_equal(listed[:, 2], drawn([9], 1)[:, 0])
+    np.testing.assert_array_equal(drawn(5, 3), drawn([5, 6, 7], 3))
+    assert not np.array_equal(listed, drawn([0, 1, 2], 3))
+    vec = gym.make_vec("GearshiftRandom-v0", 3, vectorization_mode="vector_entry_point")
+    for bad in ([0, 1], -1, 1.5, "0", [0, 1, "2"], True):
+        with pytest.raises(ValueError, match="seed"):
+            vec.reset(seed=bad)
+
+
 def test_bench_command_runs_and_reports_every_peer(tmp_path):
     """``gearshift bench`` end to end at a tiny size (no timing is asserted: speed is measured
     by the benchmark itself, against peers in the same run)."""
