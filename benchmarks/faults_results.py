@@ -24,7 +24,7 @@ from fault_kit import PYTHON, ROOT, Fault, Row
 import baselines.ocp.digest as solves
 from baselines.jstar import BEST, jstar
 from gearshift_env.infra.files import Store, digest_file, sweep
-from gearshift_env.infra.manifest import MANIFEST
+from gearshift_env.infra.manifest import MANIFEST, start
 from gearshift_env.infra.processes import pid_alive
 
 SHIPPED = ROOT / "results"
@@ -51,7 +51,7 @@ def _shipped_copy(work: Path, *folders: str) -> Path:
         shutil.copytree(SHIPPED / folder, root / folder)
     lines = (SHIPPED / MANIFEST).read_text().splitlines()
     mine = [ln for ln in lines if any(ln.split("  ", 1)[1].startswith(f + "/") for f in folders)]
-    (root / MANIFEST).write_text("".join(ln + "\n" for ln in mine))
+    start(root).write_text("".join(ln + "\n" for ln in mine))
     return root
 
 

@@ -13,6 +13,10 @@ The manifest is ``results/SHA256SUMS`` in ``sha256sum``'s format (``cd results &
   disk error, a hand) no longer matches.
 * ``verify`` (``gearshift verify``) lists every altered, missing and unlisted file of a folder.
 
+A ``SHA256SUMS`` is this project's manifest only where the project put it: beside it lies the
+marker ``.gearshift-manifest`` (committed in ``results/``; ``start`` makes both). Any other
+``SHA256SUMS`` (a download's in a home folder) governs nothing and is never written.
+
 What it protects against: damage and edits behind the tools' back, even where a cache entry's
 checksum sidecar was recomputed. What it does not: someone who can write the checkout can
 rewrite the manifest too; ``git diff results/SHA256SUMS`` shows that, and nothing here can.
@@ -32,16 +36,23 @@ from .atomic import digest_file, replacing
 
 __all__ = [
     "MANIFEST",
+    "MARKER",
     "AlteredShippedFile",
     "Problem",
     "check",
     "governing",
     "record",
     "rewrite",
+    "start",
     "verify",
 ]
 
 MANIFEST = "SHA256SUMS"
+MARKER = ".gearshift-manifest"  # beside a SHA256SUMS: the project's manifest, not a stranger's
+_MARKER_TEXT = (
+    "The SHA256SUMS beside this file is gearshift's manifest of shipped results "
+    "(gearshift_env/infra/manifest.py).\n"
+)
 
 
 class AlteredShippedFile(RuntimeError):
@@ -60,13 +71,27 @@ class Problem:
 
 
 def governing(path: str | Path) -> Path | None:
-    """The manifest that governs ``path`` (the nearest ``SHA256SUMS`` above it), or None."""
+    """The manifest that governs ``path`` (the nearest ``SHA256SUMS`` above it with the
+    project's marker beside it), or None."""
     path = Path(path).absolute()
     for folder in path.parents:
         candidate = folder / MANIFEST
-        if candidate.is_file():
+        if candidate.is_file() and (folder / MARKER).is_file():
             return candidate
     return None
+
+
+def start(folder: str | Path) -> Path:
+    """Make ``folder`` a folder of shipped results: the marker and an empty manifest (one
+    already there is kept); returns the manifest."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    if not (folder / MARKER).is_file():
+        with replacing(folder / MARKER) as tmp:
+            tmp.write_text(_MARKER_TEXT)
+    if not (folder / MANIFEST).is_file():
+        _write(folder / MANIFEST, "")
+    return folder / MANIFEST
 
 
 def _parse(manifest: Path) -> dict[str, str]:
@@ -78,10 +103,10 @@ def _parse(manifest: Path) -> dict[str, str]:
 def _parse_cached(manifest: Path, mtime_ns: int, size: int) -> dict[str, str]:
     entries: dict[str, str] = {}
     for number, line in enumerate(manifest.read_text().splitlines(), 1):
-        digest, sep, name = line.partition("  ")
-        if not sep or len(digest) != 64:
+        digest, sep, rest = line.partition(" ")  # "HASH  name" (text mode) or "HASH *name"
+        if not sep or len(digest) != 64 or rest[:1] not in (" ", "*") or len(rest) < 2:
             raise AlteredShippedFile(f"{manifest}:{number}: not a sha256sum line: {line!r}")
-        entries[name] = digest
+        entries[rest[1:]] = digest
     return entries
 
 
@@ -130,7 +155,7 @@ def verify(folder: str | Path) -> list[Problem]:
     folder = Path(folder).absolute()
     manifest = _of_folder(folder)
     if manifest is None:
-        raise FileNotFoundError(f"no {MANIFEST} in {folder} or above it")
+        raise FileNotFoundError(f"no gearshift {MANIFEST} (with {MARKER}) in {folder} or above it")
     root, entries = manifest.parent, _parse(manifest)
     inside = {n: d for n, d in entries.items() if (root / n).is_relative_to(folder)}
     problems = []
@@ -181,20 +206,23 @@ def _write(manifest: Path, text: str) -> None:
 
 
 def _of_folder(folder: Path) -> Path | None:
-    return folder / MANIFEST if (folder / MANIFEST).is_file() else governing(folder)
+    return governing(folder / MANIFEST)  # the folder's own, else the nearest above it
 
 
 def rewrite(folder: str | Path) -> list[Problem]:
     """Make the manifest list ``folder``'s files as they are now (``gearshift verify
-    --record``, after a deliberate change by hand; a manifest is started in ``folder`` if none
-    governs it); returns what it changed."""
+    --record``, after a deliberate change by hand), only inside a folder of the project's
+    shipped results (a ``FileNotFoundError`` elsewhere: no manifest is planted); returns what
+    it changed."""
     folder = Path(folder).absolute()
     if not folder.is_dir():
         raise FileNotFoundError(f"no folder {folder}")
     manifest = _of_folder(folder)
     if manifest is None:
-        manifest = folder / MANIFEST
-        _write(manifest, "")
+        raise FileNotFoundError(
+            f"no gearshift manifest governs {folder} (a {MANIFEST} with {MARKER} beside it, "
+            "as in the repository's results/); nothing recorded"
+        )
     problems = verify(folder)
     record((p.path for p in problems), manifest)
     return problems

@@ -10,7 +10,15 @@ from pathlib import Path
 import pytest
 
 from gearshift_env.infra.files import Store, digest_file, write_text
-from gearshift_env.infra.manifest import MANIFEST, AlteredShippedFile, check, rewrite, verify
+from gearshift_env.infra.manifest import (
+    MANIFEST,
+    AlteredShippedFile,
+    check,
+    governing,
+    rewrite,
+    start,
+    verify,
+)
 
 RESULTS = Path(__file__).resolve().parents[2] / "results"
 
@@ -22,15 +30,14 @@ def test_the_checkout_verifies_clean():
 def _shipped(tmp_path: Path) -> Path:
     root = tmp_path / "results"
     (root / "jstar").mkdir(parents=True)
-    write_text(root / MANIFEST, "")
+    start(root)
     return root
 
 
 def test_a_flipped_byte_is_named_and_a_missing_or_unlisted_file_too(tmp_path):
     root = tmp_path / "results"
     shutil.copytree(RESULTS / "evaluate", root / "evaluate")
-    shutil.copy(RESULTS / MANIFEST, root / MANIFEST)
-    (root / MANIFEST).write_text(
+    start(root).write_text(
         "".join(line + "\n" for line in (RESULTS / MANIFEST).read_text().splitlines()
                 if line.split("  ", 1)[1].startswith("evaluate/"))
     )  # fmt: skip
@@ -89,7 +96,7 @@ def test_gearshift_verify_names_a_flipped_byte(tmp_path, capsys):
     assert main(["verify"]) == 0  # the checkout's results/
     root = tmp_path / "results"
     shutil.copytree(RESULTS / "heuristic", root / "heuristic")
-    (root / MANIFEST).write_text(
+    start(root).write_text(
         "".join(line + "\n" for line in (RESULTS / MANIFEST).read_text().splitlines()
                 if line.split("  ", 1)[1].startswith("heuristic/"))
     )  # fmt: skip
@@ -102,3 +109,28 @@ def test_gearshift_verify_names_a_flipped_byte(tmp_path, capsys):
 
     with pytest.raises(AlteredShippedFile, match="heuristic-tuned.json"):
         load_gains(victim)  # a read checks it too
+
+
+def test_a_foreign_sha256sums_governs_nothing_and_is_never_written(tmp_path, capsys):
+    """A SHA256SUMS the project did not put (no marker beside it: a download's in a home
+    folder) is not a manifest: the files below it are not shipped, a write through the
+    store leaves it as it was, and ``verify --record`` there plants nothing."""
+    from gearshift_cli.main import main
+
+    foreign = tmp_path / MANIFEST
+    foreign.write_text(f"{'0' * 64} *some-download.iso\n")  # sha256sum -b's format
+    before = foreign.read_bytes()
+    store = Store(tmp_path / "cache" / "jstar")
+    assert not store.shipped and governing(tmp_path / "cache" / "x") is None
+    store.put("a.npz", lambda p: p.write_bytes(b"abc"), key="k")
+    assert foreign.read_bytes() == before
+    assert main(["verify", "--record", str(tmp_path / "cache")]) == 2
+    assert "no gearshift manifest" in capsys.readouterr().err
+    assert not (tmp_path / "cache" / MANIFEST).exists() and foreign.read_bytes() == before
+
+
+def test_binary_mode_lines_are_read_in_the_projects_manifest(tmp_path):
+    root = _shipped(tmp_path)
+    write_text(root / "jstar" / "a.txt", "x")
+    (root / MANIFEST).write_text(f"{digest_file(root / 'jstar' / 'a.txt')} *jstar/a.txt\n")
+    assert verify(root) == [] and check(root / "jstar" / "a.txt")
