@@ -36,6 +36,16 @@ def _best(run: Callable[[], float], repeat: int) -> float:
     return min(run() for _ in range(repeat))
 
 
+def _interleaved(runs: dict[str, Callable[[], float]], repeat: int) -> dict[str, float]:
+    """The best of ``repeat`` rounds of each run, every round timing each run once in turn: a
+    slow spell of a shared machine falls on all of them, not on one side of a ratio."""
+    best = dict.fromkeys(runs, float("inf"))
+    for _ in range(repeat):
+        for name, run in runs.items():
+            best[name] = min(best[name], run())
+    return best
+
+
 def _time_single(env: gym.Env, actions: np.ndarray, episode: int) -> float:
     """Seconds per step over ``actions``, resetting every ``episode`` steps (not timed apart)."""
     env.reset(seed=0)
@@ -66,13 +76,15 @@ def bench_single(shift: np.ndarray, shifts: int, repeat: int) -> dict[str, Any]:
             env = gym.make(env_id, **kwargs)
             return env.unwrapped if unwrap else env
 
-        p = _best(partial(_time_single, make("Pendulum-v1"), pend, 200), repeat)
-        row = {"pendulum_us": 1e6 * p}
+        runs = {"pendulum": partial(_time_single, make("Pendulum-v1"), pend, 200)}
         for backend in ("compiled", "reference"):
             env = make("Gearshift-v0", backend=backend)
-            g = _best(partial(_time_single, env, gear, len(shift)), repeat)
-            row[f"gearshift_{backend}_us"] = 1e6 * g
-            row[f"ratio_{backend}"] = g / p
+            runs[backend] = partial(_time_single, env, gear, len(shift))
+        best = _interleaved(runs, repeat)
+        row = {"pendulum_us": 1e6 * best["pendulum"]}
+        for backend in ("compiled", "reference"):
+            row[f"gearshift_{backend}_us"] = 1e6 * best[backend]
+            row[f"ratio_{backend}"] = best[backend] / best["pendulum"]
         rows[label] = row
     return rows
 
