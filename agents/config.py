@@ -5,6 +5,7 @@ constants, ``TrainConfig``."""
 from __future__ import annotations
 
 import copy
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -100,6 +101,13 @@ def check_like(name: str, value: Any, default: Any) -> None:
         raise ValueError(
             f"invalid hyperparameter {name} = {value!r}: of the kind of its default {default!r}"
         )
+    if isinstance(value, float) and not math.isfinite(value):
+        raise ValueError(f"invalid hyperparameter {name} = {value!r}: a finite number")
+    if name in _UNIT_INTERVAL and not 0.0 < value <= 1.0:
+        raise ValueError(f"invalid hyperparameter {name} = {value!r}: in (0, 1]")
+
+
+_UNIT_INTERVAL = ("gamma", "gae_lambda", "tau")  # discounts and mixing shares
 
 
 def check_every(every: int) -> int:

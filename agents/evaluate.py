@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import json
 import math
+import zipfile
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -245,8 +246,13 @@ def load_policy(spec: str, seed: int = 0, trust_pickle: bool = False) -> PolicyS
         return PolicySpec(path.name, lambda env, j: lambda obs, info: learner.act(obs))
     if is_policy_folder(path):
         return _array_policy(path)
-    if path.exists():
+    if path.is_dir() or zipfile.is_zipfile(path):
         return sb3_policy(path, trust_pickle)
+    if path.exists():
+        raise ValueError(
+            f"{spec} is no policy: not a gains file (.json), a policy folder or an SB3 model "
+            "(a zip or its run folder)"
+        )
     raise ValueError(
         f"unknown policy {spec!r}: a model path, a DAgger folder (gearshift dagger), a pool "
         "folder (gearshift pool), a gains file, heuristic, ocp-replay, shrinking-horizon, random"

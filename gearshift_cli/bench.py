@@ -18,7 +18,7 @@ import os
 import subprocess
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from functools import partial
 from typing import Any
 
@@ -36,7 +36,7 @@ def _best(run: Callable[[], float], repeat: int) -> float:
     return min(run() for _ in range(repeat))
 
 
-def _interleaved(runs: dict[str, Callable[[], float]], repeat: int) -> dict[str, float]:
+def _interleaved(runs: Mapping[str, Callable[[], float]], repeat: int) -> dict[str, float]:
     """The best of ``repeat`` rounds of each run, every round timing each run once in turn: a
     slow spell of a shared machine falls on all of them, not on one side of a ratio."""
     best = dict.fromkeys(runs, float("inf"))

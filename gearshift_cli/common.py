@@ -41,6 +41,33 @@ def scenario_arg(text: str) -> dict[str, Any]:
     return out
 
 
+def count(minimum: int) -> Any:
+    """An argparse type: an int of at least ``minimum`` (a usage error before any work)."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not an int: {text!r}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"{value} is below {minimum}")
+        return value
+
+    parse.__name__ = f"int >= {minimum}"  # argparse names the type in its message
+    return parse
+
+
+def counts(minimum: int) -> Any:
+    """An argparse type: comma-separated ints, each of at least ``minimum``."""
+    one = count(minimum)
+
+    def parse(text: str) -> tuple[int, ...]:
+        return tuple(one(n) for n in text.split(","))
+
+    parse.__name__ = f"ints >= {minimum}"
+    return parse
+
+
 def json_object(text: str) -> dict[str, Any]:
     """A JSON object given on the command line."""
     value = json.loads(text)

@@ -8,19 +8,19 @@ from typing import Any
 
 from gearshift_cli.bench import run as bench
 from gearshift_cli.bench import table
-from gearshift_cli.common import stderr, writable
+from gearshift_cli.common import count, counts, stderr, writable
 from gearshift_cli.options import Opt, add, values
 from gearshift_env.infra.files import write_json
 
 OPTS = (
     Opt(
         "sizes",
-        parse=lambda text: tuple(int(n) for n in text.split(",")),
+        parse=counts(1),
         metavar="N,N,...",
         help="batch sizes N",
     ),
-    Opt("shifts", help="shifts per single-env run"),
-    Opt("repeat", help="best of this many runs"),
+    Opt("shifts", parse=count(1), help="shifts per single-env run"),
+    Opt("repeat", parse=count(1), help="best of this many runs"),
     Opt("sb3", flag="--no-sb3", help="skip the SB3 frames/s runs"),
 )
 

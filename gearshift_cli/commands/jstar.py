@@ -11,12 +11,13 @@ from agents.protocol import scenarios
 from baselines.jstar import jstar, jstar_options
 from baselines.multistart import multistart, solution_start, trajectory_start, write_start_table
 from baselines.ocp import ShiftOcp, load_solution
+from gearshift_cli.common import count
 from gearshift_cli.options import Opt, add, values
 from gearshift_env.infra import sweep
 
 OPTS = (
     Opt("k", flag="--starts", help="starts per scenario"),
-    Opt("jobs", help="CPUs of the embedded Ray (default: all; 1: serial)"),
+    Opt("jobs", parse=count(1), help="CPUs of the embedded Ray (default: all; 1: serial)"),
     Opt("address", help="Ray cluster to run on: auto or HOST:PORT (default: local)"),
     Opt("seed", help="seed of the drawn starts"),
 )

@@ -17,12 +17,12 @@ from agents.plots import pool_figure
 from agents.pool import N_TRAINING, build_pool, neighbour_of, pool_points, stored_rows
 from agents.pool_data import load_pool
 from agents.report import write_csv
-from gearshift_cli.common import writable
+from gearshift_cli.common import count, writable
 from gearshift_cli.options import Opt, add, values
 from gearshift_env.infra.files import write_json
 
 OPTS = (
-    Opt("cpus", flag="--jobs", help="CPUs of the embedded Ray (default: all)"),
+    Opt("cpus", flag="--jobs", parse=count(1), help="CPUs of the embedded Ray (default: all)"),
     Opt("address", help="Ray cluster to run on: auto or HOST:PORT (default: local)"),
 )
 DAGGER_OPTS = tuple(
@@ -54,11 +54,11 @@ def register(command: Any) -> None:
     p.add_argument(
         "--solutions", default=None, help="folder of the cached solves (default ~/.cache)"
     )
-    p.add_argument("--training", type=int, default=N_TRAINING, help="training-pool draws")
+    p.add_argument("--training", type=count(1), default=N_TRAINING, help="training-pool draws")
     add(p, build_pool, OPTS)
     p.add_argument(
         "--smooth",
-        type=int,
+        type=count(0),
         default=0,
         help="then N rounds continuing again each point whose nearest neighbours hold a far "
         "lower optimum, from the lowest of them (default: 0)",

@@ -8,7 +8,7 @@ from typing import Any
 
 import gearshift_env  # noqa: F401  (registers the envs)
 from baselines.heuristic import HeuristicPolicy, run_episode
-from gearshift_cli.common import outcome, scenario_arg, writable
+from gearshift_cli.common import count, outcome, scenario_arg, writable
 from gearshift_env.infra.files import write_json
 from gearshift_env.observation import physical_to_action
 from gearshift_env.render import draw_shift
@@ -31,7 +31,7 @@ def register(command: Any) -> None:
         default=None,
         help="overrides, e.g. 'm_veh=35000,grade=0.01' or a JSON object",
     )
-    p.add_argument("--seed", type=int, default=0, help="reset seed")
+    p.add_argument("--seed", type=count(0), default=0, help="reset seed")
     p.add_argument("--out", default="out/simulate", help="output folder")
     p.set_defaults(func=run)
 

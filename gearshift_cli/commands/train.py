@@ -16,7 +16,7 @@ from agents.jaxrl.train import JaxRun
 from agents.jaxrl.train import train as train_jax
 from agents.selection import select_checkpoint
 from baselines.tune import tune as tune_gains
-from gearshift_cli.common import gains_file, json_object, stderr, writable
+from gearshift_cli.common import count, gains_file, json_object, stderr, writable
 from gearshift_cli.options import Opt, add, values
 from gearshift_env.infra import sweep
 
@@ -66,7 +66,7 @@ DEMONSTRATE = (
 )
 RECORD = (
     Opt("solve", flag="--no-solve", help="use only the J* cached so far"),
-    Opt("jobs", help="CPUs of the embedded Ray (default: all; 1: serial)"),
+    Opt("jobs", parse=count(1), help="CPUs of the embedded Ray (default: all; 1: serial)"),
     Opt("address", help="Ray cluster: auto or HOST:PORT"),
 )
 

@@ -33,6 +33,8 @@ def test_an_output_or_input_that_cannot_work_is_refused_before_the_work(args, me
         (["--hyperparameters", '{"n_steps": "x"}'], "invalid hyperparameter n_steps = 'x'"),
         (["--hyperparameters", '{"gamma": true}'], "invalid hyperparameter gamma = True"),
         (["--hyperparameters", '{"batch_size": 0}'], "invalid hyperparameter batch_size = 0"),
+        (["--hyperparameters", '{"gamma": 2.0}'], "invalid hyperparameter gamma = 2.0: in (0, 1]"),
+        (["--hyperparameters", '{"learning_rate": NaN}'], "learning_rate = nan: a finite"),
     ],
 )
 def test_training_settings_out_of_range_leave_no_run_folder(args, message, tmp_path, capsys):
@@ -50,3 +52,29 @@ def test_a_run_without_its_run_card_is_not_resumed(tmp_path, capsys):
     assert main(["train", "--timesteps", "1024", "--out", str(run), "--no-progress"]) == 2
     err = capsys.readouterr().err
     assert "without its run_card.json" in err and len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["simulate", "--seed", "-1"], "argument --seed: -1 is below 0"),
+        (["bench", "--shifts", "0"], "argument --shifts: 0 is below 1"),
+        (["bench", "--sizes", "64,0"], "argument --sizes: 0 is below 1"),
+        (["pool", "--jobs", "0"], "argument --jobs: 0 is below 1"),
+        (["pool", "--smooth", "-1"], "argument --smooth: -1 is below 0"),
+        (["demonstrations", "--jobs", "0"], "argument --jobs: 0 is below 1"),
+        (["jstar", "--jobs", "x"], "argument --jobs: not an int: 'x'"),
+    ],
+)
+def test_a_count_out_of_range_is_a_usage_error_before_any_work(args, message, capsys):
+    with pytest.raises(SystemExit) as stop:
+        main(args)
+    assert stop.value.code == 2 and message in capsys.readouterr().err
+
+
+def test_a_file_that_is_no_policy_is_named(tmp_path, capsys):
+    junk = tmp_path / "junk.bin"
+    junk.write_bytes(b"not a zip")
+    assert main(["evaluate", str(junk), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert "is no policy" in err and len(err.strip().splitlines()) == 1
