@@ -34,7 +34,8 @@ def test_an_output_or_input_that_cannot_work_is_refused_before_the_work(args, me
         (["--hyperparameters", '{"gamma": true}'], "invalid hyperparameter gamma = True"),
         (["--hyperparameters", '{"batch_size": 0}'], "invalid hyperparameter batch_size = 0"),
         (["--hyperparameters", '{"gamma": 2.0}'], "invalid hyperparameter gamma = 2.0: in (0, 1]"),
-        (["--hyperparameters", '{"learning_rate": NaN}'], "learning_rate = nan: a finite"),
+        (["--hyperparameters", '{"learning_rate": NaN}'], "hyperparameter learning_rate = nan"),
+        (["--hyperparameters", '{"learning_rate": Infinity}'], "learning_rate = inf: a finite"),
     ],
 )
 def test_training_settings_out_of_range_leave_no_run_folder(args, message, tmp_path, capsys):
