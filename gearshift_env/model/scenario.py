@@ -17,18 +17,18 @@ from typing import Any
 
 from .params import PI, Params
 
-# the physical ranges of a scenario's numbers (open below, closed above), enforced by
-# ``validate_scenario``: gear ratios, the engine speed [rad/s] (~2900 rpm), the mass [kg],
-# the lash [deg]; the grade [rad] is [-0.2, 0.2]
-# each number's valid interval: (lo, hi], or [lo, hi] where the lower end is a value too (a
-# level road)
+# the physical ranges of a scenario's numbers, enforced by ``validate_scenario``; each valid
+# interval (lo, hi] or [lo, hi]. Positive means physical and representable: the lower ends are
+# bounded away from 0 where the model divides by the number (a ratio of 5e-324 is a division
+# by zero, not a truck)
 RANGES = {
-    "i_g1": (0.0, 20.0, "(]"),
-    "i_g2": (0.0, 20.0, "(]"),
-    "w_e0": (0.0, 300.0, "(]"),
-    "m_veh": (0.0, 100_000.0, "(]"),
-    "grade": (-0.2, 0.2, "[]"),
-    "backlash_deg": (0.0, 90.0, "(]"),
+    "i_g1": (0.1, 20.0, "[]"),  # gear ratios: an overdrive is ~0.7, a crawler gear ~15
+    "i_g2": (0.1, 20.0, "[]"),
+    "w_e0": (0.0, 300.0, "(]"),  # the engine speed [rad/s] (~2900 rpm; the steady start
+    # refuses one below what the engine can hold)
+    "m_veh": (1_000.0, 100_000.0, "[]"),  # the mass [kg]: a tonne to a road train
+    "grade": (-0.2, 0.2, "[]"),  # the road's slope [rad]; 0 is a level road
+    "backlash_deg": (0.01, 90.0, "[]"),  # the lash [deg]: a hundredth of a degree and up
 }
 
 FAMILIES = ("upshift", "downshift", "coasting-upshift")

@@ -24,8 +24,10 @@ def test_numpy_scalars_are_numbers(mass):
     "overrides, message",
     [
         ({"m_veh": True}, "invalid scenario m_veh = True: must be a number"),
-        ({"backlash_deg": 720}, r"invalid scenario backlash_deg = 720.0: must be in \(0, 90\]"),
-        ({"m_veh": 1e6}, r"invalid scenario m_veh = 1000000.0: must be in \(0, 100000\]"),
+        ({"backlash_deg": 720}, r"invalid scenario backlash_deg = 720.0: must be in \[0.01, 90\]"),
+        ({"backlash_deg": 5e-324}, r"backlash_deg = 5e-324: must be in \[0.01, 90\]"),
+        ({"i_g2": 1e-300}, r"invalid scenario i_g2 = 1e-300: must be in \[0.1, 20\]"),
+        ({"m_veh": 1e6}, r"invalid scenario m_veh = 1000000.0: must be in \[1000, 100000\]"),
         ({"w_e0": -1}, r"invalid scenario w_e0 = -1.0: must be in \(0, 300\]"),
     ],
 )
