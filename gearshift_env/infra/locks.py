@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import socket
 import sys
@@ -41,8 +42,12 @@ def _timeout_from_environment() -> float | None:
     try:
         value = float(text)
     except ValueError:
-        raise ValueError(f"GEARSHIFT_LOCK_TIMEOUT={text!r}: not a number of seconds") from None
-    return value if value >= 0 else None
+        value = math.nan
+    if not 0 <= value < math.inf:
+        raise ValueError(
+            f"GEARSHIFT_LOCK_TIMEOUT={text!r}: a number of seconds >= 0 (unset: no time limit)"
+        )
+    return value
 
 
 class EntryLock:

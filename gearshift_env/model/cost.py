@@ -14,6 +14,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, Protocol
 
+MAX_WEIGHT = 1e9  # a weight's bound: J stays finite (jerk below 1e13 (rad/s^3)^2 s, ...)
+
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class Weights:
@@ -29,8 +31,11 @@ class Weights:
     def __post_init__(self) -> None:
         for name in ("jerk", "fuel", "time", "boundary", "path", "failure"):
             value = getattr(self, name)
-            if not isinstance(value, int | float) or not value >= 0 or value == float("inf"):
-                raise ValueError(f"invalid weight {name} = {value!r}: must be finite and >= 0")
+            if not isinstance(value, int | float) or not 0 <= value <= MAX_WEIGHT:
+                raise ValueError(
+                    f"invalid weight {name} = {value!r}: must be in [0, {MAX_WEIGHT:g}] (a "
+                    "larger one overflows J on a bad shift)"
+                )
 
 
 MIN_TIME = Weights(jerk=0.0, fuel=0.0, time=10.0)

@@ -42,8 +42,24 @@ def test_a_numpy_step_length_is_taken_and_an_odd_one_warns_of_the_slower_backend
     monkeypatch.setattr(simulator, "_WARNED", set())  # once per process: not yet in this one
     env = gym.make("Gearshift-v0", dt=np.float32(0.004))  # taken at its printed value
     assert env.unwrapped.sim.dt == 0.004 and env.unwrapped.sim.backend == "compiled"
+    assert type(env.unwrapped.dt) is float and env.unwrapped.dt == 0.004  # what policies read
     with warnings.catch_warnings(record=True) as seen:
         warnings.simplefilter("always")
         odd = gym.make("Gearshift-v0", dt=0.003)
     assert odd.unwrapped.sim.backend == "reference"
     assert any("reference step" in str(w.message) and "slower" in str(w.message) for w in seen)
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"weights": {"jerk": 1e308}}, r"invalid weight jerk = 1e\+308: must be in \[0, 1e\+09\]"),
+        ({"weights": {"failure": float("nan")}}, "invalid weight failure = nan"),
+        ({"decision_every": 3_000_000}, "decision_every = 3000000: at most the shift's 400 steps"),
+        ({"decision_every": 401}, "at most the shift's 400 steps"),
+    ],
+)
+def test_weights_and_decision_rates_that_cannot_give_a_finite_shift_are_refused(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        gym.make("Gearshift-v0", **kwargs)
+    gym.make("Gearshift-v0", decision_every=400)  # one decision for the whole shift: allowed

@@ -47,9 +47,10 @@ def test_the_timeout_comes_from_the_environment(held, monkeypatch):
     monkeypatch.setenv("GEARSHIFT_LOCK_TIMEOUT", "0.5")
     with pytest.raises(LockTimeout, match="GEARSHIFT_LOCK_TIMEOUT"):
         EntryLock(path).acquire()
-    monkeypatch.setenv("GEARSHIFT_LOCK_TIMEOUT", "soon")
-    with pytest.raises(ValueError, match="GEARSHIFT_LOCK_TIMEOUT"):
-        EntryLock(path).acquire()
+    for bad in ("soon", "nan", "-5", "inf"):  # none of them waits for ever any more
+        monkeypatch.setenv("GEARSHIFT_LOCK_TIMEOUT", bad)
+        with pytest.raises(ValueError, match="GEARSHIFT_LOCK_TIMEOUT"):
+            EntryLock(path).acquire()
 
 
 def test_a_lock_of_a_dead_holder_is_free_and_reentrant(held):
