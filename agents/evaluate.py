@@ -49,9 +49,11 @@ from gearshift_env.infra.manifest import check
 from gearshift_env.model import state as S
 from gearshift_env.model.cost import Weights, boundary_cost, running_cost
 from gearshift_env.model.driveline import road_load
+from gearshift_env.model.integrate import H_LASH, H_MAX
 from gearshift_env.model.params import Params
 from gearshift_env.model.phases import PHASES, Phase, phase_of_label
 from gearshift_env.model.scenario import Scenario
+from gearshift_env.model.schedule import DT
 from gearshift_env.observation import control_box
 from gearshift_env.ops import FLOAT
 
@@ -134,6 +136,11 @@ def sb3_policy(
     if zoo is not None:  # an rl-zoo3 log folder (agents.zoo)
         config["algo"], model_file, config["env_kwargs"] = zoo.algo, zoo.model, zoo.env_options
         norm_file = zoo.normalization or path / "no-vecnormalize"
+    elif not card.exists():
+        raise ValueError(
+            f"{folder} has no run_card.json: the env its model learned in (its decision rate, "
+            "step length, reward) is unknown, and another env would score another policy"
+        )
 
     gains = config.get("residual_gains")
     base_gains = Gains.from_dict(gains) if gains else None  # a residual agent's base
@@ -168,7 +175,8 @@ def sb3_policy(
             scale, every = config["residual_scale"], config["residual_every"]
             pool = base_pool if pool_base is None else pool_base(env)
             return ResidualPolicy(env, lambda obs: act(obs, {}), scale, every, base_gains, pool)
-        every = int(config.get("env_kwargs", {}).get("decision_every", 1))
+        trained_in(config.get("env_kwargs", {}), env)
+        every = check_every(config.get("env_kwargs", {}).get("decision_every", 1))
         if every > 1:
             return EveryK(lambda obs: act(obs, {}), every, env)
         return act
@@ -176,13 +184,32 @@ def sb3_policy(
     return PolicySpec(name=folder.name if path.is_dir() else path.stem, make=make)
 
 
+_GRID = {"dt": DT, "h_max": H_MAX, "h_lash": H_LASH}  # the env's step and its substeps [s]
+
+
+def trained_in(env_kwargs: dict[str, Any], env: gym.Env) -> None:
+    """Refuse (``ValueError``) to score a policy in an env of another grid than the one it
+    learned in (``env_kwargs``, its run's record): a policy trained at 2 ms acts every 2 ms,
+    and its J would be compared with the 4 ms J*."""
+    here = env.unwrapped
+    for name, default in _GRID.items():
+        trained = float(env_kwargs.get(name, default))
+        if trained != float(getattr(here, name)):
+            raise ValueError(
+                f"the policy learned at {name} = {trained:g} s, the evaluation's env steps at "
+                f"{getattr(here, name):g} s: it scores only in the env it learned in"
+            )
+
+
 def _array_policy(folder: Path) -> PolicySpec:
     """A policy saved as plain arrays (``agents.policy_file``: the JAX learners'), acting at
     the decision rate it trained at (its ``env`` record's ``decision_every``)."""
     actor = load_array_policy(folder)
-    every = check_every(int(actor.env.get("decision_every", 1)))
+    every = check_every(actor.env.get("decision_every", 1))
 
     def make(env: gym.Env, jstar: Any) -> Policy:
+        trained_in(actor.env, env)
+
         def decide(obs: np.ndarray) -> np.ndarray:
             return actor(obs)
 

@@ -440,3 +440,35 @@ def test_a_policy_below_jstar_is_named_and_a_best_known_jstar_is_marked(jstar_fo
     assert not row["jstar_certified"]
     text = table(result["rows"], result["summary"])
     assert "BELOW J*: default" in text and "(best known)" in text
+
+
+def test_a_model_is_scored_only_in_the_env_it_learned_in(tmp_path, capsys):
+    """A model folder without its run card is refused (its decision rate is unknown: it
+    scored J 980,726 at one decision a step instead of 8,469); a run card of another step
+    length is refused when the policy is made for the evaluation's env; a decision rate of 0
+    or 10.7 is refused, not read as 1 or 10."""
+    import shutil
+
+    import gymnasium as gym
+
+    from tests.root import ROOT
+
+    shipped = ROOT / "results" / "agents" / "ppo-scratch-s0"
+    bare = tmp_path / "bare"
+    bare.mkdir()
+    for name in ("model.zip", "vecnormalize.npz"):
+        shutil.copy(shipped / name, bare / name)
+    with pytest.raises(ValueError, match="has no run_card.json"):
+        load_policy(str(bare))
+    card = json.loads((shipped / "run_card.json").read_text())
+    env = gym.make("Gearshift-v0")
+    for kwargs, message in (
+        ({"decision_every": 10, "dt": 0.002}, "learned at dt = 0.002 s"),
+        ({"decision_every": 0}, "invalid decision_every = 0"),
+        ({"decision_every": 10.7}, "invalid decision_every = 10.7"),
+    ):
+        card["config"]["env_kwargs"] = kwargs
+        (bare / "run_card.json").write_text(json.dumps(card))
+        spec = load_policy(str(bare))
+        with pytest.raises(ValueError, match=message):
+            spec.make(env, None)
