@@ -407,6 +407,8 @@ def evaluate(
             scored = f"J {r['J']:.4g}, gap {100 * r['gap']:+.1f} %" if solved else "no J*"
             progress(f"{k}/{len(chosen)} {name}: {scored}")
     summary = summarise(spec.name, rows)
+    # the env every row was scored in (its scenario aside), and the grid J* was solved on
+    summary["env"] = {**gym.make("Gearshift-v0").unwrapped.configuration(), "scenario": "per row"}  # type: ignore[attr-defined]
     fallbacks = {r["scenario"]: r["jstar_fallback"] for r in rows if r["jstar_fallback"]}
     if fallbacks:
         summary["jstar_fallbacks"] = fallbacks

@@ -301,7 +301,7 @@ class GearshiftEnv(gym.Env[np.ndarray, np.ndarray]):
         truncated = not terminated and self._event and sim.state.t >= self._t_end - 1e-9
         info = self._info(report)
         if terminated or truncated:
-            info["shift"] = sim.summary()
+            info["shift"] = {**sim.summary(), "env": self.configuration()}
         obs = self._obs() if report.obs is None else np.array(report.obs, np.float32)
         reward = -report.cost
         if self.reward != "cost":  # ranked, or ranked and shaped (in step)
@@ -312,6 +312,25 @@ class GearshiftEnv(gym.Env[np.ndarray, np.ndarray]):
             )
         self._cost += report.cost
         return obs, reward, terminated, truncated, info
+
+    def configuration(self) -> dict[str, Any]:
+        """What makes this env's scores comparable: its id, family, grid (``dt`` and the RK4
+        substeps), decision rate, reward, weights, schedule and backend. Every episode summary
+        carries it (``info["shift"]["env"]``)."""
+        return {
+            "id": self.spec.id if self.spec is not None else None,
+            "family": self.base_scenario.family,
+            "dt": self.dt,
+            "h_max": self.h_max,
+            "h_lash": self.h_lash,
+            "decision_every": self.decision_every,
+            "reward": self.reward,
+            "gamma": self.gamma,
+            "weights": dataclasses.asdict(self.weights),
+            "schedule": dataclasses.asdict(self.schedule),
+            "randomized": sorted(self.randomize),
+            "backend": self.sim.backend,
+        }
 
     def render(self) -> np.ndarray | None:
         """An RGB picture of the shift so far (``render_mode="rgb_array"``)."""

@@ -334,10 +334,22 @@ class GearshiftVectorEnv(VectorEnv):
                 "jerk": b.jerk.copy(),
                 "fuel": b.fuel.copy(),
                 "J": b.cost.copy(),
+                "env": np.full(n, self.configuration(), dtype=object),
             }
             info["shift"].update({f"_{k}": done for k in list(info["shift"])})
             info["_shift"] = done
         return info
+
+
+    def configuration(self) -> dict[str, Any]:
+        """The single env's ``configuration`` with this env's id and size (every summary's
+        ``env``)."""
+        spec = getattr(self, "spec", None)
+        return {
+            **self.template.configuration(),
+            "id": spec.id if spec is not None else None,
+            "num_envs": self.num_envs,
+        }
 
 
 def training_pool(n: int, pool_seed: int = 0) -> list[Scenario]:
