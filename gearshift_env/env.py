@@ -196,6 +196,8 @@ class GearshiftEnv(gym.Env[np.ndarray, np.ndarray]):
                 f"timing = {timing!r} disagrees with schedule.mode = {self.schedule.mode!r}"
             )
         default_w = MIN_TIME if self.schedule.mode == "event" else Weights()
+        if weights is not None and not isinstance(weights, Weights | dict):
+            raise ValueError(f"invalid weights = {weights!r}: a Weights, a dict of them or None")
         if isinstance(weights, dict):
             unknown = set(weights) - {f.name for f in dataclasses.fields(Weights)}
             if unknown:
@@ -205,13 +207,8 @@ class GearshiftEnv(gym.Env[np.ndarray, np.ndarray]):
         # numbers normalised once, here: a float32 dt is the float every reader sees
         dt, h_max, h_lash = (as_float(x) if is_real(x) else x for x in (dt, h_max, h_lash))
         self.dt, self.h_max, self.h_lash, self.backend = dt, h_max, h_lash, backend
-        if is_real(dt) and dt > 0:
-            steps = round(self.schedule.total / dt)
-            if self.decision_every > steps:
-                raise ValueError(
-                    f"invalid decision_every = {self.decision_every}: at most the shift's "
-                    f"{steps} steps"
-                )
+        if not isinstance(randomize, bool | dict):
+            raise ValueError(f"invalid randomize = {randomize!r}: True, False or a dict of ranges")
         if randomize is True:
             randomize = dict(FAMILY_RANGES[self.base_scenario.family])
         if randomize:
@@ -222,7 +219,12 @@ class GearshiftEnv(gym.Env[np.ndarray, np.ndarray]):
                     f"unknown randomized fields {sorted(unknown)}; known: {sorted(RANDOM_RANGES)}"
                 )
         self.randomize: dict[str, tuple[float, float]] = dict(randomize or {})
-        self.sim = self._simulator(self.base_scenario)
+        self.sim = self._simulator(self.base_scenario)  # it checks dt and the substeps
+        steps = round(self.schedule.total / self.dt)
+        if self.decision_every > steps:
+            raise ValueError(
+                f"invalid decision_every = {self.decision_every}: at most the shift's {steps} steps"
+            )
         self._box = control_box(self.params)
         self._event = self.schedule.mode == "event"
         self._t_end = self.schedule.t_max if self._event else self.schedule.total

@@ -107,13 +107,14 @@ class Simulator:
         self.schedule = schedule or Schedule()
         self.weights = weights or Weights()
         dt, h_max, h_lash = (as_float(x) if is_real(x) else x for x in (dt, h_max, h_lash))
-        if not (is_real(dt) and 0 < dt <= 0.1):
-            raise ValueError(f"invalid dt = {dt!r}: must be in (0, 0.1] s")
-        if not (is_real(h_max) and 0 < h_max <= dt):
-            raise ValueError(f"invalid h_max = {h_max!r}: must be in (0, dt]")
+        if not (is_real(dt) and MIN_DT <= dt <= 0.1):
+            raise ValueError(f"invalid dt = {dt!r}: must be in [{MIN_DT:g}, 0.1] s")
+        # at most MAX_SUBSTEPS RK4 substeps a step (a finer one is no step of this model)
+        if not (is_real(h_max) and dt / MAX_SUBSTEPS <= h_max <= dt):
+            raise ValueError(f"invalid h_max = {h_max!r}: must be in [dt/{MAX_SUBSTEPS}, dt]")
         self.dt = float(dt)
-        if not (is_real(h_lash) and 0 < h_lash <= h_max):
-            raise ValueError(f"invalid h_lash = {h_lash!r}: must be in (0, h_max]")
+        if not (is_real(h_lash) and dt / MAX_SUBSTEPS <= h_lash <= h_max):
+            raise ValueError(f"invalid h_lash = {h_lash!r}: must be in [dt/{MAX_SUBSTEPS}, h_max]")
         self.h_max = float(h_max)
         self.h_lash = float(h_lash)
         self.boundary: Boundary = shift_boundary(self.params, self.scenario)
@@ -490,6 +491,9 @@ class Simulator:
             "phases": per_phase,
         }
 
+
+MIN_DT = 1e-4  # [s] the shortest env step: a shift of 1.6 s is then 16,000 steps
+MAX_SUBSTEPS = 1000  # RK4 substeps of one step, at most
 
 _WARNED: set[str] = set()
 

@@ -340,7 +340,6 @@ class GearshiftVectorEnv(VectorEnv):
             info["_shift"] = done
         return info
 
-
     def configuration(self) -> dict[str, Any]:
         """The single env's ``configuration`` with this env's id and size (every summary's
         ``env``)."""

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from typing import Any, Protocol
 
 MAX_WEIGHT = 1e9  # a weight's bound: J stays finite (jerk below 1e13 (rad/s^3)^2 s, ...)
+MIN_WEIGHT = 1e-12  # a smaller positive weight: J / w_failure (the reward's scale) overflows
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -31,10 +32,11 @@ class Weights:
     def __post_init__(self) -> None:
         for name in ("jerk", "fuel", "time", "boundary", "path", "failure"):
             value = getattr(self, name)
-            if not isinstance(value, int | float) or not 0 <= value <= MAX_WEIGHT:
+            number = isinstance(value, int | float) and not isinstance(value, bool)
+            if not number or not (value == 0 or MIN_WEIGHT <= value <= MAX_WEIGHT):
                 raise ValueError(
-                    f"invalid weight {name} = {value!r}: must be in [0, {MAX_WEIGHT:g}] (a "
-                    "larger one overflows J on a bad shift)"
+                    f"invalid weight {name} = {value!r}: 0 or in [{MIN_WEIGHT:g}, "
+                    f"{MAX_WEIGHT:g}] (beyond, J or the reward's scale leaves the floats)"
                 )
 
 

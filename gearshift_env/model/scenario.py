@@ -192,7 +192,9 @@ def scenario_from(spec: Scenario | dict[str, Any] | None, base: Scenario | None 
     if isinstance(spec, Scenario):
         return validate_scenario(spec)
     if not isinstance(spec, dict):
-        raise TypeError(f"scenario must be a Scenario or a dict, got {type(spec).__name__}")
+        raise ValueError(
+            f"invalid scenario: a Scenario or a dict of its fields, got {type(spec).__name__}"
+        )
     known = set(Scenario.__dataclass_fields__)
     unknown = set(spec) - known
     if unknown:
