@@ -130,7 +130,6 @@ def test_a_multistart_keeps_every_start_resumes_and_stores_its_best(tmp_path, mo
         (["--starts", "0"], "must be >= 1"),
         (["--scenarios", "nowhere"], "unknown scenario"),
         (["--from-policy", "no-such-policy.zip"], "unknown policy"),
-        (["--jobs", "0"], "must be >= 1"),
         (["--scenarios", "default", "--address", "127.0.0.1:9"], "no Ray cluster at 127.0.0.1:9"),
         (["--scenarios", "default", "--address", "head"], "invalid Ray address 'head'"),
     ],

@@ -65,6 +65,7 @@ def test_a_run_without_its_run_card_is_not_resumed(tmp_path, capsys):
         (["pool", "--smooth", "-1"], "argument --smooth: -1 is below 0"),
         (["demonstrations", "--jobs", "0"], "argument --jobs: 0 is below 1"),
         (["jstar", "--jobs", "x"], "argument --jobs: not an int: 'x'"),
+        (["jstar", "--jobs", "0"], "argument --jobs: 0 is below 1"),
     ],
 )
 def test_a_count_out_of_range_is_a_usage_error_before_any_work(args, message, capsys):
