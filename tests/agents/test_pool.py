@@ -233,6 +233,7 @@ def test_smoothing_continues_a_point_from_its_lowest_settled_neighbour():
     assert P.smoothing(rows, named) == {}
 
 
+@pytest.mark.slow  # a continuation solve on Ray, 1 min
 def test_a_one_point_build_continues_from_the_default_and_resumes(tmp_path, monkeypatch):
     points = [p for p in P.pool_points(0) if p[0] == "face-backlash_deg-lo"]
     rows = P.build_pool(tmp_path / "pool", points, tmp_path / "solves", cold=False, cpus=1)

@@ -342,6 +342,7 @@ def test_min_jerk_solve_and_replay_in_env(min_jerk_solution):
     assert info["shift"]["J"] == pytest.approx(sol.objective, rel=0.01)
 
 
+@pytest.mark.slow  # a re-solve of the min-jerk problem, 1.5 min
 def test_refresh_rekeys_an_unchanged_optimum_and_resolves_a_changed_one(
     min_jerk_solution, tmp_path
 ):

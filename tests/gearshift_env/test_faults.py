@@ -1,7 +1,7 @@
 """The fault-injection script's faults as tests (``benchmarks/faults.py``): every one must be
 survived with no finished data lost. The faults that need the compiled NLP (several minutes
-of compiling and solving) are marked slow, and so is the truncated kernel (two builds of the
-env's step, 2 min): the altered kernel takes the same path of recovery by default."""
+of compiling and solving) are marked slow, and so are those of a minute or more (a fresh
+cache's kernel builds, a trainer in a subprocess)."""
 
 from __future__ import annotations
 
@@ -27,7 +27,17 @@ NEED_NLP = {
     "nlp-compile-killed",
     "solve-killed",
 }
-SLOW = NEED_NLP | {"kernel-truncated"}
+# and those of a minute or more each (a kernel build in a fresh cache, a trainer's subprocess):
+# the suite's quick faults stay in the default run, every fault runs in CI's slow part
+SLOW = NEED_NLP | {
+    "kernel-truncated",
+    "kernel-altered",
+    "trainer-killed",
+    "checkpoint-corrupt",
+    "no-solve",
+    "two-trainers",
+    "compile-once",
+}
 
 
 @pytest.mark.parametrize(

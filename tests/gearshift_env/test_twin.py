@@ -63,7 +63,10 @@ def _single_env_run(env_id, seed, steps, kwargs):
     return np.array(actions), scenarios, phases
 
 
-@pytest.mark.parametrize("case", sorted(SINGLE))
+@pytest.mark.parametrize(
+    "case",  # the families and the reference backend compile their own twins: 40 s each
+    [c if c in ("single", "random") else pytest.param(c, marks=pytest.mark.slow) for c in SINGLE],
+)
 def test_the_twin_reproduces_the_shipped_rollouts(case, step):
     """Each single-env rollout of ``rollouts.npz`` (the event-timed ones aside: the twin is the
     fixed schedule's): every reward and J to 1e-9 relative, every observation equal after the
