@@ -42,6 +42,7 @@ from fault_kit import (
     table,
 )
 from faults_keys import stale_key
+from faults_provenance import FAULTS as PROVENANCE_FAULTS
 from faults_training import TRAINING_FAULTS
 
 from gearshift_env.infra.files import write_json
@@ -437,6 +438,7 @@ FAULTS: dict[str, Fault] = {
                    "the code edits keep every key, the model's re-keys"),
     **TRAINING_FAULTS,
     **R.FAULTS,
+    **PROVENANCE_FAULTS,
 }  # fmt: skip
 
 

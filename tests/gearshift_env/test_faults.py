@@ -37,6 +37,9 @@ SLOW = NEED_NLP | {
     "no-solve",
     "two-trainers",
     "compile-once",
+    "model-other-env",  # SB3 models loaded in subprocesses, 10-20 s each
+    "crash-training",
+    "counts",
 }
 
 
