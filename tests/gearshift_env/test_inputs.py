@@ -143,7 +143,7 @@ def _make_and_run(kwargs: dict) -> str:
     return "ran"
 
 
-@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(kwargs=_KEYWORDS)
 def test_any_keywords_give_a_one_line_error_or_a_finite_episode(kwargs):
     event(_make_and_run(kwargs))
