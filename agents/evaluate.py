@@ -168,6 +168,7 @@ def sb3_policy(
             action, _ = model.predict(x, deterministic=True)
             return np.asarray(action, np.float32)
 
+        trained_in(config.get("env_kwargs", {}), env)
         if config.get("residual") is not None:
             # lazy: the rl extra (torch, SB3): only a learned policy needs it
             from .residual import ResidualPolicy
@@ -175,7 +176,6 @@ def sb3_policy(
             scale, every = config["residual_scale"], config["residual_every"]
             pool = base_pool if pool_base is None else pool_base(env)
             return ResidualPolicy(env, lambda obs: act(obs, {}), scale, every, base_gains, pool)
-        trained_in(config.get("env_kwargs", {}), env)
         every = check_every(config.get("env_kwargs", {}).get("decision_every", 1))
         if every > 1:
             return EveryK(lambda obs: act(obs, {}), every, env)
@@ -407,8 +407,9 @@ def evaluate(
             scored = f"J {r['J']:.4g}, gap {100 * r['gap']:+.1f} %" if solved else "no J*"
             progress(f"{k}/{len(chosen)} {name}: {scored}")
     summary = summarise(spec.name, rows)
-    # the env every row was scored in (its scenario aside), and the grid J* was solved on
-    summary["env"] = {**gym.make("Gearshift-v0").unwrapped.configuration(), "scenario": "per row"}  # type: ignore[attr-defined]
+    scored_in = [ep.summary["env"] for ep, _ in episodes.values()]  # each episode's own record
+    if scored_in:  # one env for every row, its scenario aside
+        summary["env"] = {**scored_in[0], "scenario": "per row"}
     fallbacks = {r["scenario"]: r["jstar_fallback"] for r in rows if r["jstar_fallback"]}
     if fallbacks:
         summary["jstar_fallbacks"] = fallbacks
