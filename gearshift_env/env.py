@@ -18,7 +18,7 @@ from .model.cost import MIN_TIME, Weights
 from .model.integrate import H_LASH, H_MAX
 from .model.params import Params, replace_nested
 from .model.phases import LABELS
-from .model.scenario import Scenario, as_float, family_default, is_real, scenario_from
+from .model.scenario import Scenario, family_default, scenario_from
 from .model.schedule import DT, Schedule
 from .observation import N_OBS, OBS_LIMIT, control_box, observation
 from .ops import FLOAT
@@ -204,8 +204,6 @@ class GearshiftEnv(gym.Env[np.ndarray, np.ndarray]):
                 raise ValueError(f"unknown weights {sorted(unknown)}")
             weights = dataclasses.replace(default_w, **weights)
         self.weights = weights or default_w
-        # numbers normalised once, here: a float32 dt is the float every reader sees
-        dt, h_max, h_lash = (as_float(x) if is_real(x) else x for x in (dt, h_max, h_lash))
         self.dt, self.h_max, self.h_lash, self.backend = dt, h_max, h_lash, backend
         if not isinstance(randomize, bool | dict):
             raise ValueError(f"invalid randomize = {randomize!r}: True, False or a dict of ranges")
@@ -220,6 +218,8 @@ class GearshiftEnv(gym.Env[np.ndarray, np.ndarray]):
                 )
         self.randomize: dict[str, tuple[float, float]] = dict(randomize or {})
         self.sim = self._simulator(self.base_scenario)  # it checks dt and the substeps
+        # and normalises them once: a float32 dt is the float every reader of the env sees
+        self.dt, self.h_max, self.h_lash = self.sim.dt, self.sim.h_max, self.sim.h_lash
         steps = round(self.schedule.total / self.dt)
         if self.decision_every > steps:
             raise ValueError(

@@ -131,6 +131,7 @@ class GearshiftVectorEnv(VectorEnv):
         self._member = np.zeros(n, np.int64)  # pool member of each env's episode
         self._needs_reset = np.zeros(n, bool)
         self._rngs = [np.random.default_rng() for _ in range(n)]  # reset(seed=...) seeds them
+        self._configuration: dict[str, Any] | None = None  # configuration(), once
         self._box = control_box(self.params)
 
     @property
@@ -342,13 +343,15 @@ class GearshiftVectorEnv(VectorEnv):
 
     def configuration(self) -> dict[str, Any]:
         """The single env's ``configuration`` with this env's id and size (every summary's
-        ``env``)."""
-        spec = getattr(self, "spec", None)
-        return {
-            **self.template.configuration(),
-            "id": spec.id if spec is not None else None,
-            "num_envs": self.num_envs,
-        }
+        ``env``), built at its first use (``make_vec`` sets the id after construction)."""
+        if self._configuration is None:
+            spec = getattr(self, "spec", None)
+            self._configuration = {
+                **self.template.configuration(),
+                "id": spec.id if spec is not None else None,
+                "num_envs": self.num_envs,
+            }
+        return self._configuration
 
 
 def training_pool(n: int, pool_seed: int = 0) -> list[Scenario]:
