@@ -34,6 +34,7 @@ __all__ = [
     "load_model",
     "load_normalization",
     "load_replay_buffer",
+    "numbered",
     "save_normalization",
     "save_replay_buffer",
     "saved_steps",
@@ -194,15 +195,20 @@ def load_model(cls: Any, path: str | Path, env: Any = None, **hyperparameters: A
     return cls.load(str(path), env=env, device="cpu", custom_objects=custom)
 
 
+def numbered(folder: Path, prefix: str) -> list[int]:
+    """The numbers N of the files ``<prefix>N.npz`` in ``folder``, newest (largest) first."""
+    found = []
+    for path in folder.glob(f"{prefix}*.npz"):
+        stem = path.name[len(prefix) : -len(".npz")]
+        if stem.isdigit():
+            found.append(int(stem))
+    return sorted(found, reverse=True)
+
+
 def saved_steps(folder: Path) -> list[int]:
     """Timesteps of the normalisation files in a checkpoints folder (written last of a
     checkpoint), newest first."""
-    steps = []
-    for path in folder.glob("vecnormalize_*.npz"):
-        stem = path.name[len("vecnormalize_") : -len(".npz")]
-        if stem.isdigit():
-            steps.append(int(stem))
-    return sorted(steps, reverse=True)
+    return numbered(folder, "vecnormalize_")
 
 
 def complete_checkpoints(folder: Path) -> list[int]:

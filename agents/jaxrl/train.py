@@ -34,6 +34,7 @@ from filelock import FileLock, Timeout
 
 import gearshift_env
 from agents.curves import CURVE, read_curve, write_curve
+from agents.saving import numbered
 from gearshift_env.infra.files import CorruptEntry, Store, write_json
 from gearshift_env.infra.messages import first_line
 
@@ -152,12 +153,7 @@ class _Interrupted(BaseException):
 
 def _state_files(folder: Path) -> list[int]:
     """Iterations of the checkpoints in ``folder``, newest first."""
-    found = []
-    for path in folder.glob("state_*.npz"):
-        stem = path.name[len("state_") : -len(".npz")]
-        if stem.isdigit():
-            found.append(int(stem))
-    return sorted(found, reverse=True)
+    return numbered(folder, "state_")
 
 
 def _is_key(x: Any) -> bool:
