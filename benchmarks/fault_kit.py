@@ -43,6 +43,28 @@ class Fault:
     expected: str
 
 
+def user_env(**extra: str) -> dict[str, str]:
+    """The user's environment (its warm kernel cache: for faults that damage no cache entry)."""
+    env = {**os.environ, "MPLBACKEND": "Agg", "OMP_NUM_THREADS": "1", **extra}
+    env.setdefault("GEARSHIFT_NLP_OPT", "-O0")
+    return env
+
+
+def gearshift(*args: str, **extra: str) -> subprocess.CompletedProcess:
+    """``gearshift ARGS`` in the user's environment (``extra``: variables to set)."""
+    cmd = [PYTHON, "-m", "gearshift_cli", *args]
+    return subprocess.run(
+        cmd, cwd=ROOT, env=user_env(**extra), capture_output=True, text=True, timeout=900
+    )
+
+
+def one_line_refusal(done: subprocess.CompletedProcess, text: str) -> bool:
+    """Exit 2 with ``text`` in a stderr of one line (no traceback, no usage)."""
+    return (
+        done.returncode == 2 and text in done.stderr and len(done.stderr.strip().split("\n")) == 1
+    )
+
+
 def env_for(cache: Path, **extra: str) -> dict[str, str]:
     env = {**os.environ, "GEARSHIFT_CACHE": str(cache), "MPLBACKEND": "Agg"}
     env.setdefault("OMP_NUM_THREADS", "1")

@@ -7,25 +7,14 @@ says what was injected, what should happen, and what did.
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import subprocess
 from pathlib import Path
 
-from fault_kit import PYTHON, ROOT, Fault, Row, env_for
+from fault_kit import PYTHON, ROOT, Fault, Row, gearshift, one_line_refusal, user_env
 
+# these faults damage no cache entry: they run in the user's environment and its warm cache
 SHIPPED_AGENT = ROOT / "results" / "agents" / "ppo-scratch-s0"  # J 8469 on the default shift
-
-
-def _gearshift(work: Path, *args: str) -> subprocess.CompletedProcess:
-    cmd = [str(PYTHON), "-m", "gearshift_cli", *args]
-    env = env_for(work / "cache")
-    return subprocess.run(cmd, env=env, capture_output=True, text=True, check=False, cwd=ROOT)
-
-
-def _refused(done: subprocess.CompletedProcess, text: str) -> bool:
-    """Exit 2, ``text`` on stderr, no traceback."""
-    return done.returncode == 2 and text in done.stderr and "Traceback" not in done.stderr
 
 
 def model_of_another_env(work: Path) -> Row:
@@ -35,14 +24,14 @@ def model_of_another_env(work: Path) -> Row:
     for name in ("model.zip", "vecnormalize.npz"):
         shutil.copy(SHIPPED_AGENT / name, bare / name)
     out = work / "out"
-    no_card = _gearshift(work, "evaluate", str(bare), "--scenarios", "default", "--out", str(out))
+    no_card = gearshift("evaluate", str(bare), "--scenarios", "default", "--out", str(out))
     card = json.loads((SHIPPED_AGENT / "run_card.json").read_text())
     card["config"]["env_kwargs"] = {"decision_every": 10, "dt": 0.002}
     (bare / "run_card.json").write_text(json.dumps(card))
-    other = _gearshift(work, "evaluate", str(bare), "--scenarios", "default", "--out", str(out))
+    other = gearshift("evaluate", str(bare), "--scenarios", "default", "--out", str(out))
     results = {
-        "no run card": _refused(no_card, "has no run_card.json"),
-        "dt 2 ms": _refused(other, "learned at dt = 0.002 s"),
+        "no run card": one_line_refusal(no_card, "has no run_card.json"),
+        "dt 2 ms": one_line_refusal(other, "learned at dt = 0.002 s"),
     }
     bad = [k for k, ok in results.items() if not ok]
     return Row(
@@ -73,8 +62,9 @@ print(listed[1] == members(7, 1)[0], listed[2] == members(9, 1)[0],
 
 def seeds_of_the_batched_env(work: Path) -> Row:
     """reset(seed=[0, 7, 9]): every env seeded by its own entry (it once took the first only)."""
-    env = {**os.environ, "OMP_NUM_THREADS": "1"}  # the user's cache: its kernel is no fault here
-    done = subprocess.run([str(PYTHON), "-c", _SEEDS], env=env, capture_output=True, text=True)
+    done = subprocess.run(
+        [str(PYTHON), "-c", _SEEDS], env=user_env(), capture_output=True, text=True
+    )
     ok = done.returncode == 0 and done.stdout.split() == ["True"] * 4
     return Row("the batched env's seeds", ok, 0, done.stdout.strip() or done.stderr[-200:],
                silent=int(not ok))  # fmt: skip
@@ -92,13 +82,13 @@ def foreign_manifest(work: Path) -> Row:
         "print(s.shipped)\n"
     )
     store = subprocess.run(
-        [str(PYTHON), "-c", probe], env=env_for(work / "cache"), capture_output=True, text=True
+        [str(PYTHON), "-c", probe], env=user_env(), capture_output=True, text=True
     )
-    record = _gearshift(work, "verify", "--record", str(work / "cache"))
+    record = gearshift("verify", "--record", str(work / "cache"))
     ok = (
         store.stdout.strip() == "False"
         and foreign.read_bytes() == before
-        and _refused(record, "no gearshift manifest")
+        and one_line_refusal(record, "no gearshift manifest")
         and not (work / "cache" / "SHA256SUMS").exists()
     )
     note = f"cache shipped: {store.stdout.strip() or store.stderr[-120:]}; file unchanged: "
@@ -135,7 +125,7 @@ def crash_while_training(work: Path) -> Row:
     """A full disk while PPO learns: a crash, said as one (once written up as finished)."""
     done = subprocess.run(
         [str(PYTHON), "-c", _CRASH, str(work / "run")],
-        env=env_for(work / "cache"),
+        env=user_env(),
         capture_output=True,
         text=True,
         cwd=ROOT,
@@ -159,7 +149,7 @@ def counts_out_of_range(work: Path) -> Row:
     }
     bad = []
     for name, args in cases.items():
-        done = _gearshift(work, *args)
+        done = gearshift(*args)
         if done.returncode != 2 or "Traceback" in done.stderr:
             bad.append(f"{name}: exit {done.returncode}")
     left = [p.name for p in (work / "pool", work / "t") if p.exists()]

@@ -19,7 +19,7 @@ import zipfile
 from pathlib import Path
 
 import numpy as np
-from fault_kit import PYTHON, ROOT, Fault, Row
+from fault_kit import PYTHON, ROOT, Fault, Row, gearshift, one_line_refusal, user_env
 
 import baselines.ocp.digest as solves
 from baselines.jstar import BEST, jstar
@@ -28,20 +28,6 @@ from gearshift_env.infra.manifest import MANIFEST, start
 from gearshift_env.infra.processes import pid_alive
 
 SHIPPED = ROOT / "results"
-
-
-def _env(**extra: str) -> dict[str, str]:
-    """The user's environment (its warm kernel cache: these faults damage no cache entry)."""
-    env = {**os.environ, "MPLBACKEND": "Agg", "OMP_NUM_THREADS": "1", **extra}
-    env.setdefault("GEARSHIFT_NLP_OPT", "-O0")
-    return env
-
-
-def _gearshift(*args: str, **extra: str) -> subprocess.CompletedProcess:
-    cmd = [PYTHON, "-m", "gearshift_cli", *args]
-    return subprocess.run(
-        cmd, cwd=ROOT, env=_env(**extra), capture_output=True, text=True, timeout=900
-    )
 
 
 def _shipped_copy(work: Path, *folders: str) -> Path:
@@ -63,7 +49,7 @@ def _default_best(folder: Path) -> Path:
 
 
 def _heuristic_j(folder: Path, out: Path, *flags: str) -> tuple[int, str, dict]:
-    done = _gearshift(
+    done = gearshift(
         "evaluate", "heuristic", "--scenarios", "default", "--no-plots",
         "--jstar-cache", str(folder), "--out", str(out), *flags,
     )  # fmt: skip
@@ -127,7 +113,7 @@ def altered_shipped_jstar(work: Path) -> Row:
     side.write_text(json.dumps(record))
     rc, said, _ = _heuristic_j(root / "jstar", work / "ev")
     named = best.name in said and "git checkout" in said
-    verify = _gearshift("verify", str(root))
+    verify = gearshift("verify", str(root))
     listed = verify.returncode == 1 and f"altered: {best}" in verify.stdout
     ok = rc == 1 and named and listed and best.exists()
     return Row(
@@ -160,7 +146,7 @@ def pickle_in_a_policy_folder(work: Path) -> Row:
     (run / "vecnormalize.npz").unlink()
     (run / "vecnormalize.pkl").write_bytes(pickle.dumps(_Payload(marker)))
     args = ("evaluate", str(run), "--scenarios", "default", "--no-plots", "--out")
-    refused = _gearshift(*args, str(work / "ev1"), "--jstar-cache", str(SHIPPED / "jstar"))
+    refused = gearshift(*args, str(work / "ev1"), "--jstar-cache", str(SHIPPED / "jstar"))
     said_flag = "--trust-pickle" in refused.stderr
     ran_first = marker.exists()
     (run / "vecnormalize.pkl").unlink()
@@ -179,7 +165,7 @@ def pickle_in_a_policy_folder(work: Path) -> Row:
                         ).decode()
                 data = json.dumps(entries).encode()
             dst.writestr(item, data)
-    scored = _gearshift(*args, str(work / "ev2"), "--jstar-cache", str(SHIPPED / "jstar"))
+    scored = gearshift(*args, str(work / "ev2"), "--jstar-cache", str(SHIPPED / "jstar"))
     gap = json.loads((work / "ev2" / "summary.json").read_text())["default"]["mean_gap"]
     same = scored.returncode == 0 and abs(gap - _shipped_gap("ppo-scaled-s0")) < 1e-12
     ok = refused.returncode == 2 and said_flag and not ran_first and not marker.exists() and same
@@ -206,7 +192,7 @@ def unwritable_outputs(work: Path) -> Row:
     notes, ok = [], True
     for name, args in cases.items():
         t0 = time.perf_counter()
-        done = _gearshift(*args)
+        done = gearshift(*args)
         seconds = time.perf_counter() - t0
         good = done.returncode == 2 and "cannot write" in done.stderr and seconds < 30
         ok = ok and good
@@ -237,7 +223,7 @@ def paused_lock_holder(work: Path) -> Row:
     with ``GEARSHIFT_LOCK_TIMEOUT=8``; then the holder is killed and the entry asked for again."""
     folder = work / "store"
     holder = subprocess.Popen(
-        [PYTHON, "-c", _HOLDER, str(folder)], cwd=ROOT, env=_env(), stdout=subprocess.PIPE
+        [PYTHON, "-c", _HOLDER, str(folder)], cwd=ROOT, env=user_env(), stdout=subprocess.PIPE
     )
     assert holder.stdout is not None and holder.stdout.readline().strip() == b"held"
     os.kill(holder.pid, signal.SIGSTOP)
@@ -245,7 +231,7 @@ def paused_lock_holder(work: Path) -> Row:
     waiter = subprocess.Popen(
         [PYTHON, "-c", _WAITER, str(folder)],
         cwd=ROOT,
-        env=_env(GEARSHIFT_LOCK_TIMEOUT="8"),
+        env=user_env(GEARSHIFT_LOCK_TIMEOUT="8"),
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -260,7 +246,11 @@ def paused_lock_holder(work: Path) -> Row:
     os.kill(holder.pid, signal.SIGKILL)
     holder.wait()
     after = subprocess.run(
-        [PYTHON, "-c", _WAITER, str(folder)], cwd=ROOT, env=_env(), capture_output=True, text=True
+        [PYTHON, "-c", _WAITER, str(folder)],
+        cwd=ROOT,
+        env=user_env(),
+        capture_output=True,
+        text=True,
     )
     made = after.returncode == 0 and after.stdout.strip() == "10.0"
     ok = named and timed_out and made
@@ -270,12 +260,6 @@ def paused_lock_holder(work: Path) -> Row:
         0,
         f"holder named after {said_after:.1f} s: {named}; wait ended after {ended_after:.1f} s "
         f"with a LockTimeout: {timed_out}; after the holder died the entry was made: {made}",
-    )
-
-
-def _one_line_refusal(done: subprocess.CompletedProcess, text: str) -> bool:
-    return (
-        done.returncode == 2 and text in done.stderr and len(done.stderr.strip().split("\n")) == 1
     )
 
 
@@ -289,14 +273,14 @@ def inputs(work: Path) -> Row:
     }
     results = {}
     for name, (args, text) in cli.items():
-        done = _gearshift(*args, "--out", str(run))
-        results[name] = _one_line_refusal(done, text) and not run.exists()
-    done = _gearshift("refresh", str(work / "nonexistent"))
-    results["refresh of no folder"] = _one_line_refusal(done, "no solution folder")
+        done = gearshift(*args, "--out", str(run))
+        results[name] = one_line_refusal(done, text) and not run.exists()
+    done = gearshift("refresh", str(work / "nonexistent"))
+    results["refresh of no folder"] = one_line_refusal(done, "no solution folder")
     (run / "checkpoints").mkdir(parents=True)
     (run / "checkpoints" / "vecnormalize_512.npz").write_bytes(b"")
-    done = _gearshift("train", "--timesteps", "1024", "--out", str(run), "--no-progress")
-    results["resume without run card"] = _one_line_refusal(done, "without its run_card.json")
+    done = gearshift("train", "--timesteps", "1024", "--out", str(run), "--no-progress")
+    results["resume without run card"] = one_line_refusal(done, "without its run_card.json")
     results.update(_env_inputs())
     bad = [name for name, good in results.items() if not good]
     return Row(
@@ -338,7 +322,7 @@ print(json.dumps(results))
 def _env_inputs() -> dict[str, bool]:
     """The env's inputs, in a fresh process (the slow-backend warning is said once a process)."""
     done = subprocess.run(
-        [PYTHON, "-c", _ENV_INPUTS], cwd=ROOT, env=_env(), capture_output=True, text=True
+        [PYTHON, "-c", _ENV_INPUTS], cwd=ROOT, env=user_env(), capture_output=True, text=True
     )
     if done.returncode != 0:
         return {"env inputs ran": False}
@@ -395,7 +379,7 @@ def writer_in_another_pid_namespace(work: Path) -> Row:
     cmd = ["unshare", "--pid", "--fork", "--mount-proc", "sh", "-c", inner, _SLOW_WRITER]
     cmd.append(str(folder))
     writer = subprocess.Popen(
-        cmd, cwd=ROOT, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        cmd, cwd=ROOT, env=user_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
     )
     assert writer.stdout is not None
     line = writer.stdout.readline().split()
