@@ -135,9 +135,8 @@ class StepKernel:
 
     def bind(self, row_in: np.ndarray, row_out: np.ndarray) -> Any:
         """A call ``f(phase)`` stepping ``row_in`` into ``row_out`` (the caller owns both)."""
-        for buf, n in ((row_in, N_IN), (row_out, N_OUT)):
-            if buf.dtype != np.float64 or buf.shape != (n,) or not buf.flags.c_contiguous:
-                raise ValueError(f"kernel buffers must be contiguous float64 of shape ({n},)")
+        _check_row(row_in, N_IN)
+        _check_row(row_out, N_OUT)
         one, pin, pout = self._one, row_in.ctypes.data, row_out.ctypes.data
 
         def call(k: int) -> None:
@@ -151,8 +150,7 @@ class StepKernel:
     def loader(row_in: np.ndarray) -> Any:
         """A call ``load(*values)`` writing the ``N_DYNAMIC`` dynamic inputs (``IN``'s first
         rows) into ``row_in``: struct's packing, a quarter of NumPy's per-element conversion."""
-        if row_in.dtype != np.float64 or row_in.shape != (N_IN,) or not row_in.flags.c_contiguous:
-            raise ValueError(f"kernel buffers must be contiguous float64 of shape ({N_IN},)")
+        _check_row(row_in, N_IN)
         return functools.partial(struct.Struct(f"{N_DYNAMIC}d").pack_into, row_in.data.cast("B"), 0)
 
     def step_batch(self, phases: np.ndarray, cols_in: np.ndarray, cols_out: np.ndarray) -> None:
@@ -176,6 +174,12 @@ class StepKernel:
             n, phases.ctypes.data, idx.ctypes.data, cols_in.ctypes.data, cols_out.ctypes.data
         ):
             raise ValueError("step_batch: a phase index is out of range")
+
+
+def _check_row(buf: np.ndarray, n: int) -> None:
+    """A kernel buffer of one env: contiguous float64 of shape (n,), else a ``ValueError``."""
+    if buf.dtype != np.float64 or buf.shape != (n,) or not buf.flags.c_contiguous:
+        raise ValueError(f"kernel buffers must be contiguous float64 of shape ({n},)")
 
 
 def observation_rows(cols_out: np.ndarray) -> np.ndarray:
